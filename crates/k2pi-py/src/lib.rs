@@ -1,0 +1,15 @@
+//! `k2pi._core`: the PyO3 bindings of `k2pi-core`. One file per core module; no
+//! algorithm lives here: convert arguments, release the interpreter around the core
+//! call, map the error (`errors.rs`).
+
+use pyo3::prelude::*;
+
+mod config;
+mod errors;
+
+#[pymodule(name = "_core")]
+fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    config::register(m)?;
+    Ok(())
+}

@@ -1,0 +1,20 @@
+"""k2pi: localization and mapping with a rotating FMCW ground radar.
+
+The Rust core (``k2pi._core``) does the signal processing, imaging, scan matching and
+filtering; this package adds configuration, recordings, the radar link, figures and the
+``k2pi`` command line.
+"""
+
+from __future__ import annotations
+
+from k2pi.errors import InvalidInputError, K2piError, NumericalError, RecordingError
+from k2pi._core import RadarConfig, __version__
+
+__all__ = [
+    "__version__",
+    "K2piError",
+    "InvalidInputError",
+    "NumericalError",
+    "RecordingError",
+    "RadarConfig",
+]
