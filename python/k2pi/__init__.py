@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from k2pi.errors import InvalidInputError, K2piError, NumericalError, RecordingError
 from k2pi._core import RadarConfig, __version__
+from k2pi.recording import Recording, RecordingWriter
 
 __all__ = [
     "__version__",
@@ -17,4 +18,6 @@ __all__ = [
     "NumericalError",
     "RecordingError",
     "RadarConfig",
+    "Recording",
+    "RecordingWriter",
 ]
