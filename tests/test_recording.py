@@ -122,6 +122,15 @@ def test_round_trip_revolutions_match_what_was_written(tmp_path):
         assert g.config == k2pi.RadarConfig()
 
 
+def test_one_revolution_by_index(tmp_path):
+    path = tmp_path / "run.mcap"
+    revs = write_run(path, revs=3)
+    rec = Recording(path)
+    np.testing.assert_array_equal(rec.revolution(2).beats, revs[2].beats)
+    with pytest.raises(k2pi.RecordingError, match="no revolution 7"):
+        rec.revolution(7)
+
+
 def test_whole_streams_as_structured_arrays(tmp_path):
     path = tmp_path / "run.mcap"
     revs = write_run(path, revs=3)
@@ -496,3 +505,39 @@ def test_a_recording_written_by_another_tool_from_the_docs(tmp_path):
     assert rev.odometer.tolist() == [(0.005, 0.25)]
     assert rev.compass.tolist() == [(0.006, 1.5)]
     assert rev.gps.shape == (0,) and rev.gps.dtype == GPS_DTYPE
+
+
+def test_memory_stays_flat_however_long_the_run(tmp_path):
+    """Writing and reading 7x more revolutions needs no more memory (tracemalloc peaks)."""
+    import tracemalloc
+
+    base = make_revolution(0, az=36, n=512)
+    base.compass = base.gps = base.truth = None
+
+    def peaks(n: int) -> tuple[int, int]:
+        path = tmp_path / f"m{n}.mcap"
+        tracemalloc.start()
+        with RecordingWriter(path, k2pi.RadarConfig()) as w:
+            for i in range(n):
+                base.index = i
+                base.t_s = i + np.arange(36) / 36
+                base.true_pose = np.zeros((36, 3))
+                base.odometer = np.array([(i + k / 100, 0.01) for k in range(100)],
+                                         dtype=ODOMETER_DTYPE)
+                w.write_revolution(base)
+        write_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        tracemalloc.start()
+        count = sum(1 for _ in Recording(path).revolutions())
+        read_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert count == n
+        return write_peak, read_peak
+
+    peaks(3)  # warm up imports and caches
+    w_short, r_short = peaks(10)
+    w_long, r_long = peaks(70)
+    # A revolution here is ~75 kB of messages; what may grow is the writer's MCAP chunk
+    # index (one small entry per chunk, written in the summary): < 2 kB per revolution.
+    assert (w_long - w_short) / 60 < 2048, (w_short, w_long)
+    assert r_long < 1.25 * r_short + 65536, (r_short, r_long)

@@ -539,6 +539,13 @@ class Recording:
         """
         return _assemble(self, lag_s)
 
+    def revolution(self, index: int) -> RecordedRevolution:
+        """The revolution with this index, as arrays (reads the file up to it)."""
+        for rev in self.revolutions():
+            if rev.index == index:
+                return rev
+        raise RecordingError(f"{self.path} has no revolution {index}")
+
 
 _SKIP = object()
 
