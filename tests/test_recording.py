@@ -541,3 +541,69 @@ def test_memory_stays_flat_however_long_the_run(tmp_path):
     # index (one small entry per chunk, written in the summary): < 2 kB per revolution.
     assert (w_long - w_short) / 60 < 2048, (w_short, w_long)
     assert r_long < 1.25 * r_short + 65536, (r_short, r_long)
+
+
+# --- property: any single damaged byte costs at most the chunk it is in -------------------------
+
+_FLIP_BASE: dict[str, object] = {}
+
+
+def _flip_base(tmp_dir: Path):
+    if not _FLIP_BASE:
+        path = tmp_dir / "flip_base.mcap"
+        write_run(path, revs=2, chunk_span_s=0.3)
+        _FLIP_BASE["data"] = path.read_bytes()
+        _FLIP_BASE["full"] = [key(e) for e in Recording(path)]
+        from mcap.data_stream import ReadDataStream
+        from mcap.reader import make_reader
+        from mcap.records import Chunk, Message
+        from mcap.stream_reader import breakup_chunk
+
+        spans = []
+        with open(path, "rb") as f:
+            for ci in make_reader(f).get_summary().chunk_indexes:
+                f.seek(ci.chunk_start_offset + 9)
+                recs = breakup_chunk(Chunk.read(ReadDataStream(f)))
+                n = sum(isinstance(r, Message) for r in recs)
+                spans.append((ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length, n))
+        _FLIP_BASE["spans"] = spans
+    return _FLIP_BASE["data"], _FLIP_BASE["full"], _FLIP_BASE["spans"]
+
+
+def test_any_flipped_byte_loses_at_most_its_chunk_and_is_reported(tmp_path_factory):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    tmp = tmp_path_factory.mktemp("flip")
+    data, full, spans = _flip_base(tmp)
+    # Message ordinal ranges of each chunk (messages are numbered in file order).
+    ranges, first = [], 0
+    for start, end, n in spans:
+        ranges.append((start, end, first, first + n))
+        first += n
+    assert first == len(full)
+    where = {k: i for i, k in enumerate(full)}
+    assert len(where) == len(full)
+    target = tmp / "flipped.mcap"
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(offset=st.integers(8, len(data) - 1), mask=st.integers(1, 255))
+    def check(offset, mask):
+        buf = bytearray(data)
+        buf[offset] ^= mask
+        target.write_bytes(bytes(buf))
+        rec = Recording(target)
+        got = [key(e) for e in rec]
+        # In order, nothing invented, and the survivors are exactly the originals.
+        idx = [where.get(k, -1) for k in got]
+        assert -1 not in idx, f"flip at {offset} produced a message not in the original"
+        assert idx == sorted(set(idx)), f"flip at {offset}: order changed or duplicated"
+        lost = set(range(len(full))) - set(idx)
+        if lost:
+            assert rec.problems, f"flip at {offset} lost {len(lost)} messages silently"
+            home = [(a, b) for s, e, a, b in ranges if s <= offset < e]
+            assert home, f"flip at {offset} outside any chunk lost messages"
+            a, b = home[0]
+            assert all(a <= i < b for i in lost), f"flip at {offset} lost beyond its chunk"
+
+    check()

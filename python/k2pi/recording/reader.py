@@ -33,7 +33,7 @@ from k2pi.recording import format as fmt
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
-OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
+OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 7, 9, 12, 15
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
@@ -300,6 +300,8 @@ class Recording:
             name = c.string()
             enc = c.string()
             c.take(c.u32())
+            if c.pos != c.end:
+                raise _Malformed("schema record has bytes left over")
             self._schemas[sid] = (name, enc)
         else:
             cid = c.u16()
@@ -307,6 +309,8 @@ class Recording:
             topic = c.string()
             c.string()
             c.str_map()
+            if c.pos != c.end:
+                raise _Malformed("channel record has bytes left over")
             name = self._schemas.get(sid, ("", ""))[0]
             self._channels[cid] = (topic, name)
 
@@ -370,7 +374,13 @@ class Recording:
         if decoder is None:
             return Entry(topic, log_ns, fmt.UnknownMessage(topic, schema, data))
         try:
-            return Entry(topic, log_ns, decoder(data))
+            msg = decoder(data)
+            if salvage:
+                # The record header is outside the frame's CRC: derive log time from t_s.
+                t = msg.rows[0, 0] if isinstance(msg, fmt.RadarPoses) and len(msg.rows) else (
+                    getattr(msg, "t_s", 0.0))
+                log_ns = self.time_origin_unix_ns + round(float(t) * 1e9)
+            return Entry(topic, log_ns, msg)
         except RecordingError as exc:
             self._problem(offset, "corrupt-message", f"{topic} message skipped: {exc}")
             return None
@@ -419,50 +429,26 @@ class Recording:
                 bad = f"invalid record opcode {op:#04x}"
             elif end > size:
                 bad = f"record of {length} bytes runs past the end of the file"
-            if bad is None and not in_summary:
+            if bad is None and op == OP_FOOTER:
+                if length != 20:
+                    bad = f"footer of {length} bytes (expected 20)"
+                else:
+                    self.complete = True
+                    return
+            elif bad is None and in_summary:
+                pass  # summary records repeat what the data section held: not needed
+            elif bad is None and op >= 0x80:
+                self._problem(pos, "unknown-record", f"private record opcode {op:#04x} of "
+                              f"{length} bytes skipped")
+            elif bad is None:
                 try:
-                    c = _Cur(mm, pos + 9, end)
-                    if op in (OP_SCHEMA, OP_CHANNEL):
-                        self._schema_channel(op, c)
-                    elif op == OP_METADATA:
-                        name = c.string()
-                        self.metadata[name] = c.str_map()
-                    elif op == OP_ATTACHMENT:
-                        c.u64(), c.u64()
-                        name, media = c.string(), c.string()
-                        n = c.u64()
-                        if self._attachments is not None:
-                            self._attachments.append((name, media, c.take(n)))
-                    elif op == OP_MESSAGE:
-                        cid, _s, log_ns, _p = _MSG.unpack(c.take(_MSG.size))
-                        entry = self._decode(cid, log_ns, c.take(end - c.pos), pos, False,
-                                             topic_set)
-                        if isinstance(entry, Entry):
-                            counts[entry.topic] = counts.get(entry.topic, 0) + 1
-                            yield entry
-                    elif op == OP_CHUNK:
-                        data, comp, crc_ok, data_at = self._parse_chunk(mm, pos + 9, end)
-                        self.chunks_read += 1
-                        if data is None:
-                            self._problem(pos, "corrupt-chunk", f"{comp} chunk of {length} bytes "
-                                          "does not decompress; its messages are lost")
-                        else:
-                            if not crc_ok:
-                                self._problem(pos, "corrupt-chunk", "chunk CRC mismatch; keeping "
-                                              "only the frames whose own CRC holds")
-                            # offsets in problems are file offsets when uncompressed
-                            exact = comp == ""
-                            yield from self._messages_in(data, data_at if exact else pos, exact,
-                                                         not crc_ok, topic_set, counts)
-                        if stop_after_first_chunk:
-                            return
-                    elif op == OP_DATA_END:
+                    yield from self._data_record(mm, pos, op, length, end, topic_set, counts)
+                    if op == OP_DATA_END:
                         in_summary = True
+                    elif op == OP_CHUNK and stop_after_first_chunk:
+                        return
                 except (_Malformed, struct.error) as exc:
                     bad = f"malformed record (opcode {op:#04x}): {exc}"
-            elif bad is None and op == OP_FOOTER:
-                self.complete = True
-                return
             if bad is not None:
                 nxt = self._resync(mm, size, pos)
                 if nxt is None:
@@ -474,10 +460,61 @@ class Recording:
                               f"next intact chunk at byte {nxt}")
                 pos = nxt
                 continue
-            if op == OP_FOOTER:
-                self.complete = True
-                return
             pos = end
+
+    def _data_record(self, mm: Any, pos: int, op: int, length: int, end: int,
+                     topic_set: frozenset[str] | None, counts: dict[str, int]) -> Iterator[Entry]:
+        """Handle one data-section record; raise _Malformed unless it holds together exactly
+        (a damaged opcode must not make a chunk pass silently for another record type)."""
+        c = _Cur(mm, pos + 9, end)
+        if op == OP_HEADER:
+            c.string(), c.string()
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            self._schema_channel(op, c)
+        elif op == OP_METADATA:
+            name = c.string()
+            meta = c.str_map()
+            if c.pos == end:
+                self.metadata[name] = meta
+        elif op == OP_ATTACHMENT:
+            c.u64(), c.u64()
+            name, media = c.string(), c.string()
+            data = c.take(c.u64())
+            c.u32()  # crc of the attachment
+            if c.pos == end and self._attachments is not None:
+                self._attachments.append((name, media, data))
+        elif op == OP_MESSAGE:
+            cid, _s, log_ns, _p = _MSG.unpack(c.take(_MSG.size))
+            entry = self._decode(cid, log_ns, c.take(end - c.pos), pos, False, topic_set)
+            if isinstance(entry, Entry):
+                counts[entry.topic] = counts.get(entry.topic, 0) + 1
+                yield entry
+        elif op == OP_CHUNK:
+            data, comp, crc_ok, data_at = self._parse_chunk(mm, pos + 9, end)
+            self.chunks_read += 1
+            if data is None:
+                self._problem(pos, "corrupt-chunk", f"{comp} chunk of {length} bytes does not "
+                              "decompress; its messages are lost")
+            else:
+                if not crc_ok:
+                    self._problem(pos, "corrupt-chunk", "chunk CRC mismatch; keeping only the "
+                                  "frames whose own CRC holds")
+                exact = comp == ""  # then problem offsets are file offsets
+                yield from self._messages_in(data, data_at if exact else pos, exact,
+                                             not crc_ok, topic_set, counts)
+            c.pos = end
+        elif op == OP_MESSAGE_INDEX:
+            c.u16()
+            n = c.u32()
+            if n % 16:
+                raise _Malformed(f"message index of {n} bytes is not whole entries")
+            c.take(n)
+        elif op == OP_DATA_END:
+            c.u32()
+        else:
+            raise _Malformed(f"record opcode {op:#04x} does not belong in the data section")
+        if c.pos != end:
+            raise _Malformed(f"{end - c.pos} bytes left over at the end of the record")
 
     # --- public reading ---------------------------------------------------------------------
 
