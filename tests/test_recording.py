@@ -332,6 +332,42 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     assert frames[-1].t_s >= last_t - 1.0, (frames[-1].t_s, last_t)
 
 
+IDLE_CHILD = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    import k2pi
+    w = k2pi.RecordingWriter(sys.argv[1], k2pi.RadarConfig(), source="test",
+                             flush_interval_s=0.3, chunk_span_s=100.0, background_flush=True)
+    for i in range(50):
+        w.write_odometer(i * 0.001, float(i))
+    print("idle", flush=True)
+    time.sleep(60)  # the input stops: only the background flusher can save the burst
+    """
+)
+
+
+def test_background_flush_saves_a_burst_before_the_input_goes_idle(tmp_path):
+    script = tmp_path / "idle.py"
+    script.write_text(IDLE_CHILD)
+    path = tmp_path / "idle.mcap"
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "idle"
+        proc.wait(timeout=1.0)  # the writer sits idle for 1 s (> 0.3 s flush interval)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+    odo = Recording(path).odometer()
+    np.testing.assert_array_equal(odo["distance_m"], np.arange(50.0))
+
+
 # --- corruption ----------------------------------------------------------------------------------
 
 

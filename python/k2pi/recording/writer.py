@@ -5,8 +5,11 @@ and flushed to the operating system when it holds ``chunk_size_bytes`` of messag
 spans ``chunk_span_s`` of message time, or when ``flush_interval_s`` of wall-clock time has
 passed since it was opened — whichever comes first. A writer killed at any moment (SIGKILL,
 power kept) therefore leaves a file readable up to its last flushed chunk: at most about one
-flush interval of data is lost. Long-lived writers that may go idle (a live recorder) call
-:meth:`RecordingWriter.flush_if_due` from their loop.
+flush interval of data is lost. A live writer whose input may pause passes
+``background_flush=True`` (a thread then flushes a waiting chunk on time even when no message
+arrives) or calls :meth:`RecordingWriter.flush_if_due` from its own loop. The writer is
+thread-safe. ``flush_interval_s=None`` turns the wall-clock rule off: chunk boundaries then
+depend on the data only, so a simulated recording is byte-for-byte reproducible.
 
 Schema and channel records are written once before any chunk (outside chunks) as well as in
 the first chunk and the summary, so that losing any one chunk never makes later ones
@@ -16,7 +19,9 @@ undecodable.
 from __future__ import annotations
 
 import io
+import math
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -55,24 +60,29 @@ class RecordingWriter:
         compression: str = "none",
         chunk_size_bytes: int = 1 << 20,
         chunk_span_s: float = 1.0,
-        flush_interval_s: float = 0.5,
+        flush_interval_s: float | None = 0.5,
         fsync: bool = False,
+        background_flush: bool = False,
     ) -> None:
         from mcap.records import Channel, Schema
         from mcap.data_stream import RecordBuilder
         from mcap.writer import CompressionType, Writer
 
+        if not callable(getattr(config, "to_dict", None)):
+            raise TypeError(f"config must be a RadarConfig, got {type(config).__name__}")
         comp = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
                 "lz4": CompressionType.LZ4}.get(compression)
         if comp is None:
             raise RecordingError(f"compression must be 'none', 'zstd' or 'lz4', got {compression!r}")
         if chunk_size_bytes < 1024:
             raise RecordingError(f"chunk_size_bytes must be >= 1024, got {chunk_size_bytes}")
-        if not (chunk_span_s > 0 and flush_interval_s > 0):
+        if not chunk_span_s > 0 or (flush_interval_s is not None and not flush_interval_s > 0):
             raise RecordingError("chunk_span_s and flush_interval_s must be > 0")
+        if background_flush and flush_interval_s is None:
+            raise RecordingError("background_flush needs a flush_interval_s")
         self.path = Path(path)
         try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+            self._file = open(self.path, "wb", buffering=0)  # noqa: SIM115 (raw: one buffer)
         except OSError as exc:
             raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
         self._stream = io.BufferedWriter(self._file, buffer_size=1 << 16)
@@ -80,7 +90,8 @@ class RecordingWriter:
         self._origin_ns = int(time_origin_unix_ns)
         self._chunk_size = int(chunk_size_bytes)
         self._chunk_span_ns = int(chunk_span_s * 1e9)
-        self._flush_interval_s = float(flush_interval_s)
+        self._flush_interval_s = math.inf if flush_interval_s is None else float(flush_interval_s)
+        self._lock = threading.RLock()
         self._fsync = fsync
         self._pending_bytes = 0
         self._chunk_first_ns: int | None = None
@@ -118,6 +129,16 @@ class RecordingWriter:
         self._writer.add_metadata(fmt.RUN_METADATA_NAME, meta)
         self.write_config(0.0, config)
         self.flush()
+        self._stop = threading.Event()
+        self._flusher: threading.Thread | None = None
+        if background_flush:
+            self._flusher = threading.Thread(target=self._flush_loop, name="k2pi-recording-flush",
+                                             daemon=True)
+            self._flusher.start()
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self._flush_interval_s / 4):
+            self.flush_if_due()
 
     # --- low level --------------------------------------------------------------------------
 
@@ -129,6 +150,10 @@ class RecordingWriter:
 
     def write_raw(self, topic: str, t_s: float, data: bytes) -> None:
         """Append an already-encoded message on a k2pi topic."""
+        with self._lock:
+            self._write_raw(topic, t_s, data)
+
+    def _write_raw(self, topic: str, t_s: float, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed")
         cid = self._channel_ids.get(topic)
@@ -153,11 +178,17 @@ class RecordingWriter:
 
     def flush_if_due(self) -> None:
         """Flush the chunk in progress if it has been open ``flush_interval_s`` or longer."""
-        if self._pending_bytes and time.monotonic() - self._chunk_opened >= self._flush_interval_s:
-            self.flush()
+        with self._lock:
+            if (self._pending_bytes
+                    and time.monotonic() - self._chunk_opened >= self._flush_interval_s):
+                self.flush()
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything written so far to the OS."""
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
         if self._closed:
             return
         if self._pending_bytes:
@@ -268,10 +299,11 @@ class RecordingWriter:
 
     def add_attachment(self, name: str, media_type: str, data: bytes, t_s: float = 0.0) -> None:
         """Store a file (e.g. the scene's points as ``.npy``) in the recording."""
-        self.flush()
-        ns = self._log_ns(t_s)
-        self._writer.add_attachment(ns, ns, name, media_type, data)
-        self._stream.flush()
+        with self._lock:
+            self.flush()
+            ns = self._log_ns(t_s)
+            self._writer.add_attachment(ns, ns, name, media_type, data)
+            self._stream.flush()
 
     # --- end --------------------------------------------------------------------------------
 
@@ -281,6 +313,14 @@ class RecordingWriter:
 
     def close(self) -> None:
         """Write the summary and footer (an index for seeking readers) and close the file."""
+        if self._flusher is not None:
+            self._stop.set()
+            self._flusher.join()
+            self._flusher = None
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
         if self._closed:
             return
         self.flush()
