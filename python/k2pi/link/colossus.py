@@ -527,6 +527,10 @@ class RevolutionAssembler:
                 self._lost += lost
                 self.stats.lost_packets += lost
         self._last_sweep = msg.sweep_counter
+        if not az and self._partial:
+            cfg = self.configuration
+            if cfg.azimuth_samples and msg.azimuth * cfg.azimuth_samples < cfg.encoder_size:
+                self._partial = False  # the first azimuth of a revolution: it is whole
         az.append(msg.azimuth)
         self._sweep.append(msg.sweep_counter)
         self._sec.append(msg.ntp_seconds)
