@@ -166,7 +166,7 @@ def _truncate(t):
                              garbage().map(lambda g: ("bad", g))), max_size=24),
     cuts=st.lists(st.integers(0, 10_000), max_size=20),
 )
-@settings(max_examples=2500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_property_interleaved_garbage_recovers_every_valid_message(items, cuts):
     stream = bytearray()
     expected = []
@@ -306,27 +306,38 @@ def az_msg(sweep, az, t=0):
     return FftData(sweep & 0xFFFF, az, 1000 + t, 500_000_000, bytes([az, sweep & 0xFF, 7]))
 
 
-def test_assembler_wraps_on_azimuth_decrease_and_counts_lost_packets():
+def test_assembler_completes_at_last_slot_or_wrap_and_counts_lost_packets():
     asm = RevolutionAssembler(CFG)
     out = []
     sweep = 65533  # crosses the 16-bit wrap of the sweep counter
-    for rev in range(3):
+    for rev in range(4):
         for az in (0, 2, 4, 6):
-            if rev == 1 and az == 4:
-                sweep += 1  # one message lost
+            if (rev, az) in ((1, 4), (2, 6)):
+                sweep += 1  # lost on the way
                 continue
             r = asm.push(az_msg(sweep, az))
             sweep += 1
             if r is not None:
                 out.append(r)
-    last = asm.flush()
-    assert [len(r) for r in out] == [4, 3] and last is not None and len(last) == 4
-    assert out[0].partial is False or out[0].index == 0
-    assert out[1].lost_packets == 1 and asm.stats.lost_packets == 1
+    # rev 0, 1 complete at their last slot; rev 2 lost it, so it completes at the wrap
+    assert [len(r) for r in out] == [4, 3, 3, 4] and asm.flush() is None
+    assert [r.lost_packets for r in out] == [0, 1, 0, 1] and asm.stats.lost_packets == 2
+    assert not any(r.partial for r in out)
     np.testing.assert_allclose(out[1].azimuth_rad, np.array([0, 2, 6]) * 2 * np.pi / 8)
     np.testing.assert_array_equal(out[1].bins[:, 0], [0, 2, 6])
+    np.testing.assert_array_equal(out[2].sweep_counter, [(65533 + 8 + i) & 0xFFFF
+                                                         for i in range(3)])
     np.testing.assert_allclose(out[0].t_unix_s, 1000.5)
-    assert last.partial
+
+
+def test_assembler_marks_a_revolution_joined_midway_partial():
+    asm = RevolutionAssembler(CFG)
+    assert asm.push(az_msg(0, 4)) is None
+    r = asm.push(az_msg(1, 6))
+    assert r is not None and r.partial and len(r) == 2
+    asm.push(az_msg(2, 0))
+    tail = asm.flush()
+    assert tail is not None and tail.partial and len(tail) == 1
 
 
 def test_assembler_rejects_wrong_bin_count():

@@ -475,7 +475,9 @@ class AssemblerStats:
 class RevolutionAssembler:
     """Groups :class:`FftData` into :class:`RadarRevolution`, sans-I/O.
 
-    A revolution ends when the encoder count decreases (the wrap). A sweep-counter step other
+    A revolution ends at its last azimuth slot (encoder count within half a slot of
+    ``encoder_size − encoder_size / azimuth_samples``), or failing that when the encoder count
+    decreases (the wrap). A sweep-counter step other
     than +1 (mod 65536) counts the missing messages as lost. ``split_units_per_s`` scales
     ``ntp_split_seconds`` (1e9: nanoseconds).
     """
@@ -538,6 +540,12 @@ class RevolutionAssembler:
         self._bins.append(msg.bins)
         self._depth = msg.bit_depth
         self.stats.azimuths += 1
+        cfg = self.configuration
+        if done is None and cfg.azimuth_samples and cfg.encoder_size and (
+                msg.azimuth * cfg.azimuth_samples
+                >= cfg.encoder_size * (cfg.azimuth_samples - 1.5)):
+            # The last azimuth slot of a revolution: complete now rather than at the wrap.
+            done = self._finish()
         return done
 
     def flush(self) -> RadarRevolution | None:

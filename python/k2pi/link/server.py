@@ -211,7 +211,8 @@ class ColossusServer:
     def __init__(self, configuration: Configuration, *, host: str = "127.0.0.1",
                  port: int = DEFAULT_PORT, max_clients: int = 3,
                  keepalive_interval_s: float = 1.0, queue_frames: int = 2048,
-                 send_timeout_s: float = 5.0, bit_depth: int = 8) -> None:
+                 send_timeout_s: float = 5.0, bit_depth: int = 8,
+                 send_buffer_bytes: int | None = None) -> None:
         if bit_depth not in (8, 16):
             raise InvalidInputError(f"bit_depth must be 8 or 16, got {bit_depth}")
         self.configuration = configuration
@@ -222,6 +223,7 @@ class ColossusServer:
         self.queue_frames = queue_frames
         self.send_timeout_s = send_timeout_s
         self.bit_depth = bit_depth
+        self.send_buffer_bytes = send_buffer_bytes
         self.stats = ServerStats()
         self._lock = threading.Lock()
         self._sessions: list[_Session] = []
@@ -334,6 +336,8 @@ class ColossusServer:
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.send_buffer_bytes is not None:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.send_buffer_bytes)
             sock.settimeout(self.send_timeout_s)
             s = _Session(self, sock, addr)
             with self._lock:
