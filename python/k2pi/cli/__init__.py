@@ -11,6 +11,7 @@ from k2pi.errors import K2piError
 # Sub-command name -> module under k2pi.cli (imported lazily: heavy extras load only when used).
 COMMANDS: dict[str, str] = {
     "dump-config": "dump_config",
+    "onboard": "onboard",
 }
 
 
