@@ -458,6 +458,15 @@ def test_not_mcap_is_an_error_naming_the_file(tmp_path):
     with pytest.raises(k2pi.RecordingError, match="missing.mcap"):
         Recording(tmp_path / "missing.mcap")
     assert issubclass(k2pi.RecordingError, ValueError)
+    # MCAP magic but cut before any chunk: opens (it is a recording, cut short), says so.
+    full = tmp_path / "full.mcap"
+    write_run(full, revs=1)
+    stub = tmp_path / "stub.mcap"
+    stub.write_bytes(full.read_bytes()[:40])
+    rec = Recording(stub)
+    assert list(rec) == [] and rec.problems[-1].kind == "truncated"
+    with pytest.raises(k2pi.RecordingError, match="stub.mcap holds no readable /radar/config"):
+        rec.config
 
 
 def test_mcap_without_k2pi_channels_is_refused(tmp_path):
