@@ -623,13 +623,21 @@ def _assemble(rec: Recording, lag_s: float) -> Iterator[RecordedRevolution]:
         tru = _take(sensors["truth"], b.end_t, fmt.TRUTH_DTYPE)
         cfg = b.config
         n_samples = cfg.samples_per_ramp if cfg is not None else 0
+        if b.spectra:
+            size = b.spectra[0].values.size
+            keep = [s for s in b.spectra if s.values.size == size]
+            if len(keep) != len(b.spectra):
+                rec._problem(-1, "corrupt-message", f"revolution {b.index}: "
+                             f"{len(b.spectra) - len(keep)} range spectra unlike its first "
+                             f"({size} bins) skipped")
+                b.spectra = keep
         if b.frames:
-            shape = b.frames[0].samples.shape
-            keep = [f for f in b.frames if f.samples.shape == shape]
+            shape, dtype = b.frames[0].samples.shape, b.frames[0].samples.dtype
+            keep = [f for f in b.frames if f.samples.shape == shape and f.samples.dtype == dtype]
             if len(keep) != len(b.frames):
                 rec._problem(-1, "corrupt-message", f"revolution {b.index}: "
-                             f"{len(b.frames) - len(keep)} beat frames with a sample count other "
-                             f"than {shape[1]} skipped")
+                             f"{len(b.frames) - len(keep)} beat frames unlike its first "
+                             f"({shape[1]} {dtype} samples per ramp) skipped")
                 b.frames = keep
             t_s = np.array([f.t_s for f in b.frames])
             enc = np.array([f.encoder_angle_rad for f in b.frames])
