@@ -12,6 +12,7 @@ from k2pi.errors import K2piError
 COMMANDS: dict[str, str] = {
     "dump-config": "dump_config",
     "onboard": "onboard",
+    "serve": "serve",
 }
 
 
