@@ -13,6 +13,7 @@ COMMANDS: dict[str, str] = {
     "dump-config": "dump_config",
     "onboard": "onboard",
     "serve": "serve",
+    "record": "record",
 }
 
 

@@ -1,0 +1,47 @@
+"""``k2pi record OUT``: record a live Colossus radar (+ vehicle sensors) into a k2pi recording."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+
+def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help="record a live radar and vehicle sensors to an MCAP file")
+    p.add_argument("out", help="recording to write (.mcap)")
+    p.add_argument("--radar", default="127.0.0.1:6317", metavar="HOST:PORT")
+    p.add_argument("--sensors", default=None, metavar="HOST:PORT",
+                   help="sensor line stream (TCP; with --sensors-udp, a local UDP port)")
+    p.add_argument("--sensors-udp", action="store_true")
+    p.add_argument("--config", help="radar configuration TOML written on /radar/config")
+    p.add_argument("--db-per-count", type=float, default=0.5)
+    p.add_argument("--floor-db", type=float, default=0.0)
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from k2pi.cli.onboard import _hostport
+    from k2pi.config import load_radar_config
+    from k2pi.link.recorder import LinkRecorder
+
+    rh, rp = _hostport(args.radar)
+    sh = sp = None
+    if args.sensors:
+        sh, sp = _hostport(args.sensors)
+    rec = LinkRecorder(args.out, rh, rp, sensor_host=sh, sensor_port=sp,
+                       sensor_udp=args.sensors_udp,
+                       radar_config=load_radar_config(args.config) if args.config else None,
+                       db_per_count=args.db_per_count, floor_db=args.floor_db)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: rec.stop())
+    print(f"k2pi record: {args.radar} -> {args.out}", file=sys.stderr, flush=True)
+    try:
+        rec.run(duration_s=args.duration)
+    except KeyboardInterrupt:
+        rec.stop()
+    print(f"k2pi record: {rec.stats.as_dict()}; link {rec.client.stats.as_dict()}",
+          file=sys.stderr)
+    return 0
