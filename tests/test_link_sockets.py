@@ -290,3 +290,21 @@ def test_short_load_several_clients_full_rate():
     for c, o in zip(clients, outs):
         assert len(o) == 6 and all(len(r) == az and r.lost_packets == 0 for r in o)
         assert c.stats.parser.dropped == 0
+
+
+def test_configuration_change_mid_stream_resets_the_revolution():
+    cfg2 = Configuration(AZ, 10000, BINS * 2, ENC, 1000, AZ, 1.0, 3.0)
+    with ColossusServer(CFG, port=0, keepalive_interval_s=0.1) as srv:
+        client = ColossusClient(*srv.address, idle_timeout_s=2.0)
+        out = []
+        th = consume(client, out, max_revolutions=3, max_connects=1)
+        assert wait_for(lambda: srv.n_clients == 1)
+        time.sleep(0.1)
+        serve_rows(srv, list(rows(1)) + list(rows(2, 1.0))[: AZ // 2], t0_unix_s=T0, rate=None)
+        srv.set_configuration(cfg2)  # the radar changes its geometry half-way round
+        wide = [(t, a, np.zeros(BINS * 2, np.float32)) for t, a, _ in rows(2, 3.0)]
+        serve_rows(srv, wide, t0_unix_s=T0, rate=None)
+        th.join(5)
+    assert [r.bins.shape[1] for r in out] == [BINS, BINS * 2, BINS * 2]
+    assert client.stats.assembler.discarded_azimuths == AZ // 2
+    assert client.stats.parser.configuration_changes == 1

@@ -98,6 +98,7 @@ class _Session:
         self.queue: queue.Queue[bytes | None] = queue.Queue(server.queue_frames)
         self.streaming = False
         self.closed = threading.Event()
+        self._close_lock = threading.Lock()
         self.dropped = 0
         self.sender = threading.Thread(target=self._send_loop, name=f"colossus-tx-{addr}",
                                        daemon=True)
@@ -119,9 +120,10 @@ class _Session:
                 self.server.stats.frames_dropped += 1
 
     def close(self) -> None:
-        if self.closed.is_set():
-            return
-        self.closed.set()
+        with self._close_lock:  # both threads may get here; close once
+            if self.closed.is_set():
+                return
+            self.closed.set()
         try:
             self.sock.shutdown(socket.SHUT_RDWR)
         except OSError:
