@@ -74,7 +74,8 @@ def test_onboard_paces_radar_and_sensors_on_one_clock():
     assert elapsed == pytest.approx((events[-1].t_s - events[0].t_s) / 10.0, abs=0.15)
     assert len(revs) == 2
     np.testing.assert_allclose(revs[1].t_unix_s, T0 + 1 + np.arange(az) / az, atol=1e-6)
-    np.testing.assert_array_equal(revs[0].bins[:, 0], (2 * (10 + np.arange(az))).astype(np.uint8))
+    # default scaling: 0.5 dB per count from -40 dB
+    np.testing.assert_array_equal(revs[0].bins[:, 0], (2 * (50 + np.arange(az))).astype(np.uint8))
     assert len(sens) == 40
     odos = [s for s in sens if isinstance(s, odometer.Odometer)]
     hdgs = [s for s in sens if isinstance(s, nmea.Hdg)]

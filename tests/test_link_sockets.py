@@ -76,7 +76,8 @@ def test_session_delivers_revolutions_with_content_and_time():
 
 
 def test_quantiser_documented_scaling():
-    q8, q16 = PowerQuantiser(8), PowerQuantiser(16, floor_db=-20.0)
+    q8, q16 = PowerQuantiser(8, floor_db=0.0), PowerQuantiser(16, floor_db=-20.0)
+    assert PowerQuantiser(8).to_counts(np.array([-40.0, 87.5]))[1] == 255
     np.testing.assert_array_equal(q8.to_counts(np.array([-3, 0, 0.74, 60.0, 200, np.nan])),
                                   [0, 0, 1, 120, 255, 0])
     assert q16.to_counts(np.array([-20.0 + 1.0]))[0] == 256

@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
     p.add_argument("--rate", type=float, default=1.0,
                    help="speed factor over real time (0: as fast as possible)")
     p.add_argument("--bit-depth", type=int, choices=(8, 16), default=8)
-    p.add_argument("--floor-db", type=float, default=0.0, help="power of count 0, dB")
+    p.add_argument("--floor-db", type=float, default=-40.0, help="power of count 0, dB")
     p.add_argument("--db-per-count", type=float, default=None,
                    help="dB per count (default 0.5 for 8-bit, 1/256 for 16-bit)")
     p.add_argument("--encoder-size", type=int, default=5760)

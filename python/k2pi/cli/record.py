@@ -16,8 +16,9 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
                    help="sensor line stream (TCP; with --sensors-udp, a local UDP port)")
     p.add_argument("--sensors-udp", action="store_true")
     p.add_argument("--config", help="radar configuration TOML written on /radar/config")
-    p.add_argument("--db-per-count", type=float, default=0.5)
-    p.add_argument("--floor-db", type=float, default=0.0)
+    p.add_argument("--db-per-count", type=float, default=None,
+                   help="dB per count (default 0.5 for 8-bit data, 1/256 for 16-bit)")
+    p.add_argument("--floor-db", type=float, default=-40.0)
     p.add_argument("--duration", type=float, default=None, metavar="S")
     return p
 

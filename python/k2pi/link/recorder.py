@@ -48,15 +48,15 @@ class RecorderStats:
 class LinkRecorder:
     """Record a Colossus stream (and optionally a sensor stream) into ``path``.
 
-    ``db_per_count`` / ``floor_db`` describe the radar's power scaling (docs/link.md; Navtech
-    8-bit data: 0.5 dB per count). ``radar_config`` is the RadarConfig written on
+    ``db_per_count`` / ``floor_db`` describe the radar's power scaling (docs/link.md; default
+    0.5 dB per count for 8-bit data, 1/256 for 16-bit, from −40 dB, as ``k2pi onboard``). ``radar_config`` is the RadarConfig written on
     ``/radar/config`` (default: the k2pi profile).
     """
 
     def __init__(self, path: str | Path, radar_host: str, radar_port: int, *,
                  sensor_host: str | None = None, sensor_port: int | None = None,
-                 sensor_udp: bool = False, radar_config=None, db_per_count: float = 0.5,
-                 floor_db: float = 0.0, plane: nmea.LocalTangentPlane | None = None,
+                 sensor_udp: bool = False, radar_config=None, db_per_count: float | None = None,
+                 floor_db: float = -40.0, plane: nmea.LocalTangentPlane | None = None,
                  idle_timeout_s: float = 7.0) -> None:
         from k2pi import RadarConfig
         from k2pi.recording import RecordingWriter
@@ -103,7 +103,9 @@ class LinkRecorder:
                 1, cfg.azimuth_samples)
             self.writer.write_range_spectrum(
                 t_s, msg.azimuth * 2.0 * math.pi / enc, msg.bins_array, self._rev, az_idx,
-                cfg.range_offset_m, max(cfg.bin_spacing_m, 1e-9), self.db_per_count,
+                cfg.range_offset_m, max(cfg.bin_spacing_m, 1e-9),
+                self.db_per_count if self.db_per_count is not None else (
+                    0.5 if msg.bit_depth == 8 else 1.0 / 256.0),
                 self.floor_db)
             self.stats.spectra += 1
         elif isinstance(msg, Configuration):

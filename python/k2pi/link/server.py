@@ -9,8 +9,10 @@ for ``send_timeout_s`` is disconnected. A connection beyond ``max_clients`` is a
 closed at once, without a byte (counted as refused).
 
 Power quantisation (:class:`PowerQuantiser`): ``count = clip(round((power_db − floor_db) /
-db_per_count), 0, 2^bits − 1)``; defaults 0.5 dB per count from 0 dB for 8-bit bins (0–127.5 dB)
-and 1/256 dB per count for 16-bit bins (0–256 dB). The scaling is not carried in the
+db_per_count), 0, 2^bits − 1)``; defaults 0.5 dB per count from −40 dB for 8-bit bins
+(−40…87.5 dB) and 1/256 dB per count from −40 dB for 16-bit bins (−40…216 dB). The floor suits
+``k2pi.RangeProcessor``'s calibration (dB re unit amplitude: a full-scale 12-bit sine reads
+66.2 dB, the receiver noise sits near −10 dB). The scaling is not carried in the
 configuration message (its fields describe range), so both ends must agree: ``docs/link.md``.
 """
 
@@ -40,6 +42,7 @@ from k2pi.link.colossus import (
 )
 
 _KEEPALIVE = encode(KeepAlive())
+DEFAULT_FLOOR_DB = -40.0
 
 
 @dataclass(slots=True)
@@ -47,7 +50,7 @@ class PowerQuantiser:
     """dB power → 8- or 16-bit bin counts and back (see the module doc for the formula)."""
 
     bit_depth: int = 8
-    floor_db: float = 0.0
+    floor_db: float = DEFAULT_FLOOR_DB
     db_per_count: float | None = None
 
     def __post_init__(self) -> None:
