@@ -344,3 +344,11 @@ def test_assembler_rejects_wrong_bin_count():
     asm = RevolutionAssembler(CFG)
     asm.push(FftData(0, 0, 0, 0, bytes(5)))
     assert asm.stats.bin_count_mismatch == 1 and asm.flush() is None
+
+
+def test_assembler_drops_a_bit_depth_switch_inside_a_revolution():
+    asm = RevolutionAssembler(CFG)
+    asm.push(az_msg(0, 0))
+    asm.push(FftData(1, 2, 0, 0, bytes(6), 16))  # 3 bins, 16-bit: same count, other depth
+    r = asm.push(az_msg(2, 6))
+    assert asm.stats.bin_count_mismatch == 1 and r is not None and len(r) == 2

@@ -489,6 +489,7 @@ class RevolutionAssembler:
         self._index = 0
         self._last_sweep: int | None = None
         self._partial = True
+        self._geometry()
         self._reset_rows()
 
     def _reset_rows(self) -> None:
@@ -508,42 +509,51 @@ class RevolutionAssembler:
         self._partial = True
         if configuration is not None:
             self.configuration = configuration
+            self._geometry()
+
+    def _geometry(self) -> None:
+        cfg = self.configuration
+        self._n_bins = cfg.range_in_bins
+        n, enc = cfg.azimuth_samples, cfg.encoder_size
+        # An encoder count at or past this is the last azimuth slot (within half a slot).
+        self._last_slot = enc * (n - 1.5) / n if n and enc else math.inf
+        self._first_slot = enc / n if n else 0.0
 
     def push(self, msg: FftData) -> RadarRevolution | None:
         """Add one azimuth; returns the revolution it completed, if any."""
-        if msg.n_bins != self.configuration.range_in_bins:
+        depth = msg.bit_depth
+        if len(msg.bins) != self._n_bins * (1 if depth == 8 else 2) or (
+                self._az and depth != self._depth):
             self.stats.bin_count_mismatch += 1
             return None
         done = None
         az = self._az
-        if az and msg.azimuth < az[-1]:
+        a = msg.azimuth
+        sweep = msg.sweep_counter
+        if az and a < az[-1]:
             done = self._finish()
             az = self._az
-        if self._last_sweep is not None:
-            step = (msg.sweep_counter - self._last_sweep) & 0xFFFF
-            if step == 0:
-                self.stats.duplicate_packets += 1
-                return done
+        last = self._last_sweep
+        if last is not None:
+            step = (sweep - last) & 0xFFFF
             if step != 1:
-                lost = step - 1
-                self._lost += lost
-                self.stats.lost_packets += lost
-        self._last_sweep = msg.sweep_counter
-        if not az and self._partial:
-            cfg = self.configuration
-            if cfg.azimuth_samples and msg.azimuth * cfg.azimuth_samples < cfg.encoder_size:
+                if step == 0:
+                    self.stats.duplicate_packets += 1
+                    return done
+                self._lost += step - 1
+                self.stats.lost_packets += step - 1
+        self._last_sweep = sweep
+        if not az:
+            self._depth = depth
+            if self._partial and a < self._first_slot:
                 self._partial = False  # the first azimuth of a revolution: it is whole
-        az.append(msg.azimuth)
-        self._sweep.append(msg.sweep_counter)
+        az.append(a)
+        self._sweep.append(sweep)
         self._sec.append(msg.ntp_seconds)
         self._split.append(msg.ntp_split_seconds)
         self._bins.append(msg.bins)
-        self._depth = msg.bit_depth
         self.stats.azimuths += 1
-        cfg = self.configuration
-        if done is None and cfg.azimuth_samples and cfg.encoder_size and (
-                msg.azimuth * cfg.azimuth_samples
-                >= cfg.encoder_size * (cfg.azimuth_samples - 1.5)):
+        if done is None and a >= self._last_slot:
             # The last azimuth slot of a revolution: complete now rather than at the wrap.
             done = self._finish()
         return done
