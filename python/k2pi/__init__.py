@@ -8,7 +8,7 @@ filtering; this package adds configuration, recordings, the radar link, figures 
 from __future__ import annotations
 
 from k2pi.errors import InvalidInputError, K2piError, NumericalError, RecordingError
-from k2pi._core import RadarConfig, __version__
+from k2pi._core import RadarConfig, Revolution, Simulator, __version__
 from k2pi.recording import Recording, RecordingWriter
 
 __all__ = [
@@ -20,4 +20,6 @@ __all__ = [
     "RadarConfig",
     "Recording",
     "RecordingWriter",
+    "Simulator",
+    "Revolution",
 ]

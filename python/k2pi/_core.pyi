@@ -1,5 +1,9 @@
 # Type stubs of the Rust extension k2pi._core (hand-written; one section per binding file).
+from os import PathLike
 from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 __version__: str
 
@@ -47,3 +51,42 @@ class RadarConfig:
     def azimuth_dwell_s(self) -> float: ...
     @property
     def observation_window_s(self) -> float: ...
+
+# --- sim.rs --------------------------------------------------------------------------
+class Revolution:
+    index: int
+    t_s: npt.NDArray[np.float64]
+    encoder_angle_rad: npt.NDArray[np.float64]
+    beats: npt.NDArray[np.int16]
+    true_pose: npt.NDArray[np.float64]
+    odometer: np.ndarray[Any, np.dtype[np.void]]
+    compass: np.ndarray[Any, np.dtype[np.void]]
+    gps: np.ndarray[Any, np.dtype[np.void]]
+    truth: np.ndarray[Any, np.dtype[np.void]]
+    clipped_samples: int
+    echoes: int
+
+class Simulator:
+    def __init__(
+        self,
+        scenario: str | PathLike[str] | None = "park",
+        seed: int | None = 0,
+        config: RadarConfig | None = None,
+    ) -> None: ...
+    def next_revolution(self) -> Revolution | None: ...
+    def __iter__(self) -> Simulator: ...
+    def __next__(self) -> Revolution: ...
+    @property
+    def duration_s(self) -> float: ...
+    @property
+    def revolutions(self) -> int: ...
+    @property
+    def config(self) -> RadarConfig: ...
+    @property
+    def scenario_name(self) -> str: ...
+    @property
+    def scenario_description(self) -> str: ...
+    def scene_points(self) -> np.ndarray[Any, np.dtype[np.void]]: ...
+    def walls(self) -> npt.NDArray[np.float64]: ...
+    def frontend_gain(self, beat_hz: float) -> float: ...
+    def point_amplitude_lsb(self, rcs_m2: float, range_m: float) -> float: ...

@@ -6,10 +6,12 @@ use pyo3::prelude::*;
 
 mod config;
 mod errors;
+mod sim;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     config::register(m)?;
+    sim::register(m)?;
     Ok(())
 }
