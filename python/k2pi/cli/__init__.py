@@ -14,6 +14,7 @@ COMMANDS: dict[str, str] = {
     "onboard": "onboard",
     "serve": "serve",
     "record": "record",
+    "simulate": "simulate",
 }
 
 

@@ -1,0 +1,88 @@
+"""``k2pi simulate`` end to end: a real subprocess, a real Simulator, real files."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import k2pi
+from k2pi.recording import Recording
+from k2pi.trajectory_io import read_tum
+
+
+def k2pi_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "k2pi.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_simulate_writes_a_recording_equal_to_the_simulator(tmp_path):
+    out, truth = tmp_path / "run.mcap", tmp_path / "truth.tum"
+    res = k2pi_cli("simulate", "park", "--seed", "3", "--duration", "2", "--out", str(out),
+                   "--truth", str(truth))
+    assert res.returncode == 0, res.stderr
+    assert "2 revolutions" in res.stdout and "run.mcap" in res.stdout
+    assert "messages" in res.stdout and "truth.tum" in res.stdout
+
+    rec = Recording(out)
+    assert rec.run_metadata["scenario"] == "park" and rec.run_metadata["seed"] == "3"
+    got = list(rec.revolutions())
+    assert rec.problems == [] and rec.complete
+    sim = k2pi.Simulator("park", seed=3)
+    assert rec.config == sim.config
+    for g in got:
+        r = sim.next_revolution()
+        assert r is not None and g.index == r.index
+        np.testing.assert_array_equal(g.beats, r.beats)
+        np.testing.assert_array_equal(g.t_s, r.t_s)
+        np.testing.assert_array_equal(g.encoder_angle_rad, r.encoder_angle_rad)
+        np.testing.assert_array_equal(g.true_pose, r.true_pose)
+        for name in ("odometer", "compass", "gps", "truth"):
+            a, b = getattr(g, name), getattr(r, name)
+            assert a.dtype.names == b.dtype.names, name
+            for f in a.dtype.names:
+                np.testing.assert_array_equal(a[f], b[f], err_msg=f"{name}.{f}")
+    assert len(got) == 2
+
+    tum = read_tum(truth)
+    tr = rec.truth()
+    assert len(tum) == len(tr) > 0
+    np.testing.assert_allclose(tum["t_s"], tr["t_s"], atol=1e-9)
+    np.testing.assert_allclose(tum["x_m"], tr["x_m"], atol=1e-6)
+    np.testing.assert_allclose(tum["y_m"], tr["y_m"], atol=1e-6)
+    d = (tum["yaw_rad"] - tr["yaw_rad"] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(d).max() < 1e-8
+
+    import io
+
+    att = {name: (media, data) for name, media, data in rec.attachments()}
+    assert set(att) == {"scene_points.npy", "scene_walls.npy"}
+    points = np.load(io.BytesIO(att["scene_points.npy"][1]))
+    np.testing.assert_array_equal(points, sim.scene_points())
+    np.testing.assert_array_equal(np.load(io.BytesIO(att["scene_walls.npy"][1])), sim.walls())
+    assert att["scene_points.npy"][0] == "application/x-npy"
+
+
+def test_simulate_same_seed_same_bytes(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    for p in (a, b):
+        res = k2pi_cli("simulate", "field", "--seed", "1", "--duration", "1", "--out", str(p),
+                       "--quiet")
+        assert res.returncode == 0, res.stderr
+    assert a.read_bytes() == b.read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["nowhere"], "nowhere"),
+        (["park", "--duration", "-1"], "--duration"),
+        (["park", "--config", "/nonexistent/radar.toml"], "radar.toml"),
+    ],
+)
+def test_simulate_bad_arguments_are_named(tmp_path, args, needle):
+    res = k2pi_cli("simulate", *args, "--out", str(tmp_path / "x.mcap"))
+    assert res.returncode == 2
+    assert needle in res.stderr
