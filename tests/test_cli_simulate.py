@@ -86,3 +86,28 @@ def test_simulate_bad_arguments_are_named(tmp_path, args, needle):
     res = k2pi_cli("simulate", *args, "--out", str(tmp_path / "x.mcap"))
     assert res.returncode == 2
     assert needle in res.stderr
+
+
+def test_simulate_interrupted_leaves_a_complete_recording(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "int.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "k2pi.cli", "simulate", "park", "--out",
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while (not out.exists() or out.stat().st_size < 3_000_000) and time.monotonic() < deadline:
+            time.sleep(0.05)  # until a few revolutions are on disk
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "interrupted after" in stderr
+    rec = Recording(out)
+    revs = list(rec.revolutions())
+    assert rec.complete and rec.problems == [] and len(revs) >= 2
+    assert [r.index for r in revs] == list(range(len(revs)))

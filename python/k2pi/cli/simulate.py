@@ -73,6 +73,12 @@ def run(args: argparse.Namespace) -> int:
     truth_rows = 0
     last_note = started
     truth_writer = None
+    interrupted = False
+    if args.truth:  # opened first: a bad --truth path fails before anything is written
+        truth_writer = TrajectoryWriter(
+            args.truth, "tum",
+            comment=f"k2pi simulate {sim.scenario_name} --seed {args.seed}: true "
+                    "world_from_vehicle poses (x east, y north, yaw about z up)")
     try:
         # Chunks by data time only (no wall-clock rule): the same seed gives the same bytes.
         with RecordingWriter(out, cfg, metadata=meta, source="simulator",
@@ -84,26 +90,25 @@ def run(args: argparse.Namespace) -> int:
                 buf = io.BytesIO()
                 np.save(buf, np.asarray(arr), allow_pickle=False)
                 w.add_attachment(name, "application/x-npy", buf.getvalue())
-            if args.truth:
-                truth_writer = TrajectoryWriter(
-                    args.truth, "tum",
-                    comment=f"k2pi simulate {sim.scenario_name} --seed {args.seed}: true "
-                            "world_from_vehicle poses (x east, y north, yaw about z up)")
-            while revs < total_revs:
-                rev = sim.next_revolution()
-                if rev is None:
-                    break
-                w.write_revolution(rev)
-                if truth_writer is not None and len(rev.truth):
-                    truth_writer.write(rev.truth)
-                    truth_rows += len(rev.truth)
-                revs += 1
-                now = time.perf_counter()
-                if not args.quiet and now - last_note >= 2.0:
-                    last_note = now
-                    rate = revs / cfg.rotation_rate_hz / (now - started)
-                    print(f"  {revs}/{total_revs} revolutions, {_fmt_bytes(w.bytes_written)}, "
-                          f"{rate:.2f}x real time", file=sys.stderr, flush=True)
+            try:
+                while revs < total_revs:
+                    rev = sim.next_revolution()
+                    if rev is None:
+                        break
+                    w.write_revolution(rev)
+                    if truth_writer is not None and len(rev.truth):
+                        truth_writer.write(rev.truth)
+                        truth_rows += len(rev.truth)
+                    revs += 1
+                    now = time.perf_counter()
+                    if not args.quiet and now - last_note >= 2.0:
+                        last_note = now
+                        rate = revs / cfg.rotation_rate_hz / (now - started)
+                        print(f"  {revs}/{total_revs} revolutions, "
+                              f"{_fmt_bytes(w.bytes_written)}, {rate:.2f}x real time",
+                              file=sys.stderr, flush=True)
+            except KeyboardInterrupt:
+                interrupted = True  # the recording is closed properly below: still complete
             messages = w.messages_written
             by_topic = dict(w.messages_by_topic)
     finally:
@@ -118,4 +123,8 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{t} {n}" for t, n in by_topic.items()))
     if args.truth:
         print(f"wrote {args.truth}: {truth_rows} true poses (TUM)")
+    if interrupted:
+        print(f"interrupted after {revs} revolutions; {out} is closed and readable",
+              file=sys.stderr)
+        return 130
     return 0
