@@ -207,3 +207,28 @@ def test_sensor_server_tcp_and_udp_over_loopback():
     udp_rx.close()
     assert len(got) == len(lines)
     assert datagrams == [l for _, l in lines]
+
+
+@pytest.mark.skipif(not hasattr(__import__("k2pi"), "Simulator"), reason="needs k2pi.Simulator")
+def test_simulator_sensors_survive_the_wire():
+    import k2pi
+
+    rev = k2pi.Simulator("park", seed=0).next_revolution()
+    t0 = 1_700_000_000.0
+    plane = nmea.LocalTangentPlane()
+    lines = SimSensorEncoder(t0, plane).lines(odometer_rows=rev.odometer,
+                                              compass_rows=rev.compass, gps_rows=rev.gps)
+    p = nmea.NmeaStreamParser(extra={odometer.ADDRESS: odometer.parse})
+    p.feed(b"".join(l for _, l in lines))
+    msgs = p.messages()
+    assert p.stats.sentences == len(lines)
+    odos = [m for m in msgs if isinstance(m, odometer.Odometer)]
+    np.testing.assert_allclose([o.delta_m for o in odos], rev.odometer["distance_m"], atol=1e-5)
+    np.testing.assert_allclose([o.t_unix_s - t0 for o in odos], rev.odometer["t_s"], atol=1e-6)
+    hdg = [m for m in msgs if isinstance(m, nmea.Hdg)]
+    err = np.angle(np.exp(1j * (np.radians([h.heading_deg for h in hdg])
+                                - rev.compass["heading_rad"])))
+    assert np.max(np.abs(err)) < np.radians(0.006)  # 2 decimals of a degree on the wire
+    ggas = [m for m in msgs if isinstance(m, nmea.Gga)]
+    xy = np.array([plane.to_xy(g.lat_deg, g.lon_deg) for g in ggas])
+    np.testing.assert_allclose(xy, np.column_stack([rev.gps["x_m"], rev.gps["y_m"]]), atol=0.005)
