@@ -1,1 +1,199 @@
-//! (module being written)
+//! Spatial integration of scans into one fixed-frame grid (the paper's anti-speckle filter).
+//!
+//! Each scan is resampled by its own [`CartesianPlan`] (built on the integrator's grid, with
+//! that scan's per-azimuth poses) and averaged **in linear power**: the integrator keeps a sum
+//! of linear power and a count per cell; the mean is `sum / count`, and cells that no scan
+//! reached are empty (NaN), not zero.
+//!
+//! Speckle is measured by the equivalent number of looks, `ENL = mean² / variance` of a
+//! homogeneous region in linear power ([`equivalent_number_of_looks`]): fully developed
+//! speckle has ENL = 1 per look, and averaging N independent looks multiplies it by N.
+
+use crate::error::{K2piError, Result};
+use crate::polar2cart::{CartesianGrid, CartesianPlan};
+
+/// How the scan values relate to linear power.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PowerScale {
+    /// Values are linear power already.
+    Linear,
+    /// Values are logarithmic: linear = 10^(value · db_per_unit / 10) (1.0 for dB).
+    Log { db_per_unit: f64 },
+}
+
+/// Accumulates scans into one grid. See the module docs.
+#[derive(Debug, Clone)]
+pub struct SpatialIntegrator {
+    grid: CartesianGrid,
+    sum: Vec<f32>,
+    counts: Vec<u32>,
+    scratch: Vec<f32>,
+    scans: usize,
+}
+
+impl SpatialIntegrator {
+    /// An empty integrator on `grid`.
+    pub fn new(grid: CartesianGrid) -> Result<Self> {
+        grid.validate()?;
+        Ok(Self {
+            grid,
+            sum: vec![0.0; grid.cells()],
+            counts: vec![0; grid.cells()],
+            scratch: Vec::new(),
+            scans: 0,
+        })
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &CartesianGrid {
+        &self.grid
+    }
+
+    /// Number of scans added since the last reset.
+    pub fn scans(&self) -> usize {
+        self.scans
+    }
+
+    /// Forgets every scan.
+    pub fn reset(&mut self) {
+        self.sum.fill(0.0);
+        self.counts.fill(0);
+        self.scans = 0;
+    }
+
+    /// Adds one scan: `power` row-major (azimuths, bins) as `plan` expects; `plan` must be
+    /// built on this integrator's grid. Allocates only when the polar size changes.
+    pub fn add(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
+        if plan.grid() != &self.grid {
+            return Err(K2piError::invalid(
+                "plan",
+                "was built for a different grid than the integrator's",
+            ));
+        }
+        let (n, bins) = plan.polar_shape();
+        if power.len() != n * bins {
+            return Err(K2piError::shape("power", format!("({n}, {bins}) as planned"), format!("{} values", power.len())));
+        }
+        match scale {
+            PowerScale::Linear => plan.accumulate(power, &mut self.sum, &mut self.counts)?,
+            PowerScale::Log { db_per_unit } => {
+                if !(db_per_unit.is_finite() && db_per_unit > 0.0) {
+                    return Err(K2piError::out_of_range("db_per_unit", db_per_unit, "> 0"));
+                }
+                if self.scratch.len() != power.len() {
+                    self.scratch.resize(power.len(), 0.0);
+                }
+                // 10^(v·k/10) = exp(v · k·ln10/10)
+                let k = (db_per_unit * std::f64::consts::LN_10 / 10.0) as f32;
+                for (s, &v) in self.scratch.iter_mut().zip(power) {
+                    *s = (v * k).exp();
+                }
+                plan.accumulate(&self.scratch, &mut self.sum, &mut self.counts)?;
+            }
+        }
+        self.scans += 1;
+        Ok(())
+    }
+
+    /// Per-cell count of scans that reached the cell.
+    pub fn counts(&self) -> &[u32] {
+        &self.counts
+    }
+
+    /// Mean linear power per cell into `out` (NaN where no scan reached). Allocates nothing.
+    pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
+        if out.len() != self.sum.len() {
+            return Err(K2piError::shape("out", format!("{} cells", self.sum.len()), format!("{}", out.len())));
+        }
+        for ((o, &s), &c) in out.iter_mut().zip(&self.sum).zip(&self.counts) {
+            *o = if c == 0 { f32::NAN } else { s / c as f32 };
+        }
+        Ok(())
+    }
+
+    /// Mean power per cell in dB, 10·log10(mean linear) (NaN where no scan reached).
+    pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
+        self.mean_linear_into(out)?;
+        for o in out.iter_mut() {
+            *o = 10.0 * o.max(1e-30).log10();
+        }
+        // NaN survives max() as the non-NaN operand, so restore emptiness explicitly.
+        for (o, &c) in out.iter_mut().zip(&self.counts) {
+            if c == 0 {
+                *o = f32::NAN;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// ENL = mean² / variance of the finite values of `linear_power` (population variance).
+/// An error if fewer than 2 finite values or a zero variance.
+pub fn equivalent_number_of_looks(linear_power: &[f32]) -> Result<f64> {
+    let mut n = 0usize;
+    let mut mean = 0.0f64;
+    let mut m2 = 0.0f64;
+    for &v in linear_power.iter().filter(|v| v.is_finite()) {
+        n += 1;
+        let d = v as f64 - mean;
+        mean += d / n as f64;
+        m2 += d * (v as f64 - mean);
+    }
+    if n < 2 {
+        return Err(K2piError::Empty {
+            what: "ENL region (finite values)".to_string(),
+        });
+    }
+    let var = m2 / n as f64;
+    if var <= 0.0 {
+        return Err(K2piError::numerical("equivalent_number_of_looks", "zero variance"));
+    }
+    Ok(mean * mean / var)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::polar2cart::{ImageFrame, PolarGeometry};
+    use crate::pose::Pose2;
+    use crate::rng::Rng;
+    use std::f64::consts::TAU;
+
+    #[test]
+    fn mean_of_constant_scans_and_counts() {
+        let az: Vec<f64> = (0..360).map(|a| a as f64 * TAU / 360.0).collect();
+        let r: Vec<f64> = (0..100).map(|g| 3.0 + g as f64 * 0.25).collect();
+        let geo = PolarGeometry::new(&r, &az).unwrap();
+        let grid = CartesianGrid::square(80, 0.5, ImageFrame::World);
+        let mut integ = SpatialIntegrator::new(grid).unwrap();
+        for (k, db) in [10.0f32, 20.0].iter().enumerate() {
+            let plan = CartesianPlan::new(&geo, &grid, &[Pose2::new(k as f64 * 5.0, 0.0, 0.3)]).unwrap();
+            integ.add(&plan, &vec![*db; 360 * 100], PowerScale::Log { db_per_unit: 1.0 }).unwrap();
+        }
+        let mut out = vec![0.0; grid.cells()];
+        integ.mean_linear_into(&mut out).unwrap();
+        let c = integ.counts();
+        let mut seen = [0; 3];
+        for (v, &n) in out.iter().zip(c) {
+            seen[n as usize] += 1;
+            match n {
+                0 => assert!(v.is_nan()),
+                1 => assert!((v - 10.0).abs() < 1e-3 || (v - 100.0).abs() < 1e-2),
+                _ => assert!((v - 55.0).abs() < 1e-2),
+            }
+        }
+        assert!(seen.iter().all(|&s| s > 0));
+    }
+
+    #[test]
+    fn enl_of_exponential_is_one() {
+        let mut rng = Rng::new(5);
+        let v: Vec<f32> = (0..200_000).map(|_| -(1.0 - rng.uniform()).ln() as f32).collect();
+        let enl = equivalent_number_of_looks(&v).unwrap();
+        assert!((enl - 1.0).abs() < 0.03, "{enl}");
+        let avg: Vec<f32> = v.chunks(10).map(|c| c.iter().sum::<f32>() / 10.0).collect();
+        let enl10 = equivalent_number_of_looks(&avg).unwrap();
+        assert!((enl10 - 10.0).abs() < 0.6, "{enl10}");
+        assert!(equivalent_number_of_looks(&[f32::NAN, 1.0]).is_err());
+    }
+}
