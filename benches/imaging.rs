@@ -1,15 +1,106 @@
 //! Criterion benchmarks: imaging. Run by `cargo bench` from the workspace root; workloads
-//! follow `../shared/bench/WORKLOADS.md`.
+//! follow `../shared/bench/WORKLOADS.md` (`polar2cart/W=512,c=0.4`, `polar2cart/W=1024,c=0.2`),
+//! plus the integration of 10 scans into 1024² and an Oxford-sized scan (400 × 3768) → 1024².
+//!
+//! The WORKLOADS polar input is the `range_fft/N=1024` reference output; the timing of a
+//! gather does not depend on the values, so this bench uses deterministic pseudo-random dB
+//! values of the same shape (the peer script `benches/peers/polar2cart.py` uses the exact
+//! input and checks the output).
+//!
+//! Quick run: `cargo bench --bench imaging -- --warm-up-time 1 --measurement-time 3`
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use k2pi_core::Pose2;
+use k2pi_core::integrate::{PowerScale, SpatialIntegrator};
+use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
+use k2pi_core::rng::Rng;
+use std::f64::consts::{FRAC_PI_2, TAU};
+use std::hint::black_box;
 
-fn placeholder(c: &mut Criterion) {
-    // Replaced by the imaging workloads as the module lands.
-    c.bench_function("imaging/config_validate", |b| {
-        let cfg = k2pi_core::RadarConfig::k2pi();
-        b.iter(|| cfg.validate())
+/// WORKLOADS geometry: row a is azimuth a·1° clockwise from north, i.e. CCW-from-east angle
+/// π/2 − a·1° in a north-up world grid; column g is range 3 + 0.25·g m.
+fn workload_geometry() -> PolarGeometry {
+    let az: Vec<f64> = (0..360).map(|a| FRAC_PI_2 - (a as f64).to_radians()).collect();
+    let r: Vec<f64> = (0..389).map(|g| 3.0 + 0.25 * g as f64).collect();
+    PolarGeometry::new(&r, &az).expect("workload geometry")
+}
+
+fn polar_values(n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Rng::new(seed);
+    (0..n).map(|_| (rng.uniform() * 60.0) as f32).collect()
+}
+
+fn polar2cart(c: &mut Criterion) {
+    let geo = workload_geometry();
+    let power = polar_values(360 * 389, 1);
+    for (w, cell) in [(512usize, 0.4f64), (1024, 0.2)] {
+        let grid = CartesianGrid::square(w, cell, ImageFrame::World);
+        let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).expect("plan");
+        let mut out = vec![0.0f32; w * w];
+        c.bench_function(&format!("polar2cart/W={w},c={cell}"), |b| {
+            b.iter(|| plan.apply(black_box(&power), black_box(&mut out)))
+        });
+    }
+    let grid = CartesianGrid::square(512, 0.4, ImageFrame::World);
+    c.bench_function("polar2cart/plan_build/W=512,c=0.4", |b| {
+        b.iter(|| CartesianPlan::new(black_box(&geo), &grid, &[Pose2::identity()]))
     });
 }
 
-criterion_group!(benches, placeholder);
+fn oxford(c: &mut Criterion) {
+    // 400 azimuths, clockwise (Navtech), 3768 bins of 0.0438 m; 1024² cells of 0.3 m (±153.6 m).
+    let az: Vec<f64> = (0..400).map(|a| -((13 + 14 * a) as f64) * TAU / 5600.0).collect();
+    let r: Vec<f64> = (0..3768).map(|g| 0.0438 * g as f64).collect();
+    let geo = PolarGeometry::new(&r, &az).expect("oxford geometry");
+    let grid = CartesianGrid::square(1024, 0.3, ImageFrame::Vehicle);
+    let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).expect("plan");
+    let power = polar_values(400 * 3768, 2);
+    let mut out = vec![0.0f32; 1024 * 1024];
+    c.bench_function("polar2cart/oxford_400x3768_to_1024,c=0.3", |b| {
+        b.iter(|| plan.apply(black_box(&power), black_box(&mut out)))
+    });
+}
+
+fn integration(c: &mut Criterion) {
+    // 10 scans 1 m apart along a slightly curving track, each with its own per-azimuth poses
+    // (moving at 1 m per revolution); plans built outside the timed loop.
+    let geo = workload_geometry();
+    let grid = CartesianGrid {
+        width: 1024,
+        height: 1024,
+        cell_m: 0.2,
+        centre_x_m: 5.0,
+        centre_y_m: 0.0,
+        frame: ImageFrame::World,
+    };
+    let plans: Vec<CartesianPlan> = (0..10)
+        .map(|k| {
+            let poses: Vec<Pose2> = (0..360)
+                .map(|a| {
+                    let s = k as f64 + a as f64 / 360.0;
+                    Pose2::new(s, 0.05 * s * s, 0.01 * s)
+                })
+                .collect();
+            CartesianPlan::new(&geo, &grid, &poses).expect("plan")
+        })
+        .collect();
+    let scans: Vec<Vec<f32>> = (0..10).map(|k| polar_values(360 * 389, 10 + k)).collect();
+    let mut integ = SpatialIntegrator::new(grid).expect("integrator");
+    let mut out = vec![0.0f32; grid.cells()];
+    c.bench_function("integrate/10_scans_1024,c=0.2", |b| {
+        b.iter(|| {
+            integ.reset();
+            for (plan, scan) in plans.iter().zip(&scans) {
+                integ.add(plan, scan, PowerScale::Log { db_per_unit: 1.0 }).expect("add");
+            }
+            integ.mean_db_into(&mut out).expect("mean");
+        })
+    });
+    let poses: Vec<Pose2> = (0..360).map(|a| Pose2::new(a as f64 / 90.0, 0.0, 0.0)).collect();
+    c.bench_function("integrate/plan_build_motion_compensated/1024,c=0.2", |b| {
+        b.iter(|| CartesianPlan::new(black_box(&geo), &grid, &poses))
+    });
+}
+
+criterion_group!(benches, polar2cart, oxford, integration);
 criterion_main!(benches);

@@ -10,6 +10,8 @@ from __future__ import annotations
 from k2pi.errors import InvalidInputError, K2piError, NumericalError, RecordingError
 from k2pi._core import RadarConfig, Revolution, Simulator, __version__
 from k2pi.recording import Recording, RecordingWriter
+from k2pi._core import CartesianPlan, DeadReckoner, SpatialIntegrator
+from k2pi.imaging import PolarScan, integrate_scans, scan_from_revolution
 
 __all__ = [
     "__version__",
@@ -22,4 +24,10 @@ __all__ = [
     "RecordingWriter",
     "Simulator",
     "Revolution",
+    "PolarScan",
+    "CartesianPlan",
+    "DeadReckoner",
+    "SpatialIntegrator",
+    "integrate_scans",
+    "scan_from_revolution",
 ]

@@ -19,7 +19,8 @@
 
 use crate::error::{K2piError, Result};
 use crate::pose::{Pose2, wrap_angle};
-use nalgebra::{Matrix3, Matrix4, Vector3};
+pub use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix4;
 use std::f64::consts::FRAC_PI_2;
 
 /// Noise model and calibration of the two proprioceptive sensors.

@@ -135,7 +135,6 @@ impl PolarGeometry {
     }
 }
 
-const EMPTY: u32 = u32::MAX;
 const WEIGHT_ONE: f32 = 65535.0;
 
 /// The lookup table of one polar geometry onto one grid. See the module docs.
@@ -144,11 +143,13 @@ pub struct CartesianPlan {
     grid: CartesianGrid,
     azimuths: usize,
     bins: usize,
-    /// Per cell: flat index of (row a0, bin g0) in the polar array, or `EMPTY`.
-    index: Vec<u32>,
-    /// Per cell: azimuth weight toward row a0+1 (high 16 bits), range weight toward g0+1
-    /// (low 16 bits), both in units of 1/65535.
-    weight: Vec<u32>,
+    /// Per valid cell, in output order: `[i0, w]` with `i0` the flat index of (row a0, bin g0)
+    /// in the polar array and `w` the azimuth weight toward row a0+1 (high 16 bits) and the
+    /// range weight toward g0+1 (low 16 bits), both in units of 1/65535.
+    lut: Vec<[u32; 2]>,
+    /// Runs of consecutive valid cells: (first output cell, length); their entries follow
+    /// one another in `lut`. Every other cell is empty.
+    runs: Vec<(u32, u32)>,
     valid_cells: usize,
     fill: f32,
 }
@@ -171,7 +172,7 @@ impl CartesianPlan {
         let n = geometry.azimuth_rad.len();
         let layout = AzimuthLayout::new(&geometry.azimuth_rad)?;
         let bins = geometry.range.bins;
-        if n.checked_mul(bins).is_none_or(|v| v >= EMPTY as usize) {
+        if n.checked_mul(bins).is_none_or(|v| v >= u32::MAX as usize) {
             return Err(K2piError::shape("polar", "fewer than 2^32 values", format!("{n}x{bins}")));
         }
         if frame_from_radar.len() != 1 && frame_from_radar.len() != n {
@@ -226,8 +227,8 @@ impl CartesianPlan {
         let reference = frame_from_radar[if moving { n / 2 } else { 0 }];
         let ref_inv = reference.inverse();
         let cells = grid.cells();
-        let mut index = Vec::with_capacity(cells);
-        let mut weight = Vec::with_capacity(cells);
+        let mut lut: Vec<[u32; 2]> = Vec::with_capacity(cells);
+        let mut runs: Vec<(u32, u32)> = Vec::new();
         let mut valid_cells = 0;
         for i in 0..grid.height {
             for j in 0..grid.width {
@@ -258,14 +259,15 @@ impl CartesianPlan {
                     let g_f = hit.g_f.clamp(0.0, (bins - 1) as f64);
                     let g0 = (g_f.floor() as usize).min(bins - 2);
                     let w_r = g_f - g0 as f64;
-                    index.push((hit.row * bins + g0) as u32);
                     let wa = (hit.w_az * WEIGHT_ONE as f64).round() as u32;
                     let wr = (w_r * WEIGHT_ONE as f64).round() as u32;
-                    weight.push((wa << 16) | wr);
+                    lut.push([(hit.row * bins + g0) as u32, (wa << 16) | wr]);
+                    let cell = (i * grid.width + j) as u32;
+                    match runs.last_mut() {
+                        Some((start, len)) if *start + *len == cell => *len += 1,
+                        _ => runs.push((cell, 1)),
+                    }
                     valid_cells += 1;
-                } else {
-                    index.push(EMPTY);
-                    weight.push(0);
                 }
             }
         }
@@ -273,8 +275,8 @@ impl CartesianPlan {
             grid: *grid,
             azimuths: n,
             bins,
-            index,
-            weight,
+            lut,
+            runs,
             valid_cells,
             fill: f32::NAN,
         })
@@ -308,7 +310,14 @@ impl CartesianPlan {
 
     /// `true` for cells that receive data, row-major (height, width).
     pub fn valid_mask(&self) -> Vec<bool> {
-        self.index.iter().map(|&k| k != EMPTY).collect()
+        let mut mask = vec![false; self.grid.cells()];
+        for &(start, len) in &self.runs {
+            let (a, b) = (start as usize, (start + len) as usize);
+            if let Some(m) = mask.get_mut(a..b) {
+                m.fill(true);
+            }
+        }
+        mask
     }
 
     fn check(&self, power: &[f32], out_len: usize, what: &str) -> Result<()> {
@@ -333,25 +342,10 @@ impl CartesianPlan {
     /// Allocates nothing.
     pub fn apply(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
         self.check(power, out.len(), "out")?;
-        let nb = self.bins;
-        let last = (self.azimuths - 1) * nb;
-        let scale = 1.0 / WEIGHT_ONE;
-        let fill = self.fill;
-        for ((o, &k), &w) in out.iter_mut().zip(&self.index).zip(&self.weight) {
-            if k == EMPTY {
-                *o = fill;
-                continue;
-            }
-            let i0 = k as usize;
-            let i1 = if i0 >= last { i0 - last } else { i0 + nb };
-            let wa = (w >> 16) as f32 * scale;
-            let wr = (w & 0xffff) as f32 * scale;
-            let (p00, p01) = pair(power, i0);
-            let (p10, p11) = pair(power, i1);
-            let a = p00 + wr * (p01 - p00);
-            let b = p10 + wr * (p11 - p10);
-            *o = a + wa * (b - a);
-        }
+        out.fill(self.fill);
+        self.for_each_run(out, |o, &[k, w]| {
+            *o = self.sample(power, k, w);
+        });
         Ok(())
     }
 
@@ -362,33 +356,53 @@ impl CartesianPlan {
         if counts.len() != sum.len() {
             return Err(K2piError::shape("counts", format!("{} values", sum.len()), format!("{}", counts.len())));
         }
-        let nb = self.bins;
-        let last = (self.azimuths - 1) * nb;
-        let scale = 1.0 / WEIGHT_ONE;
-        for (((s, c), &k), &w) in sum.iter_mut().zip(counts.iter_mut()).zip(&self.index).zip(&self.weight) {
-            if k == EMPTY {
-                continue;
+        let mut off = 0usize;
+        for &(start, len) in &self.runs {
+            let (a, b) = (start as usize, (start + len) as usize);
+            let (Some(s), Some(c), Some(e)) = (sum.get_mut(a..b), counts.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
+                break; // unreachable: runs and lut are built together
+            };
+            for ((s, c), &[k, w]) in s.iter_mut().zip(c.iter_mut()).zip(e) {
+                *s += self.sample(power, k, w);
+                *c += 1;
             }
-            let i0 = k as usize;
-            let i1 = if i0 >= last { i0 - last } else { i0 + nb };
-            let wa = (w >> 16) as f32 * scale;
-            let wr = (w & 0xffff) as f32 * scale;
-            let (p00, p01) = pair(power, i0);
-            let (p10, p11) = pair(power, i1);
-            let a = p00 + wr * (p01 - p00);
-            let b = p10 + wr * (p11 - p10);
-            *s += a + wa * (b - a);
-            *c += 1;
+            off += len as usize;
         }
         Ok(())
     }
-}
 
-#[inline(always)]
-fn pair(power: &[f32], i: usize) -> (f32, f32) {
-    match power.get(i..i + 2) {
-        Some(&[a, b]) => (a, b),
-        _ => (f32::NAN, f32::NAN), // unreachable: the plan only stores in-range indices
+    #[inline(always)]
+    fn for_each_run(&self, out: &mut [f32], mut f: impl FnMut(&mut f32, &[u32; 2])) {
+        let mut off = 0usize;
+        for &(start, len) in &self.runs {
+            let (a, b) = (start as usize, (start + len) as usize);
+            let (Some(o), Some(e)) = (out.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
+                break; // unreachable: runs and lut are built together
+            };
+            for (o, e) in o.iter_mut().zip(e) {
+                f(o, e);
+            }
+            off += len as usize;
+        }
+    }
+
+    /// Bilinear sample of one cell. `power.len() == azimuths·bins` was checked by the caller;
+    /// the `min` clamps (no-ops for a valid plan) let the compiler drop the bounds checks.
+    #[inline(always)]
+    fn sample(&self, power: &[f32], k: u32, w: u32) -> f32 {
+        let len = power.len();
+        let nb = self.bins;
+        let last = len - nb;
+        let i0 = (k as usize).min(len - 2);
+        let i1 = (if i0 >= last { i0 - last } else { i0 + nb }).min(len - 2);
+        let scale = 1.0 / WEIGHT_ONE;
+        let wa = (w >> 16) as f32 * scale;
+        let wr = (w & 0xffff) as f32 * scale;
+        let (p00, p01) = (power[i0], power[i0 + 1]);
+        let (p10, p11) = (power[i1], power[i1 + 1]);
+        let a = p00 + wr * (p01 - p00);
+        let b = p10 + wr * (p11 - p10);
+        a + wa * (b - a)
     }
 }
 

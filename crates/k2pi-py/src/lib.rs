@@ -7,11 +7,13 @@ use pyo3::prelude::*;
 mod config;
 mod errors;
 mod sim;
+mod imaging;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     config::register(m)?;
     sim::register(m)?;
+    imaging::register(m)?;
     Ok(())
 }

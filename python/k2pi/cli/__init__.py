@@ -15,6 +15,7 @@ COMMANDS: dict[str, str] = {
     "serve": "serve",
     "record": "record",
     "simulate": "simulate",
+    "image": "image",
 }
 
 

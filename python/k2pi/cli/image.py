@@ -1,0 +1,107 @@
+"""``k2pi image RUN --out DIR``: the pictures of the paper's §3 for a run.
+
+``RUN`` is a folder of real polar scans (Oxford Radar RobotCar ``radar/`` folder or its parent,
+a RADIATE sequence, or RAS6 frames). Written to ``DIR``: ``ppi.png`` (the last scan, radar
+referenced, cross at the radar), ``cartesian.png`` (the last scan, Cartesian, radar
+referenced) and, where poses are known, ``integrated.png`` (the last ``--scans`` scans
+integrated north-up in linear power, with the track and a scale bar).
+
+Poses of real data: Oxford's ``gt/radar_odometry.csv`` beside ``radar/`` is chained into a
+trajectory (rows are the newer scan's pose in the older scan's frame; Oxford's vehicle frame is
+x forward, y right, so y and yaw change sign into k2pi's x forward, y left). Without poses
+no integrated image is written (said on stdout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from k2pi.errors import InvalidInputError
+
+
+def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help="write PPI, Cartesian and integrated images of a run")
+    p.add_argument("run", help="a folder of real polar scans (Oxford, RADIATE, RAS6)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--width", type=int, default=1024, help="Cartesian image width in cells (default 1024)")
+    p.add_argument("--cell-m", type=float, default=None, help="cell size (m); default: max range / (width/2)")
+    p.add_argument("--scans", type=int, default=10, help="scans to integrate (default 10)")
+    p.add_argument("--distance-m", type=float, default=None, help="integrate over this distance instead")
+    return p
+
+
+def _oxford_poses(run: Path, scans: list) -> object | None:
+    """A pose function world_from_vehicle(t_s) from Oxford's ground-truth radar odometry."""
+    root = run if (run / "gt").is_dir() else run.parent
+    gt = root / "gt" / "radar_odometry.csv"
+    if not gt.is_file():
+        return None
+    rel: dict[int, tuple[int, float, float, float]] = {}
+    with gt.open() as fh:
+        for row in csv.DictReader(fh):
+            dst = int(row["destination_radar_timestamp"])
+            src = int(row["source_radar_timestamp"])
+            rel[dst] = (src, float(row["x"]), -float(row["y"]), -float(row["yaw"]))
+    t0_us = round(scans[0].metadata["t0_unix_s"] * 1e6)
+    first = int(Path(scans[0].metadata["file"]).stem)
+    times, poses = [first], [np.zeros(3)]
+    t_last_needed = round((scans[-1].t_s[-1] + scans[0].metadata["t0_unix_s"]) * 1e6)
+    cur = first
+    while cur in rel and times[-1] <= t_last_needed:
+        src, dx, dy, dyaw = rel[cur]
+        x, y, yaw = poses[-1]
+        c, s = np.cos(yaw), np.sin(yaw)
+        poses.append(np.array([x + c * dx - s * dy, y + s * dx + c * dy, yaw + dyaw]))
+        times.append(src)
+        cur = src
+    if len(times) < 2 or times[-1] <= t_last_needed:
+        return None
+    t_s = (np.array(times, dtype=np.float64) - t0_us) * 1e-6
+    p = np.array(poses)
+
+    def world_from_vehicle(t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        if np.any(t < t_s[0]) or np.any(t > t_s[-1]):
+            raise InvalidInputError(f"pose requested outside the ground-truth span {t_s[0]:.3f}..{t_s[-1]:.3f} s")
+        return np.stack([np.interp(t, t_s, p[:, 0]), np.interp(t, t_s, p[:, 1]), np.interp(t, t_s, p[:, 2])], axis=-1)
+
+    return world_from_vehicle
+
+
+def run(args: argparse.Namespace) -> int:
+    from k2pi import plot
+    from k2pi.datasets import load_folder
+    from k2pi.imaging import integrate_scans
+
+    run_dir = Path(args.run)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scans = load_folder(run_dir)
+    last = scans[-1]
+    r_max = float(last.range_m[-1])
+    cell = args.cell_m if args.cell_m else 2.0 * r_max / args.width
+    plot.plot_ppi(last, out / "ppi.png")
+    plan = last.plan(args.width, cell, frame="vehicle")
+    plot.plot_cartesian(
+        plan.apply(last.power),
+        plan,
+        out / "cartesian.png",
+        title=f"Cartesian, radar referenced — {last.metadata.get('source')}",
+        unit=f"power ({last.metadata.get('power_unit')})",
+    )
+    written = ["ppi.png", "cartesian.png"]
+    poses = _oxford_poses(run_dir, scans) if last.metadata.get("source") == "oxford-radar-robotcar" else None
+    if poses is not None and len(scans) > 1:
+        res = integrate_scans(
+            scans, poses, width=args.width, cell_m=cell, n_scans=args.scans, distance_m=args.distance_m
+        )
+        plot.plot_integrated(res, out / "integrated.png")
+        written.append("integrated.png")
+    else:
+        print("no poses for this run: integrated image not written")
+    print(f"wrote {', '.join(written)} to {out}")
+    return 0

@@ -1,0 +1,101 @@
+"""Spatial integration: linear-power averaging with counts, and the speckle reduction (ENL)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from k2pi import InvalidInputError, PolarScan, SpatialIntegrator, integrate_scans
+from k2pi.imaging import equivalent_number_of_looks
+
+N_AZ, N_BINS = 360, 389
+AZ = np.radians(np.arange(N_AZ, dtype=np.float64))
+RG = 3.0 + 0.25 * np.arange(N_BINS)
+
+
+def _speckle_scans(n: int, rho: float, seed: int, t0_step_s: float = 1.0) -> list[PolarScan]:
+    """Homogeneous clutter: complex Gaussian field per polar cell, shared with correlation `rho`
+    between scans (`rho = 0`: independent looks). Power in dB."""
+    rng = np.random.default_rng(seed)
+    cg = lambda: (rng.normal(size=(N_AZ, N_BINS)) + 1j * rng.normal(size=(N_AZ, N_BINS))) / np.sqrt(2)
+    common = cg()
+    scans = []
+    for k in range(n):
+        field = np.sqrt(rho) * common + np.sqrt(1 - rho) * cg()
+        p_db = (10 * np.log10(np.abs(field) ** 2 + 1e-12)).astype(np.float32)
+        t = k * t0_step_s + np.arange(N_AZ) / N_AZ
+        scans.append(PolarScan(t, AZ, RG, p_db, {"source": "synthetic", "power_unit": "dB", "db_per_unit": 1.0}))
+    return scans
+
+
+def _enl_region(lin: np.ndarray, integ: SpatialIntegrator, centre: tuple[float, float]) -> float:
+    j, i = np.meshgrid(np.arange(integ.width), np.arange(integ.height))
+    cx, cy = integ.centre_m
+    x = cx + (j - (integ.width - 1) / 2) * integ.cell_m
+    y = cy + ((integ.height - 1) / 2 - i) * integ.cell_m
+    region = np.hypot(x - centre[0], y - centre[1]) < 8.0
+    return equivalent_number_of_looks(lin[region])
+
+
+def test_enl_rises_by_the_number_of_independent_looks() -> None:
+    # 10 scans 1 m apart (10 m of travel) with independent speckle: ENL × ≈10.
+    scans = _speckle_scans(10, 0.0, seed=7)
+    poses = lambda t: np.column_stack([np.asarray(t) * 1.0, np.zeros_like(t), np.zeros_like(t)])
+    one = integrate_scans(scans, poses, width=400, cell_m=0.25, n_scans=1, centre_xy_m=(5.0, 0.0))
+    ten = integrate_scans(scans, poses, width=400, cell_m=0.25, n_scans=10, centre_xy_m=(5.0, 0.0))
+    c = (5.0, 30.0)  # 30 m to the side: inside every scan's footprint
+    enl1 = _enl_region(one.mean_linear, one.integrator, c)
+    enl10 = _enl_region(ten.mean_linear, ten.integrator, c)
+    factor = enl10 / enl1
+    print(f"ENL: 1 scan {enl1:.2f}, 10 scans {enl10:.2f}, factor {factor:.2f} (expected ≈10)")
+    assert 8.0 < factor < 12.0
+    assert ten.scans_used == 10 and ten.counts.max() == 10
+
+
+def test_correlated_looks_give_fewer_effective_looks() -> None:
+    # Same place, speckle amplitude correlation rho between scans: intensity correlation rho²,
+    # effective looks N / (1 + (N − 1)·rho²).
+    rho = np.sqrt(0.5)  # field power fraction 0.5 shared -> intensity correlation 0.25
+    scans = _speckle_scans(10, 0.5, seed=9)
+    still = lambda t: np.zeros((np.asarray(t).size, 3))
+    one = integrate_scans(scans, still, width=400, cell_m=0.25, n_scans=1, centre_xy_m=(0.0, 0.0))
+    ten = integrate_scans(scans, still, width=400, cell_m=0.25, n_scans=10, centre_xy_m=(0.0, 0.0))
+    factor = _enl_region(ten.mean_linear, ten.integrator, (0.0, 30.0)) / _enl_region(one.mean_linear, one.integrator, (0.0, 30.0))
+    expected = 10 / (1 + 9 * rho**4)
+    assert abs(factor - expected) < 0.15 * expected, (factor, expected)
+
+
+def test_distance_selection_and_counts() -> None:
+    scans = _speckle_scans(12, 0.0, seed=1)
+    poses = lambda t: np.column_stack([2.0 * np.asarray(t), np.zeros_like(t), np.zeros_like(t)])
+    res = integrate_scans(scans, poses, width=128, cell_m=1.0, n_scans=None, distance_m=9.0)
+    assert res.scans_used == 6  # 2 m per scan: 5 steps cover ≥ 9 m
+    assert np.all(np.isnan(res.mean_db[res.counts == 0]))
+    assert np.all(np.isfinite(res.mean_db[res.counts > 0]))
+
+
+def test_mean_is_linear_average() -> None:
+    integ = SpatialIntegrator(64, 1.0)
+    plan = integ.plan(RG, AZ, np.zeros(3))
+    integ.add(plan, np.full((N_AZ, N_BINS), 10.0, np.float32))
+    integ.add(plan, np.full((N_AZ, N_BINS), 20.0, np.float32))
+    ok = integ.counts() == 2
+    assert ok.sum() > 100
+    assert np.allclose(integ.mean_linear()[ok], 55.0, rtol=1e-4)
+    assert np.allclose(integ.mean_db()[ok], 10 * np.log10(55.0), atol=1e-3)
+
+
+def test_bad_input() -> None:
+    integ = SpatialIntegrator(64, 1.0)
+    other = SpatialIntegrator(32, 1.0)
+    plan = other.plan(RG, AZ, np.zeros(3))
+    with pytest.raises(InvalidInputError, match="different grid"):
+        integ.add(plan, np.zeros((N_AZ, N_BINS), np.float32))
+    with pytest.raises(ValueError, match="scale"):
+        integ.add(integ.plan(RG, AZ, np.zeros(3)), np.zeros((N_AZ, N_BINS), np.float32), scale="log")
+    scans = _speckle_scans(2, 0.0, seed=2)
+    short = lambda t: (_ for _ in ()).throw(InvalidInputError("pose stream ends at 0.5 s")) if np.max(t) > 0.5 else np.zeros((np.size(t), 3))
+    with pytest.raises(InvalidInputError, match="ends"):
+        integrate_scans(scans, short, width=64, cell_m=1.0)
+    with pytest.raises(InvalidInputError, match="no scans"):
+        integrate_scans([], short)

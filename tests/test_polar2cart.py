@@ -1,0 +1,186 @@
+"""CartesianPlan: bilinear polar → Cartesian against independent numpy computations, frames,
+empty cells, bad input, motion compensation on a known-pose synthetic scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import k2pi
+from k2pi import CartesianPlan, InvalidInputError, PolarScan
+
+V_15KMH = 15.0 / 3.6
+
+
+def _grid_xy(width: int, cell: float, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centres in the plan's frame, from the documented convention (docs/imaging.md)."""
+    j, i = np.meshgrid(np.arange(width), np.arange(width))
+    right = (j - (width - 1) / 2.0) * cell
+    up = ((width - 1) / 2.0 - i) * cell
+    if frame == "world":
+        return right, up
+    return up, -right  # vehicle: x forward = up, y left = −right
+
+
+def _naive_bilinear(power: np.ndarray, az0_deg: float, step_deg: float, r0: float, dr: float, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Bilinear in (azimuth, range) with 360° wrap, rows at az0 + a·step (CCW), float64."""
+    n, bins = power.shape
+    af = np.mod(np.degrees(theta) - az0_deg, 360.0) / step_deg
+    a0 = np.floor(af).astype(int) % n
+    a1 = (a0 + 1) % n
+    wa = af - np.floor(af)
+    gf = (r - r0) / dr
+    ok = (gf >= 0) & (gf <= bins - 1)
+    g0 = np.clip(np.floor(gf).astype(int), 0, bins - 2)
+    wr = gf - g0
+    p = power.astype(np.float64)
+    lo = p[a0, g0] * (1 - wr) + p[a0, g0 + 1] * wr
+    hi = p[a1, g0] * (1 - wr) + p[a1, g0 + 1] * wr
+    out = lo * (1 - wa) + hi * wa
+    return np.where(ok, out, np.nan)
+
+
+def test_matches_numpy_reference_vehicle_and_world() -> None:
+    rng = np.random.default_rng(1)
+    n, bins = 360, 200
+    power = rng.uniform(0, 50, (n, bins)).astype(np.float32)
+    az = np.radians(np.arange(n, dtype=np.float64))
+    rg = 3.0 + 0.25 * np.arange(bins)
+    for frame, yaw in [("vehicle", 0.0), ("world", 0.7)]:
+        pose = np.array([0.0, 0.0, yaw])
+        plan = CartesianPlan(rg, az, 201, 0.5, frame=frame, frame_from_radar=pose)
+        img = plan.apply(power)
+        x, y = _grid_xy(201, 0.5, frame)
+        theta = np.arctan2(y, x) - yaw
+        ref = _naive_bilinear(power, 0.0, 1.0, 3.0, 0.25, theta, np.hypot(x, y))
+        assert np.array_equal(np.isnan(img), np.isnan(ref))
+        assert np.nanmax(np.abs(img - ref)) < 2e-3
+        assert plan.valid_cells == int(np.isfinite(ref).sum())
+        assert np.array_equal(plan.valid_mask(), np.isfinite(ref))
+
+
+def test_out_buffer_and_fill() -> None:
+    az = np.radians(np.arange(360.0))
+    rg = 3.0 + 0.25 * np.arange(100)
+    plan = CartesianPlan(rg, az, 64, 1.0, fill=-1.0)
+    out = np.empty((64, 64), np.float32)
+    res = plan.apply(np.ones((360, 100), np.float32), out=out)
+    assert res is out
+    assert set(np.unique(out)) <= {-1.0, 1.0} and (out == -1).any() and (out == 1).any()
+
+
+def test_bad_input_names_the_problem() -> None:
+    az = np.radians(np.arange(360.0))
+    rg = 3.0 + 0.25 * np.arange(100)
+    plan = CartesianPlan(rg, az, 32, 1.0)
+    with pytest.raises(TypeError, match="power.*float32"):
+        plan.apply(np.ones((360, 100), np.float64))
+    with pytest.raises(ValueError, match=r"power.*\(360, 100\)"):
+        plan.apply(np.ones((359, 100), np.float32))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        plan.apply(np.ones((100, 360), np.float32).T)
+    with pytest.raises(ValueError, match="out"):
+        plan.apply(np.ones((360, 100), np.float32), out=np.empty((31, 32), np.float32))
+    with pytest.raises(InvalidInputError, match="azimuth_rad"):
+        CartesianPlan(rg, np.concatenate([az[:10], az[5:6]]), 32, 1.0)
+    with pytest.raises(InvalidInputError, match="range_m"):
+        CartesianPlan(rg[::-1].copy(), az, 32, 1.0)
+    with pytest.raises(InvalidInputError, match="frame_from_radar"):
+        CartesianPlan(rg, az, 32, 1.0, frame_from_radar=np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="frame"):
+        CartesianPlan(rg, az, 32, 1.0, frame="north")
+    with pytest.raises(InvalidInputError, match="cell_m"):
+        CartesianPlan(rg, az, 32, 0.0)
+
+
+def test_missing_azimuths_leave_an_empty_wedge() -> None:
+    az = np.radians(np.arange(360.0))
+    keep = np.ones(360, bool)
+    keep[100:103] = False  # 3 rows lost: 99° → 103°
+    rg = 3.0 + 0.25 * np.arange(100)
+    plan = CartesianPlan(rg, az[keep], 101, 0.5)
+    img = plan.apply(np.full((keep.sum(), 100), 7.0, np.float32))
+    x, y = _grid_xy(101, 0.5, "vehicle")
+    deg = np.mod(np.degrees(np.arctan2(y, x)), 360)
+    r = np.hypot(x, y)
+    inside = (r > 3.2) & (r < 27.5)
+    assert np.all(np.isnan(img[inside & (deg > 99.05) & (deg < 102.95)]))
+    ok = inside & ((deg < 98.9) | (deg > 103.1))
+    assert np.allclose(img[ok], 7.0)
+
+
+def test_polar_scan_validation() -> None:
+    az = np.radians(np.arange(360.0))
+    rg = 3.0 + 0.25 * np.arange(10)
+    t = np.arange(360) / 360.0
+    PolarScan(t, az, rg, np.zeros((360, 10), np.float32))
+    with pytest.raises(InvalidInputError, match="backwards"):
+        PolarScan(t[::-1].copy(), az, rg, np.zeros((360, 10), np.float32))
+    with pytest.raises(TypeError, match="float32"):
+        PolarScan(t, az, rg, np.zeros((360, 10), np.float64))
+    with pytest.raises(ValueError, match="shape"):
+        PolarScan(t, az, rg, np.zeros((360, 11), np.float32))
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        p = np.zeros((360, 10), np.float32)
+        p[3, 4] = np.nan
+        PolarScan(t, az, rg, p)
+
+
+# --- motion compensation on a known-pose scene ------------------------------------------------
+
+def _scene() -> np.ndarray:
+    """Point scatterers (x, y, amplitude²) in the world: posts and two walls along a road."""
+    rng = np.random.default_rng(42)
+    pts = [np.column_stack([rng.uniform(-60, 60, 60), rng.uniform(-60, 60, 60), rng.uniform(1, 10, 60)])]
+    for y0 in (-12.0, 14.0):
+        xs = np.arange(-50, 50, 0.3)
+        pts.append(np.column_stack([xs, np.full_like(xs, y0), np.full_like(xs, 0.5)]))
+    xs = np.arange(-20, 20, 0.3)
+    pts.append(np.column_stack([np.full_like(xs, 35.0), xs, np.full_like(xs, 0.5)]))
+    s = np.vstack(pts)
+    return s[np.hypot(s[:, 0], s[:, 1]) > 4.0]
+
+
+def _render(scene: np.ndarray, poses: np.ndarray, az: np.ndarray, rg: np.ndarray) -> np.ndarray:
+    """Polar power (dB) seen from world_from_radar `poses` (one per azimuth): Gaussian beam
+    (5° at 3 dB, two-way) × Gaussian range response (σ 0.4 m), incoherent sum + noise floor."""
+    sigma_b = np.radians(5.0) / 2.3548
+    out = np.empty((len(az), len(rg)), np.float32)
+    for a, (pose, th) in enumerate(zip(poses, az)):
+        dx, dy = scene[:, 0] - pose[0], scene[:, 1] - pose[1]
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        r = np.hypot(xr, yr)
+        off = np.angle(np.exp(1j * (np.arctan2(yr, xr) - th)))
+        sel = np.abs(off) < 4 * sigma_b
+        g = scene[sel, 2] * np.exp(-0.5 * (off[sel] / sigma_b) ** 2) / (r[sel] / 10.0) ** 2
+        prof = np.exp(-0.5 * ((rg[None, :] - r[sel, None]) / 0.4) ** 2)
+        out[a] = 10 * np.log10(g @ prof + 1e-3)
+    return out
+
+
+def test_motion_compensation_at_15_kmh() -> None:
+    n = 360
+    az = np.radians(np.arange(n, dtype=np.float64))
+    rg = 3.0 + 0.25 * np.arange(389)
+    t = np.arange(n) / n  # 1 revolution per second
+    yaw = 0.3
+    moving = np.column_stack([V_15KMH * t * np.cos(yaw), V_15KMH * t * np.sin(yaw), np.full(n, yaw)])
+    rest_pose = moving[n // 2].copy()
+    scene = _scene()
+    p_moving = _render(scene, moving, az, rg)
+    p_rest = _render(scene, np.repeat(rest_pose[None], n, axis=0), az, rg)
+    kw = dict(frame="world", centre_x_m=rest_pose[0], centre_y_m=rest_pose[1])
+    rest = CartesianPlan(rg, az, 400, 0.25, frame_from_radar=rest_pose, **kw).apply(p_rest)
+    comp = CartesianPlan(rg, az, 400, 0.25, frame_from_radar=np.ascontiguousarray(moving), **kw).apply(p_moving)
+    unco = CartesianPlan(rg, az, 400, 0.25, frame_from_radar=rest_pose, **kw).apply(p_moving)
+
+    def rel_err(img: np.ndarray) -> float:
+        ok = np.isfinite(img) & np.isfinite(rest)
+        a, b = 10 ** (img[ok] / 10), 10 ** (rest[ok] / 10)
+        return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+    e_comp, e_unco = rel_err(comp), rel_err(unco)
+    print(f"motion compensation at 15 km/h: relative linear-power error vs at rest {e_comp:.3f} (compensated) vs {e_unco:.3f} (uncompensated)")
+    assert e_comp < 0.25 * e_unco
+    assert e_unco > 0.5  # the uncompensated image really is wrong: ≈4 m of travel per revolution
