@@ -342,10 +342,26 @@ impl CartesianPlan {
     /// Allocates nothing.
     pub fn apply(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
         self.check(power, out.len(), "out")?;
-        out.fill(self.fill);
-        self.for_each_run(out, |o, &[k, w]| {
-            *o = self.sample(power, k, w);
-        });
+        // Each cell is written once: the gaps between runs get `fill`, the runs get data.
+        let mut next = 0usize;
+        let mut off = 0usize;
+        for &(start, len) in &self.runs {
+            let (a, b) = (start as usize, (start + len) as usize);
+            if let Some(gap) = out.get_mut(next..a) {
+                gap.fill(self.fill);
+            }
+            let (Some(o), Some(e)) = (out.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
+                break; // unreachable: runs and lut are built together
+            };
+            for (o, &[k, w]) in o.iter_mut().zip(e) {
+                *o = self.sample(power, k, w);
+            }
+            off += len as usize;
+            next = b;
+        }
+        if let Some(tail) = out.get_mut(next..) {
+            tail.fill(self.fill);
+        }
         Ok(())
     }
 
@@ -369,21 +385,6 @@ impl CartesianPlan {
             off += len as usize;
         }
         Ok(())
-    }
-
-    #[inline(always)]
-    fn for_each_run(&self, out: &mut [f32], mut f: impl FnMut(&mut f32, &[u32; 2])) {
-        let mut off = 0usize;
-        for &(start, len) in &self.runs {
-            let (a, b) = (start as usize, (start + len) as usize);
-            let (Some(o), Some(e)) = (out.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
-                break; // unreachable: runs and lut are built together
-            };
-            for (o, e) in o.iter_mut().zip(e) {
-                f(o, e);
-            }
-            off += len as usize;
-        }
     }
 
     /// Bilinear sample of one cell. `power.len() == azimuths·bins` was checked by the caller;
