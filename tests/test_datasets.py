@@ -21,6 +21,11 @@ from k2pi.datasets import (
 PIL = pytest.importorskip("PIL.Image")
 
 
+def _png(path: Path) -> np.ndarray:
+    with PIL.open(path) as im:
+        return np.array(im)
+
+
 def _oxford_dir(shared_data: Path) -> Path:
     return shared_data / "oxford-radar-robotcar-tiny" / "radar"
 
@@ -46,7 +51,7 @@ def test_oxford_cartesian_matches_independent_numpy(shared_data: Path) -> None:
     """Render straight from the PNG bytes with numpy (encoder counts, clockwise from forward;
     bins of 0.0438 m; bilinear with wrap) and compare with the k2pi plan."""
     png = sorted(_oxford_dir(shared_data).glob("*.png"))[4]
-    raw = np.array(PIL.open(png))
+    raw = _png(png)
     enc = raw[:, 8:10].copy().view("<u2")[:, 0].astype(np.float64)
     power = raw[:, 11:].astype(np.float64)
     scan = load_oxford_scan(png)
@@ -78,7 +83,7 @@ def test_oxford_cartesian_matches_independent_numpy(shared_data: Path) -> None:
 
 def test_oxford_invalid_rows_are_dropped(tmp_path: Path, shared_data: Path) -> None:
     png = sorted(_oxford_dir(shared_data).glob("*.png"))[0]
-    raw = np.array(PIL.open(png))
+    raw = _png(png)
     raw[100:104, 10] = 0  # four rows flagged invalid
     bad = tmp_path / png.name
     PIL.fromarray(raw).save(bad)
@@ -106,7 +111,7 @@ def test_radiate_decode(shared_data: Path) -> None:
     assert scans[0].azimuth_rad[0] == 0.0
     assert scans[0].azimuth_rad[1] == pytest.approx(-np.radians(0.9))
     # The decoded power equals the transposed image.
-    raw = np.array(PIL.open(shared_data / "radiate-tiny-foggy" / "Navtech_Polar" / "000005.png"))
+    raw = _png(shared_data / "radiate-tiny-foggy" / "Navtech_Polar" / "000005.png")
     assert np.array_equal(scans[4].power, raw.T.astype(np.float32))
     starts = np.array([s.t_s[0] for s in scans])
     assert np.all(np.diff(starts) > 0.2) and np.all(np.diff(starts) < 0.3)
@@ -151,7 +156,7 @@ def test_bad_files(tmp_path: Path, shared_data: Path) -> None:
     PIL.fromarray(np.zeros((400, 3779, 3), np.uint8)).save(rgb)
     with pytest.raises(InvalidInputError, match="greyscale"):
         load_oxford_scan(rgb)
-    raw = np.array(PIL.open(good))
+    raw = _png(good)
     raw[[50, 51], :8] = raw[[51, 50], :8]  # swap two timestamps
     back = tmp_path / "back.png"
     PIL.fromarray(raw).save(back)
@@ -163,3 +168,16 @@ def test_bad_files(tmp_path: Path, shared_data: Path) -> None:
         from k2pi.datasets import load_radiate_scan
 
         load_radiate_scan(small, 0.0)
+
+
+def test_cli_image_writes_figures(tmp_path: Path, shared_data: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from k2pi.cli import main
+
+    out = tmp_path / "figs"
+    rc = main(["image", str(shared_data / "oxford-radar-robotcar-tiny"), "--out", str(out), "--width", "256", "--scans", "4"])
+    assert rc == 0
+    for name in ("ppi.png", "cartesian.png", "integrated.png"):
+        h, w = _png(out / name).shape[:2]
+        assert w > 400 and h > 400
+    assert main(["image", str(tmp_path / "nothing"), "--out", str(out)]) == 2  # clear error, exit 2

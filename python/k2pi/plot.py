@@ -41,8 +41,7 @@ def _limits(image: np.ndarray) -> tuple[float, float]:
 def _show(ax: Any, fig: Any, image: np.ndarray, extent: tuple[float, float, float, float], unit: str) -> Any:
     import matplotlib.pyplot as plt
 
-    cmap = plt.get_cmap("gray").copy()
-    cmap.set_bad(_EMPTY_COLOUR)
+    cmap = plt.get_cmap("gray").with_extremes(bad=_EMPTY_COLOUR)
     lo, hi = _limits(image)
     im = ax.imshow(
         np.ma.masked_invalid(image), cmap=cmap, vmin=lo, vmax=hi, extent=extent, origin="upper", interpolation="nearest"
@@ -138,7 +137,12 @@ def plot_cartesian(
 
 
 def plot_integrated(
-    result: IntegratedImage, path: str | Path | None = None, *, title: str | None = None, unit: str = "mean power (dB)"
+    result: IntegratedImage,
+    path: str | Path | None = None,
+    *,
+    title: str | None = None,
+    unit: str = "mean power (dB)",
+    track_label: str = "dead-reckoned track",
 ) -> Any:
     """The integrated, north-oriented image (paper Fig. 4) with the track of the scans
     (one dot per scan, white cross at the last one) and a scale bar in metres."""
@@ -149,7 +153,7 @@ def plot_integrated(
     fig, ax = _figure()
     _show(ax, fig, result.mean_db, (cx - hw, cx + hw, cy - hh, cy + hh), unit)
     tr = result.track
-    ax.plot(tr[:, 0], tr[:, 1], "-o", color="orangered", ms=3.5, lw=1.5, label="dead-reckoned track")
+    ax.plot(tr[:, 0], tr[:, 1], "-o", color="orangered", ms=3.5, lw=1.5, label=track_label)
     _cross(ax, float(tr[-1, 0]), float(tr[-1, 1]), max(hw, hh) / 25.0)
     _scale_bar(ax, 2 * hw)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.7)

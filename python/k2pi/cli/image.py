@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         res = integrate_scans(
             scans, poses, width=args.width, cell_m=cell, n_scans=args.scans, distance_m=args.distance_m
         )
-        plot.plot_integrated(res, out / "integrated.png")
+        plot.plot_integrated(res, out / "integrated.png", track_label="track (Oxford ground-truth odometry)")
         written.append("integrated.png")
     else:
         print("no poses for this run: integrated image not written")
