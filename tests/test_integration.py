@@ -99,3 +99,37 @@ def test_bad_input() -> None:
         integrate_scans(scans, short, width=64, cell_m=1.0)
     with pytest.raises(InvalidInputError, match="no scans"):
         integrate_scans([], short)
+
+
+def test_cli_image_on_a_recording(tmp_path) -> None:
+    """A recording with range spectra, odometer and compass (synthetic scene, 15 km/h) goes
+    through `k2pi image` to the three figures, the integration using dead reckoning."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("mcap")
+    import k2pi
+    from k2pi.cli import main
+    from test_polar2cart import V_15KMH, _render, _scene
+
+    cfg = k2pi.RadarConfig()
+    path = tmp_path / "run.mcap"
+    scene = _scene()
+    rg = 3.0 + 0.25 * np.arange(389)
+    w = k2pi.RecordingWriter(path, cfg)
+    heading = np.pi / 2  # east
+    w.write_compass(0.0, heading)
+    for rev in range(3):
+        t = rev + np.arange(N_AZ) / N_AZ
+        poses = np.column_stack([V_15KMH * t, np.zeros(N_AZ), np.zeros(N_AZ)])
+        power = _render(scene, poses, AZ, rg)
+        for a in range(N_AZ):
+            w.write_range_spectrum(float(t[a]), float(AZ[a]), power[a], rev, a, 3.0, 0.25)
+        for k in range(1, 21):
+            tk = rev + k / 20
+            w.write_odometer(tk, V_15KMH / 20)
+            if k % 2 == 0:
+                w.write_compass(tk, heading)
+    w.close()
+    out = tmp_path / "figs"
+    assert main(["image", str(path), "--out", str(out), "--width", "256", "--cell-m", "0.4"]) == 0
+    for name in ("ppi.png", "cartesian.png", "integrated.png"):
+        assert (out / name).stat().st_size > 10_000
