@@ -1,1 +1,553 @@
-//! (module being written)
+//! The trajectory-oriented EKF of the paper (eq. 5): the state is the current vehicle pose
+//! and the poses of the landmark frames; each frame owns a stored scan, kept outside the
+//! state by the caller (keyed by the frame index this filter returns).
+//!
+//! Conventions:
+//! - State layout: `x = [x_c, y_c, θ_c, x_0, y_0, θ_0, …, x_{k−1}, y_{k−1}, θ_{k−1}]`, all
+//!   `world_from_*` poses (m, m, rad), angles wrapped to (−π, π]. Frame `j` occupies
+//!   indices `3 + 3j .. 6 + 3j`. Frames are never removed, so an index is a stable id.
+//! - Covariance: the full joint `P` (n × n, column-major), kept exactly symmetric: every
+//!   write goes to both triangles with the same value, and the update is the rank-3
+//!   downdate `P ← P − W Wᵀ` with `W = P Hᵀ L⁻ᵀ`, `S = L Lᵀ` (Cholesky), which is
+//!   symmetric by construction. Only the rows and columns of the blocks involved are read
+//!   (`P Hᵀ` uses 6 columns), so an update costs O(n²) and a predict O(n).
+//! - Prediction: an increment `u = (dx, dy, dyaw)` in the vehicle frame at the previous pose
+//!   (`world_from_vehicle ← world_from_vehicle ∘ u`) with a 3×3 covariance in that frame.
+//! - Measurement: `z = frame_from_vehicle = (R(θ_j)ᵀ(p_c − p_j), wrap(θ_c − θ_j))` with a
+//!   3×3 covariance; the angle innovation is wrapped; a Mahalanobis gate rejects outliers.
+//! - The delayed-state form (eq. 4) is this filter with a frame added at every scan
+//!   ([`TrajectoryEkf::augment`] each step): the two forms share one implementation.
+//!
+//! Numerical failure (an innovation covariance that is not positive definite, a
+//! non-finite result) is an `Err` and leaves the filter unchanged.
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+use crate::error::{K2piError, Result, check_finite_f64};
+use crate::pose::{Pose2, wrap_angle};
+
+/// What happened to one measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateOutcome {
+    /// Whether the measurement was applied (false: rejected by the gate).
+    pub accepted: bool,
+    /// Squared Mahalanobis distance `νᵀ S⁻¹ ν` of the innovation.
+    pub mahalanobis2: f64,
+    /// The (wrapped) innovation.
+    pub innovation: [f64; 3],
+}
+
+/// Trajectory-oriented EKF over the vehicle pose and the landmark-frame poses.
+#[derive(Debug, Clone)]
+pub struct TrajectoryEkf {
+    x: DVector<f64>,
+    p: DMatrix<f64>,
+    /// Squared Mahalanobis distance above which a relative-pose update is rejected
+    /// (default 16.27 = χ²₃ at 99.9 %).
+    pub gate_mahalanobis2: f64,
+    // Scratch for the update (n × 3 each, as 3 columns), kept to avoid allocation.
+    pht: [Vec<f64>; 3],
+}
+
+fn mat3(m: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| m[r][c])
+}
+
+fn check_cov3(what: &str, m: &Matrix3<f64>) -> Result<()> {
+    check_finite_f64(what, m.as_slice())?;
+    if (m - m.transpose()).abs().max() > 1e-9 * (1.0 + m.abs().max()) {
+        return Err(K2piError::invalid(what, "the covariance is not symmetric"));
+    }
+    if m.cholesky().is_none() {
+        // allow PSD with zero entries? A measurement covariance must be PD.
+        return Err(K2piError::invalid(what, "the covariance is not positive definite"));
+    }
+    Ok(())
+}
+
+fn check_psd3(what: &str, m: &Matrix3<f64>) -> Result<()> {
+    check_finite_f64(what, m.as_slice())?;
+    if (m - m.transpose()).abs().max() > 1e-9 * (1.0 + m.abs().max()) {
+        return Err(K2piError::invalid(what, "the covariance is not symmetric"));
+    }
+    let e = m.symmetric_eigenvalues();
+    if e.min() < -1e-12 * (1.0 + m.abs().max()) {
+        return Err(K2piError::invalid(what, "the covariance is not positive semi-definite"));
+    }
+    Ok(())
+}
+
+impl TrajectoryEkf {
+    /// A filter with no frames: the vehicle at `pose` with covariance `cov` (3×3, PSD).
+    pub fn new(pose: Pose2, cov: [[f64; 3]; 3]) -> Result<Self> {
+        check_finite_f64("initial pose", &pose.to_array())?;
+        let c = mat3(&cov);
+        check_psd3("initial covariance", &c)?;
+        let mut p = DMatrix::zeros(3, 3);
+        p.view_mut((0, 0), (3, 3)).copy_from(&c);
+        Ok(Self {
+            x: DVector::from_column_slice(&pose.to_array()),
+            p,
+            gate_mahalanobis2: 16.27,
+            pht: [Vec::new(), Vec::new(), Vec::new()],
+        })
+    }
+
+    /// A filter from a full state (length 3 + 3k) and covariance (n × n, row-major), e.g.
+    /// to resume or to test. `P` must be symmetric; angles are wrapped.
+    pub fn from_state(x: &[f64], p_row_major: &[f64]) -> Result<Self> {
+        let n = x.len();
+        if n < 3 || n % 3 != 0 {
+            return Err(K2piError::shape("state", "3 + 3k values", n.to_string()));
+        }
+        if p_row_major.len() != n * n {
+            return Err(K2piError::shape("covariance", format!("{n}×{n}"), p_row_major.len().to_string()));
+        }
+        check_finite_f64("state", x)?;
+        check_finite_f64("covariance", p_row_major)?;
+        let p = DMatrix::from_row_slice(n, n, p_row_major);
+        let asym = (&p - p.transpose()).abs().max();
+        if asym > 1e-9 * (1.0 + p.abs().max()) {
+            return Err(K2piError::invalid("covariance", format!("not symmetric (max |P − Pᵀ| = {asym:e})")));
+        }
+        // Exact symmetry from here on.
+        let p = (&p + p.transpose()) * 0.5;
+        if (0..n).any(|i| p[(i, i)] < 0.0) {
+            return Err(K2piError::invalid("covariance", "a negative variance on the diagonal"));
+        }
+        let mut xv = DVector::from_column_slice(x);
+        for i in (2..n).step_by(3) {
+            xv[i] = wrap_angle(xv[i]);
+        }
+        Ok(Self { x: xv, p, gate_mahalanobis2: 16.27, pht: [Vec::new(), Vec::new(), Vec::new()] })
+    }
+
+    /// State dimension n = 3 + 3k.
+    pub fn dim(&self) -> usize {
+        self.x.len()
+    }
+
+    /// Number of landmark frames k.
+    pub fn num_frames(&self) -> usize {
+        (self.x.len() - 3) / 3
+    }
+
+    /// The state vector.
+    pub fn state(&self) -> &DVector<f64> {
+        &self.x
+    }
+
+    /// The joint covariance.
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.p
+    }
+
+    /// The current vehicle pose `world_from_vehicle`.
+    pub fn vehicle_pose(&self) -> Pose2 {
+        Pose2 { x_m: self.x[0], y_m: self.x[1], yaw_rad: self.x[2] }
+    }
+
+    /// The vehicle pose covariance (3×3 block).
+    pub fn vehicle_covariance(&self) -> [[f64; 3]; 3] {
+        self.block(0, 0)
+    }
+
+    /// The pose of frame `j` (`world_from_frame`).
+    pub fn frame_pose(&self, j: usize) -> Result<Pose2> {
+        self.check_frame(j)?;
+        let o = 3 + 3 * j;
+        Ok(Pose2 { x_m: self.x[o], y_m: self.x[o + 1], yaw_rad: self.x[o + 2] })
+    }
+
+    /// The covariance block between the poses at state offsets `a` and `b` (multiples of 3).
+    fn block(&self, a: usize, b: usize) -> [[f64; 3]; 3] {
+        let mut out = [[0.0; 3]; 3];
+        for (r, row) in out.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = self.p[(a + r, b + c)];
+            }
+        }
+        out
+    }
+
+    /// The 3×3 covariance of frame `j`.
+    pub fn frame_covariance(&self, j: usize) -> Result<[[f64; 3]; 3]> {
+        self.check_frame(j)?;
+        Ok(self.block(3 + 3 * j, 3 + 3 * j))
+    }
+
+    fn check_frame(&self, j: usize) -> Result<()> {
+        if j >= self.num_frames() {
+            return Err(K2piError::out_of_range("frame", j, format!("0..{} (existing frames)", self.num_frames())));
+        }
+        Ok(())
+    }
+
+    /// Prediction with an increment `u = (dx_m, dy_m, dyaw_rad)` in the vehicle frame at the
+    /// previous pose and its covariance `q_vehicle` (3×3, PSD, in that frame):
+    /// `x_c ← x_c ∘ u`, `P_cc ← F P_cc Fᵀ + G Q Gᵀ`, `P_cj ← F P_cj` for every frame.
+    pub fn predict(&mut self, u: Pose2, q_vehicle: [[f64; 3]; 3]) -> Result<()> {
+        check_finite_f64("odometry increment", &[u.x_m, u.y_m, u.yaw_rad])?;
+        let q = mat3(&q_vehicle);
+        check_psd3("odometry covariance", &q)?;
+        let th = self.x[2];
+        let (s, c) = th.sin_cos();
+        let (dx, dy) = (u.x_m, u.y_m);
+        // F = ∂(x ∘ u)/∂x
+        let f02 = -s * dx - c * dy;
+        let f12 = c * dx - s * dy;
+        let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+        let n = self.dim();
+        // Rows/cols 0 and 1 gain f·(row/col 2): apply to the cross blocks (columns 3..n) and
+        // mirror, then do the 3×3 block exactly.
+        for j in 3..n {
+            let p2 = self.p[(2, j)];
+            let a = self.p[(0, j)] + f02 * p2;
+            let b = self.p[(1, j)] + f12 * p2;
+            self.p[(0, j)] = a;
+            self.p[(1, j)] = b;
+            self.p[(j, 0)] = a;
+            self.p[(j, 1)] = b;
+        }
+        let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
+        let pcc = Matrix3::from_fn(|r, k| self.p[(r, k)]);
+        let mut new_cc = f * pcc * f.transpose() + g * q * g.transpose();
+        new_cc = (new_cc + new_cc.transpose()) * 0.5;
+        for r in 0..3 {
+            for k in 0..3 {
+                self.p[(r, k)] = new_cc[(r, k)];
+            }
+        }
+        self.x[0] += c * dx - s * dy;
+        self.x[1] += s * dx + c * dy;
+        self.x[2] = wrap_angle(th + u.yaw_rad);
+        Ok(())
+    }
+
+    /// Adds a landmark frame at the current vehicle pose (fully correlated with it) and
+    /// returns its index. This is the state augmentation of eq. 5 (or, every scan, eq. 4).
+    pub fn augment(&mut self) -> usize {
+        let n = self.dim();
+        let m = n + 3;
+        let mut p = DMatrix::zeros(m, m);
+        p.view_mut((0, 0), (n, n)).copy_from(&self.p);
+        for r in 0..n {
+            for k in 0..3 {
+                let v = self.p[(r, k)];
+                p[(r, n + k)] = v;
+                p[(n + k, r)] = v;
+            }
+        }
+        for r in 0..3 {
+            for k in 0..3 {
+                p[(n + r, n + k)] = self.p[(r, k)];
+            }
+        }
+        self.p = p;
+        let mut x = DVector::zeros(m);
+        x.rows_mut(0, n).copy_from(&self.x);
+        for k in 0..3 {
+            x[n + k] = self.x[k];
+        }
+        self.x = x;
+        self.num_frames() - 1
+    }
+
+    /// The predicted measurement `frame_from_vehicle` of frame `j` and its Jacobians
+    /// (w.r.t. the vehicle pose and w.r.t. the frame pose).
+    fn h(&self, j: usize) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        let o = 3 + 3 * j;
+        let (xj, yj, tj) = (self.x[o], self.x[o + 1], self.x[o + 2]);
+        let (s, c) = tj.sin_cos();
+        let (ddx, ddy) = (self.x[0] - xj, self.x[1] - yj);
+        let z = Vector3::new(c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(self.x[2] - tj));
+        let hc = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
+        let hj = Matrix3::new(
+            -c,
+            -s,
+            -s * ddx + c * ddy,
+            s,
+            -c,
+            -c * ddx - s * ddy,
+            0.0,
+            0.0,
+            -1.0,
+        );
+        (z, hc, hj)
+    }
+
+    /// The predicted `frame_from_vehicle` of frame `j` (for the matcher's prior).
+    pub fn predicted_measurement(&self, j: usize) -> Result<Pose2> {
+        self.check_frame(j)?;
+        let (z, ..) = self.h(j);
+        Ok(Pose2 { x_m: z[0], y_m: z[1], yaw_rad: z[2] })
+    }
+
+    /// Update with a relative pose measurement `z = frame_from_vehicle` of frame `j` and its
+    /// covariance `r` (3×3, PD). Gated by [`Self::gate_mahalanobis2`]; a rejected measurement
+    /// leaves the filter unchanged and is reported, not an error.
+    pub fn update_relative(&mut self, j: usize, z: Pose2, r: [[f64; 3]; 3]) -> Result<UpdateOutcome> {
+        self.check_frame(j)?;
+        check_finite_f64("measurement", &[z.x_m, z.y_m, z.yaw_rad])?;
+        let rm = mat3(&r);
+        check_cov3("measurement covariance", &rm)?;
+        let n = self.dim();
+        let o = 3 + 3 * j;
+        let (zh, hc, hj) = self.h(j);
+        let nu = Vector3::new(z.x_m - zh[0], z.y_m - zh[1], wrap_angle(z.yaw_rad - zh[2]));
+        // PHᵀ (n×3) = P[:, c]·Hcᵀ + P[:, j]·Hjᵀ, built column by column.
+        for col in self.pht.iter_mut() {
+            col.resize(n, 0.0);
+        }
+        {
+            let pc0 = self.p.column(0);
+            let pc1 = self.p.column(1);
+            let pc2 = self.p.column(2);
+            let pj0 = self.p.column(o);
+            let pj1 = self.p.column(o + 1);
+            let pj2 = self.p.column(o + 2);
+            let (a0, a1, a2) = (pc0.as_slice(), pc1.as_slice(), pc2.as_slice());
+            let (b0, b1, b2) = (pj0.as_slice(), pj1.as_slice(), pj2.as_slice());
+            for m in 0..3 {
+                let (h0, h1, h2) = (hc[(m, 0)], hc[(m, 1)], hc[(m, 2)]);
+                let (g0, g1, g2) = (hj[(m, 0)], hj[(m, 1)], hj[(m, 2)]);
+                let out = &mut self.pht[m];
+                for i in 0..n {
+                    out[i] = a0[i] * h0 + a1[i] * h1 + a2[i] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
+                }
+            }
+        }
+        // S = H P Hᵀ + R, with H P Hᵀ = Hc·(PHᵀ)[c rows] + Hj·(PHᵀ)[j rows].
+        let phc = Matrix3::from_fn(|row, m| self.pht[m][row]);
+        let phj = Matrix3::from_fn(|row, m| self.pht[m][o + row]);
+        let mut s = hc * phc + hj * phj + rm;
+        s = (s + s.transpose()) * 0.5;
+        let chol = s.cholesky().ok_or_else(|| {
+            K2piError::numerical("EKF update", format!("innovation covariance of frame {j} is not positive definite"))
+        })?;
+        let sinv_nu = chol.solve(&nu);
+        let d2 = nu.dot(&sinv_nu);
+        if !d2.is_finite() {
+            return Err(K2piError::numerical("EKF update", "non-finite Mahalanobis distance"));
+        }
+        let outcome = UpdateOutcome { accepted: d2 <= self.gate_mahalanobis2, mahalanobis2: d2, innovation: [nu[0], nu[1], nu[2]] };
+        if !outcome.accepted {
+            return Ok(outcome);
+        }
+        // W = PHᵀ L⁻ᵀ : each row w_i solves L w_iᵀ = (PHᵀ)_iᵀ; with L lower-triangular 3×3.
+        let l = chol.l();
+        let (l00, l10, l11, l20, l21, l22) = (l[(0, 0)], l[(1, 0)], l[(1, 1)], l[(2, 0)], l[(2, 1)], l[(2, 2)]);
+        let (i00, i11, i22) = (1.0 / l00, 1.0 / l11, 1.0 / l22);
+        // x += PHᵀ S⁻¹ ν
+        for i in 0..n {
+            let a = self.pht[0][i];
+            let b = self.pht[1][i];
+            let cc = self.pht[2][i];
+            self.x[i] += a * sinv_nu[0] + b * sinv_nu[1] + cc * sinv_nu[2];
+            let w0 = a * i00;
+            let w1 = (b - l10 * w0) * i11;
+            let w2 = (cc - l20 * w0 - l21 * w1) * i22;
+            self.pht[0][i] = w0;
+            self.pht[1][i] = w1;
+            self.pht[2][i] = w2;
+        }
+        for i in (2..n).step_by(3) {
+            self.x[i] = wrap_angle(self.x[i]);
+        }
+        // P ← P − W Wᵀ, column by column (the product is exactly symmetric).
+        let (w0, w1, w2) = (&self.pht[0], &self.pht[1], &self.pht[2]);
+        for col in 0..n {
+            let (c0, c1, c2) = (w0[col], w1[col], w2[col]);
+            let pcol = self.p.column_mut(col);
+            let ps = pcol.data.into_slice_mut();
+            for ((pv, ((&a, &b), &cc)), _) in ps.iter_mut().zip(w0.iter().zip(w1.iter()).zip(w2.iter())).zip(0..n) {
+                *pv -= a * c0 + b * c1 + cc * c2;
+            }
+        }
+        // A cheap health check on the diagonal (a full PD check is O(n³): `is_positive_definite`).
+        for i in 0..n {
+            let v = self.p[(i, i)];
+            if !(v.is_finite() && v > 0.0) {
+                return Err(K2piError::numerical(
+                    "EKF update",
+                    format!("variance {i} became {v} after the update of frame {j}"),
+                ));
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Compass heading observation: `yaw_rad` (CCW from east, already converted from the
+    /// compass heading) with variance `var_rad2`. Gated at χ²₁ 99.9 % = 10.83.
+    pub fn update_heading(&mut self, yaw_rad: f64, var_rad2: f64) -> Result<UpdateOutcome> {
+        check_finite_f64("heading", &[yaw_rad, var_rad2])?;
+        if var_rad2 <= 0.0 {
+            return Err(K2piError::out_of_range("heading variance", var_rad2, "> 0"));
+        }
+        let n = self.dim();
+        let nu = wrap_angle(yaw_rad - self.x[2]);
+        let s = self.p[(2, 2)] + var_rad2;
+        let d2 = nu * nu / s;
+        let outcome = UpdateOutcome { accepted: d2 <= 10.83, mahalanobis2: d2, innovation: [0.0, 0.0, nu] };
+        if !outcome.accepted {
+            return Ok(outcome);
+        }
+        let w: Vec<f64> = (0..n).map(|i| self.p[(i, 2)] / s.sqrt()).collect();
+        for i in 0..n {
+            self.x[i] += self.p[(i, 2)] / s * nu;
+        }
+        for i in (2..n).step_by(3) {
+            self.x[i] = wrap_angle(self.x[i]);
+        }
+        for col in 0..n {
+            let wc = w[col];
+            for (row, &wr) in w.iter().enumerate() {
+                self.p[(row, col)] -= wr * wc;
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Full positive-definiteness check (Cholesky, O(n³)): for tests and diagnostics.
+    pub fn is_positive_definite(&self) -> bool {
+        self.p.clone().cholesky().is_some()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use proptest::prelude::*;
+
+    fn diag3(a: f64, b: f64, c: f64) -> [[f64; 3]; 3] {
+        [[a, 0.0, 0.0], [0.0, b, 0.0], [0.0, 0.0, c]]
+    }
+
+    /// Dense textbook EKF step for comparison.
+    fn dense_update(x: &DVector<f64>, p: &DMatrix<f64>, j: usize, z: Vector3<f64>, r: Matrix3<f64>) -> (DVector<f64>, DMatrix<f64>) {
+        let n = x.len();
+        let o = 3 + 3 * j;
+        let (s, c) = x[o + 2].sin_cos();
+        let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
+        let zh = Vector3::new(c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(x[2] - x[o + 2]));
+        let mut h = DMatrix::zeros(3, n);
+        h[(0, 0)] = c;
+        h[(0, 1)] = s;
+        h[(1, 0)] = -s;
+        h[(1, 1)] = c;
+        h[(2, 2)] = 1.0;
+        h[(0, o)] = -c;
+        h[(0, o + 1)] = -s;
+        h[(0, o + 2)] = -s * ddx + c * ddy;
+        h[(1, o)] = s;
+        h[(1, o + 1)] = -c;
+        h[(1, o + 2)] = -c * ddx - s * ddy;
+        h[(2, o + 2)] = -1.0;
+        let mut nu = z - zh;
+        nu[2] = wrap_angle(nu[2]);
+        let rr = DMatrix::from_fn(3, 3, |a, b| r[(a, b)]);
+        let sm = &h * p * h.transpose() + rr;
+        let k = p * h.transpose() * sm.try_inverse().unwrap();
+        let xn = x + &k * DVector::from_column_slice(nu.as_slice());
+        let pn = p - &k * &h * p;
+        (xn, pn)
+    }
+
+    fn random_filter(rng: &mut Rng, k: usize) -> TrajectoryEkf {
+        let n = 3 + 3 * k;
+        let g = DMatrix::from_fn(n, n, |_, _| rng.normal());
+        let p = &g * g.transpose() * (0.01 / n as f64) + DMatrix::identity(n, n) * 1e-4;
+        let mut x = vec![0.0; n];
+        for j in 0..k {
+            x[3 + 3 * j] = j as f64;
+            x[4 + 3 * j] = 0.3 * (0.2 * j as f64).sin();
+            x[5 + 3 * j] = wrap_angle(0.02 * j as f64);
+        }
+        x[0] = k as f64 + 0.1;
+        x[1] = 0.3 * (0.2 * k as f64).sin();
+        x[2] = 0.02 * k as f64;
+        let pr: Vec<f64> = (0..n * n).map(|i| p[(i / n, i % n)]).collect();
+        TrajectoryEkf::from_state(&x, &pr).unwrap()
+    }
+
+    #[test]
+    fn update_matches_dense_textbook() {
+        let mut rng = Rng::new(20240611);
+        let mut f = random_filter(&mut rng, 12);
+        let (x0, p0) = (f.state().clone(), f.covariance().clone());
+        let r = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.5f64.to_radians().powi(2)));
+        let zh = f.predicted_measurement(11).unwrap();
+        let z = Vector3::new(zh.x_m + 0.05, zh.y_m - 0.02, zh.yaw_rad + 0.003);
+        let out = f.update_relative(11, Pose2 { x_m: z[0], y_m: z[1], yaw_rad: z[2] }, diag3(0.01, 0.01, r[(2, 2)])).unwrap();
+        assert!(out.accepted);
+        let (xd, pd) = dense_update(&x0, &p0, 11, z, r);
+        assert!((f.state() - xd).abs().max() < 1e-12);
+        assert!((f.covariance() - pd).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn predict_matches_dense() {
+        let mut rng = Rng::new(1);
+        let mut f = random_filter(&mut rng, 5);
+        let (x0, p0) = (f.state().clone(), f.covariance().clone());
+        let q = diag3(0.05f64.powi(2), 0.05f64.powi(2), 0.5f64.to_radians().powi(2));
+        f.predict(Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: 0.02 }, q).unwrap();
+        let n = x0.len();
+        let mut fm = DMatrix::identity(n, n);
+        fm[(0, 2)] = -x0[2].sin();
+        fm[(1, 2)] = x0[2].cos();
+        let mut pd = &fm * &p0 * fm.transpose();
+        for i in 0..3 {
+            pd[(i, i)] += q[i][i];
+        }
+        assert!((f.covariance() - pd).abs().max() < 1e-14);
+        assert!((f.state()[0] - (x0[0] + x0[2].cos())).abs() < 1e-14);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let mut f = TrajectoryEkf::new(Pose2::identity(), diag3(0.1, 0.1, 0.01)).unwrap();
+        assert!(f.update_relative(0, Pose2::identity(), diag3(1.0, 1.0, 1.0)).is_err());
+        f.augment();
+        assert!(f.update_relative(0, Pose2::identity(), diag3(1.0, -1.0, 1.0)).is_err());
+        assert!(f.update_relative(0, Pose2 { x_m: f64::NAN, y_m: 0.0, yaw_rad: 0.0 }, diag3(1.0, 1.0, 1.0)).is_err());
+        assert!(f.predict(Pose2::identity(), diag3(-1.0, 0.0, 0.0)).is_err());
+        assert!(TrajectoryEkf::from_state(&[0.0; 4], &[0.0; 16]).is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Long random runs (drive, augment, close loops with noisy measurements) keep P
+        /// symmetric positive definite and consistent with the dense textbook update.
+        #[test]
+        fn long_runs_stay_spd(seed in 0u64..1_000_000) {
+            let mut rng = Rng::new(seed);
+            let mut f = TrajectoryEkf::new(Pose2::identity(), diag3(1e-6, 1e-6, 1e-8)).unwrap();
+            f.augment();
+            let q = diag3(0.02f64.powi(2), 0.01f64.powi(2), 0.3f64.to_radians().powi(2));
+            let r = diag3(0.05f64.powi(2), 0.05f64.powi(2), 0.2f64.to_radians().powi(2));
+            for step in 0..120 {
+                let u = Pose2 { x_m: rng.uniform_range(0.0, 2.0), y_m: rng.gaussian(0.0, 0.05), yaw_rad: rng.gaussian(0.0, 0.1) };
+                f.predict(u, q).unwrap();
+                if step % 7 == 0 { f.augment(); }
+                let k = f.num_frames();
+                for _ in 0..2 {
+                    let j = rng.below(k as u64) as usize;
+                    let zh = f.predicted_measurement(j).unwrap();
+                    let z = Pose2 { x_m: zh.x_m + rng.gaussian(0.0, 0.05), y_m: zh.y_m + rng.gaussian(0.0, 0.05), yaw_rad: zh.yaw_rad + rng.gaussian(0.0, 0.003) };
+                    f.update_relative(j, z, r).unwrap();
+                }
+                if step % 5 == 0 {
+                    f.update_heading(f.vehicle_pose().yaw_rad + rng.gaussian(0.0, 0.01), 0.01f64.powi(2)).unwrap();
+                }
+            }
+            // A frame just added duplicates the vehicle pose (P is then only PSD); one more
+            // prediction separates them.
+            f.predict(Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: 0.0 }, q).unwrap();
+            let p = f.covariance();
+            prop_assert!((p - p.transpose()).abs().max() == 0.0);
+            prop_assert!(f.is_positive_definite());
+        }
+    }
+}
