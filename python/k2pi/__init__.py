@@ -12,6 +12,17 @@ from k2pi._core import RadarConfig, Revolution, Simulator, __version__
 from k2pi.recording import Recording, RecordingWriter
 from k2pi._core import CartesianPlan, DeadReckoner, SpatialIntegrator
 from k2pi.imaging import PolarScan, integrate_scans, scan_from_revolution
+from k2pi._core import RadarConfig, __version__
+from k2pi._core import (
+    Correlator,
+    FourierMellin,
+    RigidMatch,
+    RotationSearch,
+    TrajectoryEkf,
+    TranslationMatch,
+    UpdateOutcome,
+    rotate_image,
+)
 
 __all__ = [
     "__version__",
@@ -30,4 +41,12 @@ __all__ = [
     "SpatialIntegrator",
     "integrate_scans",
     "scan_from_revolution",
+    "Correlator",
+    "RotationSearch",
+    "FourierMellin",
+    "TranslationMatch",
+    "RigidMatch",
+    "rotate_image",
+    "TrajectoryEkf",
+    "UpdateOutcome",
 ]

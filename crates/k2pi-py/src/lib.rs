@@ -8,6 +8,7 @@ mod config;
 mod errors;
 mod sim;
 mod imaging;
+mod slam;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -15,5 +16,6 @@ fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     config::register(m)?;
     sim::register(m)?;
     imaging::register(m)?;
+    slam::register(m)?;
     Ok(())
 }
