@@ -256,8 +256,8 @@ class Correlator:
         width: int,
         mode: str = "phase",
         window: bool = True,
-        min_psr: float = 8.0,
-        covariance_scale: float = 1.0,
+        min_psr: float = 20.0,
+        covariance_scale: float = 10.0,
         sidelobe_exclusion_px: int = 5,
     ) -> None: ...
     @property
@@ -274,8 +274,8 @@ class RotationSearch:
         width: int,
         mode: str = "phase",
         window: bool = True,
-        min_psr: float = 8.0,
-        covariance_scale: float = 1.0,
+        min_psr: float = 20.0,
+        covariance_scale: float = 10.0,
         refine_steps: int = 2,
     ) -> None: ...
     def set_reference(self, image: _npt.NDArray[_np.float32]) -> None: ...
@@ -287,8 +287,8 @@ class FourierMellin:
         size: int,
         n_angles: int = 360,
         n_radii: int | None = None,
-        min_psr: float = 8.0,
-        covariance_scale: float = 1.0,
+        min_psr: float = 20.0,
+        covariance_scale: float = 10.0,
     ) -> None: ...
     def set_reference(self, image: _npt.NDArray[_np.float32]) -> None: ...
     def match(self, image: _npt.NDArray[_np.float32], prior_theta_rad: float = 0.0) -> RigidMatch: ...

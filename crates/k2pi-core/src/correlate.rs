@@ -190,6 +190,8 @@ pub struct CorrelatorConfig {
     pub sidelobe_exclusion_px: usize,
     /// A match whose peak-to-sidelobe ratio is below this is flagged as not a match.
     pub min_psr: f64,
+    /// Newton iterations on the cross-correlation around the peak (0 = the 3-point fit only).
+    pub newton_steps: usize,
     /// Multiplies the model covariance (`σ²·(−∇²c)⁻¹`); calibrated on simulated speckled
     /// scenes (see `docs/slam.md`).
     pub covariance_scale: f64,
@@ -201,8 +203,9 @@ impl Default for CorrelatorConfig {
             mode: CorrelationMode::Phase,
             window: true,
             sidelobe_exclusion_px: 5,
-            min_psr: 8.0,
-            covariance_scale: 1.0,
+            min_psr: 20.0,
+            covariance_scale: 10.0,
+            newton_steps: 3,
         }
     }
 }
@@ -503,10 +506,34 @@ impl Correlator {
         };
         let fy = sub(at(py as isize - 1, px as isize), at(py as isize + 1, px as isize));
         let fx = sub(at(py as isize, px as isize - 1), at(py as isize, px as isize + 1));
-        let dy = signed_bin(py, h) + fy;
-        let dx = signed_bin(px, w) + fx;
+        let mut dy = signed_bin(py, h) + fy;
+        let mut dx = signed_bin(px, w) + fx;
 
-        let (cross, hyy, hxx, hxy) = self.spectral_derivatives(dy, dx);
+        // Newton steps on the cross-correlation c(t) (evaluated exactly from the spectra):
+        // the sub-cell maximum of the likelihood, free of the interpolation bias of a 3-point fit.
+        let (iy, ix) = (signed_bin(py, h), signed_bin(px, w));
+        let mut taylor = self.spectral_taylor(dy, dx);
+        for _ in 0..self.cfg.newton_steps {
+            let (_, gy, gx, hyy, hxx, hxy) = taylor;
+            let det = hyy * hxx - hxy * hxy;
+            if !(hyy < 0.0 && det > 0.0) {
+                break;
+            }
+            let sy = -(hxx * gy - hxy * gx) / det;
+            let sx = -(-hxy * gy + hyy * gx) / det;
+            let (ny, nx) = (dy + sy, dx + sx);
+            if !(ny.is_finite() && nx.is_finite()) || (ny - iy).abs() > 1.0 || (nx - ix).abs() > 1.0 {
+                break;
+            }
+            dy = ny;
+            dx = nx;
+            taylor = self.spectral_taylor(dy, dx);
+            // Newton converges quadratically: after a step this small the next is negligible.
+            if sy.abs() < 0.02 && sx.abs() < 0.02 {
+                break;
+            }
+        }
+        let (cross, _, _, hyy, hxx, hxy) = taylor;
         let n_valid = self.ref_valid.min(self.cur_valid).max(1) as f64;
         let residual_var = ((self.ref_energy + self.cur_energy - 2.0 * cross) / n_valid).max(1e-30);
         let info = Matrix2::new(-hyy, -hxy, -hxy, -hxx);
@@ -532,7 +559,14 @@ impl Correlator {
     /// The cross-correlation `c(t) = Σ_p a(p) b(p+t)` of the cached spectra at a sub-cell
     /// shift and its second derivatives (∂²/∂dy², ∂²/∂dx², ∂²/∂dy∂dx), evaluated exactly
     /// from the spectrum in one pass (no extra FFT).
+    #[cfg(test)]
     fn spectral_derivatives(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64) {
+        let (c, _, _, hyy, hxx, hxy) = self.spectral_taylor(dy, dx);
+        (c, hyy, hxx, hxy)
+    }
+
+    /// `c(t)`, its gradient (∂/∂dy, ∂/∂dx) and its second derivatives (yy, xx, yx).
+    fn spectral_taylor(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64, f64, f64) {
         let (h, w) = (self.plan.height, self.plan.width);
         let wc = w / 2 + 1;
         let ty = std::f64::consts::TAU / h as f64;
@@ -549,6 +583,8 @@ impl Correlator {
         let mut hyy = 0.0f64;
         let mut hxx = 0.0f64;
         let mut hxy = 0.0f64;
+        let mut gy = 0.0f64;
+        let mut gx = 0.0f64;
         for kx in 0..wc {
             // Hermitian weight: bins 1..W/2 (exclusive of Nyquist) stand for two bins.
             let weight = if kx == 0 || (w % 2 == 0 && kx == w / 2) { 1.0 } else { 2.0 };
@@ -559,6 +595,8 @@ impl Correlator {
             let mut s0 = 0.0f32;
             let mut s1 = 0.0f32; // Σ oy·re
             let mut s2 = 0.0f32; // Σ oy²·re
+            let mut i0 = 0.0f32; // Σ im
+            let mut i1 = 0.0f32; // Σ oy·im
             for ky in 0..h {
                 let x = a[ky].conj() * b[ky];
                 let (pyr, pyi) = self.phasor_y[ky];
@@ -566,7 +604,10 @@ impl Correlator {
                 let er = pyr * pxr - pyi * pxi;
                 let ei = pyr * pxi + pyi * pxr;
                 let re = x.re * er - x.im * ei;
+                let im = x.re * ei + x.im * er;
                 let oy = self.omega_y[ky];
+                i0 += im;
+                i1 += oy * im;
                 s0 += re;
                 s1 += oy * re;
                 s2 += oy * oy * re;
@@ -575,9 +616,11 @@ impl Correlator {
             hyy -= weight * s2 as f64;
             hxx -= weight * ox * ox * s0 as f64;
             hxy -= weight * ox * s1 as f64;
+            gy -= weight * i1 as f64;
+            gx -= weight * ox * i0 as f64;
         }
         let n = (h * w) as f64;
-        (c_sum / n, hyy / n, hxx / n, hxy / n)
+        (c_sum / n, gy / n, gx / n, hyy / n, hxx / n, hxy / n)
     }
 }
 

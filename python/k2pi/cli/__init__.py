@@ -16,6 +16,7 @@ COMMANDS: dict[str, str] = {
     "record": "record",
     "simulate": "simulate",
     "image": "image",
+    "eval": "eval",
 }
 
 

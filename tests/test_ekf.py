@@ -1,0 +1,129 @@
+"""TrajectoryEkf against the dense textbook EKF on the WORKLOADS ``ekf_*`` inputs, and its
+invariants (symmetric positive definite covariance over long random runs, errors not panics)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import k2pi
+from _slam_helpers import slam_inputs as si
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+@pytest.mark.parametrize("k", [10, 100])
+def test_step_matches_dense_textbook_ekf(k: int) -> None:
+    x0, p0, u, q, r, (z_seq, j_seq), (z_loop, j_loop) = si.ekf_inputs(k)
+    ref = si.DenseEkf(x0, p0, q, r)
+    f = k2pi.TrajectoryEkf.from_state(x0, p0)
+    f.gate_mahalanobis2 = 1e12
+    for step in range(3):  # the first call is the workload's check; two more stay close
+        ref.predict(u)
+        f.predict((u[0], 0.0, u[1]), q)
+        assert _rel(f.state, ref.x) < 1e-8
+        assert _rel(f.covariance, ref.p) < 1e-8
+        ref.update(z_seq, j_seq)
+        f.update_relative(j_seq, z_seq, r)
+        ref.update(z_loop, j_loop)
+        out = f.update_relative(j_loop, z_loop, r)
+        assert out.accepted
+        assert _rel(f.state, ref.x) < 1e-8, step
+        assert _rel(f.covariance, ref.p) < 1e-8, step
+        np.testing.assert_array_equal(f.covariance, f.covariance.T)
+
+
+def test_heading_update_matches_dense() -> None:
+    x0, p0, *_ = si.ekf_inputs(5)
+    f = k2pi.TrajectoryEkf.from_state(x0, p0)
+    yaw, var = x0[2] + 0.01, 0.02**2
+    f.update_heading(yaw, var)
+    hm = np.zeros((1, len(x0)))
+    hm[0, 2] = 1.0
+    s = hm @ p0 @ hm.T + var
+    k = p0 @ hm.T / s
+    x = x0 + (k * (yaw - x0[2])).ravel()
+    p = p0 - k @ hm @ p0
+    assert _rel(f.state, x) < 1e-10 and _rel(f.covariance, p) < 1e-10
+
+
+def test_augment_copies_the_vehicle_pose_and_correlations() -> None:
+    f = k2pi.TrajectoryEkf((1.0, 2.0, 0.3), np.diag([0.1, 0.2, 0.01]))
+    f.predict((1.0, 0.0, 0.1), np.diag([0.01, 0.01, 0.001]))
+    j = f.augment()
+    assert j == 0 and f.num_frames == 1 and f.dim == 6
+    assert f.frame_pose(0) == pytest.approx(f.vehicle_pose)
+    p = f.covariance
+    np.testing.assert_array_equal(p[3:, 3:], p[:3, :3])
+    np.testing.assert_array_equal(p[:3, 3:], p[:3, :3])
+    assert f.predicted_measurement(0) == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+
+
+def test_gate_rejects_an_outlier_and_leaves_the_filter_unchanged() -> None:
+    f = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 1e-6]))
+    f.augment()
+    f.predict((2.0, 0.0, 0.0), np.diag([0.01, 0.01, 1e-4]))
+    x, p = f.state, f.covariance
+    out = f.update_relative(0, (12.0, 5.0, 0.0), np.diag([0.01, 0.01, 1e-4]))
+    assert not out.accepted and out.mahalanobis2 > 1000
+    np.testing.assert_array_equal(f.state, x)
+    np.testing.assert_array_equal(f.covariance, p)
+    out = f.update_relative(0, (2.05, 0.0, 0.0), np.diag([0.01, 0.01, 1e-4]))
+    assert out.accepted and out.innovation[0] == pytest.approx(0.05)
+
+
+def test_angle_innovation_is_wrapped() -> None:
+    f = k2pi.TrajectoryEkf((0.0, 0.0, np.pi - 0.01), np.diag([1e-4, 1e-4, 1e-4]))
+    f.augment()
+    f.predict((0.0, 0.0, 0.0), np.diag([1e-6, 1e-6, 1e-6]))
+    out = f.update_relative(0, (0.0, 0.0, 0.0), np.diag([0.01, 0.01, 1e-4]))
+    assert abs(out.innovation[2]) < 1e-9
+    f2 = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 1e-4]))
+    out = f2.update_heading(2 * np.pi + 0.001, 1e-4)
+    assert out.innovation[2] == pytest.approx(0.001)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), every=st.integers(1, 8))
+def test_long_random_runs_keep_p_symmetric_positive_definite(seed: int, every: int) -> None:
+    rng = np.random.default_rng(seed)
+    f = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), np.diag([1e-6, 1e-6, 1e-8]))
+    f.augment()
+    q = np.diag([0.02**2, 0.01**2, np.deg2rad(0.3) ** 2])
+    r = np.diag([0.05**2, 0.05**2, np.deg2rad(0.2) ** 2])
+    for step in range(80):
+        f.predict((rng.uniform(0, 2), rng.normal(0, 0.05), rng.normal(0, 0.1)), q)
+        if step % every == 0:
+            f.augment()
+        for _ in range(2):
+            j = int(rng.integers(f.num_frames))
+            zh = np.array(f.predicted_measurement(j))
+            f.update_relative(j, zh + rng.normal(0, [0.05, 0.05, 0.003]), r)
+    f.predict((1.0, 0.0, 0.0), q)
+    p = f.covariance
+    np.testing.assert_array_equal(p, p.T)
+    np.linalg.cholesky(p)  # raises if not positive definite
+    assert f.is_positive_definite()
+
+
+def test_bad_input_is_a_clear_error() -> None:
+    f = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), np.eye(3) * 0.01)
+    with pytest.raises(k2pi.InvalidInputError, match="frame"):
+        f.update_relative(0, (0.0, 0.0, 0.0), np.eye(3))
+    f.augment()
+    with pytest.raises(k2pi.InvalidInputError, match="positive definite"):
+        f.update_relative(0, (0.0, 0.0, 0.0), -np.eye(3))
+    with pytest.raises(k2pi.InvalidInputError, match="non-finite"):
+        f.update_relative(0, (np.nan, 0.0, 0.0), np.eye(3))
+    with pytest.raises(TypeError, match="covariance"):
+        f.update_relative(0, (0.0, 0.0, 0.0), np.eye(3, dtype=np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        f.predict((1.0, 0.0, 0.0), np.eye(2))
+    with pytest.raises(ValueError, match="increment"):
+        f.predict((1.0, 0.0), np.eye(3))
+    with pytest.raises(k2pi.InvalidInputError, match="symmetric"):
+        k2pi.TrajectoryEkf.from_state(np.zeros(6), np.triu(np.ones((6, 6))))
