@@ -256,7 +256,7 @@ class Correlator:
         width: int,
         mode: str = "phase",
         window: bool = True,
-        min_psr: float = 20.0,
+        min_psr: float = 25.0,
         covariance_scale: float = 10.0,
         sidelobe_exclusion_px: int = 5,
     ) -> None: ...
@@ -274,7 +274,7 @@ class RotationSearch:
         width: int,
         mode: str = "phase",
         window: bool = True,
-        min_psr: float = 20.0,
+        min_psr: float = 25.0,
         covariance_scale: float = 10.0,
         refine_steps: int = 2,
     ) -> None: ...
@@ -287,7 +287,7 @@ class FourierMellin:
         size: int,
         n_angles: int = 360,
         n_radii: int | None = None,
-        min_psr: float = 20.0,
+        min_psr: float = 25.0,
         covariance_scale: float = 10.0,
     ) -> None: ...
     def set_reference(self, image: _npt.NDArray[_np.float32]) -> None: ...

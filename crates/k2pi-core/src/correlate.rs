@@ -203,7 +203,7 @@ impl Default for CorrelatorConfig {
             mode: CorrelationMode::Phase,
             window: true,
             sidelobe_exclusion_px: 5,
-            min_psr: 20.0,
+            min_psr: 25.0,
             covariance_scale: 10.0,
             newton_steps: 3,
         }
@@ -737,8 +737,15 @@ impl RigidMatch {
 pub struct RotationSearch {
     correlator: Correlator,
     rotated: Vec<f32>,
-    /// Fine-grid refinement points on each side of the best coarse candidate (0 = none).
+    /// Refinement iterations (three-point fits with a step shrinking by 3) after the coarse
+    /// search (0 = a single fit).
     pub refine_steps: usize,
+    /// Extra factor on the rotation variance on top of `covariance_scale`: the model
+    /// (white residual) ignores that a derotated image is blurred by the interpolation;
+    /// calibrated on synthetic speckled scenes (see `docs/slam.md`).
+    pub rotation_variance_scale: f64,
+    /// The same for the translation measured on the derotated (interpolated) image.
+    pub derotated_translation_scale: f64,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -757,6 +764,8 @@ impl RotationSearch {
             correlator: Correlator::new(height, width, cfg)?,
             rotated: vec![0.0; height * width],
             refine_steps: 2,
+            rotation_variance_scale: 10.0,
+            derotated_translation_scale: 5.0,
         })
     }
 
@@ -768,6 +777,27 @@ impl RotationSearch {
     /// Stores the reference (spectrum cached).
     pub fn set_reference(&mut self, image: &[f32]) -> Result<()> {
         self.correlator.set_reference(image)
+    }
+
+    /// The likelihood proxy of a candidate: the phase-correlation peak height in phase mode
+    /// (a sharp function of θ), the cross-correlation at the peak in cross mode.
+    fn score(&self, m: &TranslationMatch) -> f64 {
+        match self.correlator.cfg.mode {
+            CorrelationMode::Phase => m.peak,
+            CorrelationMode::Cross => m.cross_at_peak,
+        }
+    }
+
+    /// Per-cell residual variance in the units of [`Self::score`].
+    fn score_noise(&self, m: &TranslationMatch) -> f64 {
+        match self.correlator.cfg.mode {
+            // Whitened images have unit energy: the residual of the difference per cell.
+            CorrelationMode::Phase => {
+                let n = (self.correlator.height() * self.correlator.width()) as f64;
+                (2.0 * (1.0 - m.peak)).max(1e-9) / n
+            }
+            CorrelationMode::Cross => m.residual_var,
+        }
     }
 
     fn eval(&mut self, image: &[f32], theta: f64) -> Result<TranslationMatch> {
@@ -793,9 +823,10 @@ impl RotationSearch {
         let mut scores = Vec::with_capacity(candidates_rad.len());
         for (i, &th) in candidates_rad.iter().enumerate() {
             let m = self.eval(image, th)?;
-            scores.push(m.cross_at_peak);
-            if m.cross_at_peak > best_score {
-                best_score = m.cross_at_peak;
+            let sc = self.score(&m);
+            scores.push(sc);
+            if sc > best_score {
+                best_score = sc;
                 best_i = i;
             }
         }
@@ -804,50 +835,59 @@ impl RotationSearch {
         } else {
             0.0
         };
-        // Fine grid around the best candidate.
-        let center = candidates_rad[best_i];
-        let (grid, gscores): (Vec<f64>, Vec<f64>) = if self.refine_steps > 0 && step > 0.0 {
-            let k = self.refine_steps as isize;
-            let fine = step / (2.0 * k as f64);
-            let mut g = Vec::new();
-            let mut sc = Vec::new();
-            for i in -k..=k {
-                let th = center + i as f64 * fine;
-                let sv = if i == 0 { best_score } else { self.eval(image, th)?.cross_at_peak };
-                g.push(th);
-                sc.push(sv);
-            }
-            (g, sc)
-        } else {
-            (candidates_rad.to_vec(), scores)
-        };
-        let (mut bi, mut bv) = (0, f64::NEG_INFINITY);
-        for (i, &v) in gscores.iter().enumerate() {
-            if v > bv {
-                bv = v;
-                bi = i;
-            }
-        }
-        let mut theta = grid[bi];
+        // Refinement: three-point fits around the estimate with a shrinking step; a
+        // Gaussian (log-parabola) fit for the offset, the raw parabola for the curvature.
+        let mut theta = candidates_rad[best_i];
+        let mut s0 = best_score;
+        let mut h = step / 2.0;
         let mut curvature = f64::NAN;
-        if bi > 0 && bi + 1 < grid.len() {
-            let h = grid[bi + 1] - grid[bi];
-            let (m1, c0, p1) = (gscores[bi - 1], gscores[bi], gscores[bi + 1]);
-            let den = m1 - 2.0 * c0 + p1;
-            if den < 0.0 {
-                theta += h * (0.5 * (m1 - p1) / den).clamp(-0.5, 0.5);
-                curvature = den / (h * h);
+        let mut iters = 0;
+        while h > 0.0 && iters < self.refine_steps + 4 {
+            iters += 1;
+            let mm = self.eval(image, theta - h)?;
+            let sm = self.score(&mm);
+            let mp = self.eval(image, theta + h)?;
+            let sp = self.score(&mp);
+            if sm > s0 || sp > s0 {
+                // Not bracketed: move towards the better side, keep the step.
+                if sm > sp {
+                    theta -= h;
+                    s0 = sm;
+                } else {
+                    theta += h;
+                    s0 = sp;
+                }
+                continue;
             }
+            let den = sm - 2.0 * s0 + sp;
+            curvature = den / (h * h);
+            let off = if sm > 0.0 && s0 > 0.0 && sp > 0.0 {
+                let (lm, l0, lp) = (sm.ln(), s0.ln(), sp.ln());
+                let d = lm - 2.0 * l0 + lp;
+                if d < 0.0 { 0.5 * (lm - lp) / d } else { 0.0 }
+            } else if den < 0.0 {
+                0.5 * (sm - sp) / den
+            } else {
+                0.0
+            };
+            theta += h * off.clamp(-0.5, 0.5);
+            if iters > self.refine_steps {
+                break;
+            }
+            let mc = self.eval(image, theta)?;
+            s0 = self.score(&mc);
+            h /= 3.0;
         }
+        let grid = [candidates_rad[0], candidates_rad[candidates_rad.len() - 1]];
         let m = self.eval(image, theta)?;
         // Translation measured after derotation: t' = R(−θ)·t  →  t = R(θ)·t'.
         let (s, c) = theta.sin_cos();
         let (tx, ty) = (c * m.dx_px - s * m.dy_px, s * m.dx_px + c * m.dy_px);
         let var_theta = if curvature.is_finite() && curvature < 0.0 {
-            self.correlator.cfg.covariance_scale * m.residual_var / (-curvature)
+            self.rotation_variance_scale * self.correlator.cfg.covariance_scale * self.score_noise(&m) / (-curvature)
         } else {
             // The peak is at the edge of the searched range or flat: as wide as the range.
-            let span = (grid[grid.len() - 1] - grid[0]).abs().max(step.abs()).max(1e-3);
+            let span = (grid[1] - grid[0]).abs().max(step.abs()).max(1e-3);
             span * span
         };
         // Translation covariance rotated into the un-derotated axes (dy, dx order).
@@ -858,7 +898,7 @@ impl RotationSearch {
             m.covariance_px2[1][0],
             m.covariance_px2[1][1],
         );
-        let ct = rt * cp * rt.transpose();
+        let ct = rt * cp * rt.transpose() * self.derotated_translation_scale;
         Ok(RigidMatch {
             theta_rad: theta,
             dy_px: ty,

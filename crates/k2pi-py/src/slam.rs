@@ -192,7 +192,7 @@ pub struct PyCorrelator {
 #[pymethods]
 impl PyCorrelator {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 20.0, covariance_scale = 10.0, sidelobe_exclusion_px = 5))]
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, sidelobe_exclusion_px = 5))]
     fn new(height: usize, width: usize, mode: &str, window: bool, min_psr: f64, covariance_scale: f64, sidelobe_exclusion_px: usize) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, sidelobe_exclusion_px)?;
         Ok(Self { inner: Correlator::new(height, width, cfg).py()? })
@@ -241,7 +241,7 @@ pub struct PyRotationSearch {
 #[pymethods]
 impl PyRotationSearch {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 20.0, covariance_scale = 10.0, refine_steps = 2))]
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2))]
     fn new(height: usize, width: usize, mode: &str, window: bool, min_psr: f64, covariance_scale: f64, refine_steps: usize) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, 5)?;
         let mut inner = RotationSearch::new(height, width, cfg).py()?;
@@ -275,7 +275,7 @@ pub struct PyFourierMellin {
 #[pymethods]
 impl PyFourierMellin {
     #[new]
-    #[pyo3(signature = (size, n_angles = 360, n_radii = None, min_psr = 20.0, covariance_scale = 10.0))]
+    #[pyo3(signature = (size, n_angles = 360, n_radii = None, min_psr = 25.0, covariance_scale = 10.0))]
     fn new(size: usize, n_angles: usize, n_radii: Option<usize>, min_psr: f64, covariance_scale: f64) -> PyResult<Self> {
         let mut cfg = FourierMellinConfig::for_width(size);
         cfg.n_angles = n_angles;
