@@ -246,7 +246,7 @@ class RigidMatch:
     @property
     def covariance(self) -> _npt.NDArray[_np.float64]: ...
     def reference_from_current(
-        self, cell_size_m: float
+        self, cell_size_m: float, layout: str = "map"
     ) -> tuple[tuple[float, float, float], _npt.NDArray[_np.float64]]: ...
 
 class Correlator:

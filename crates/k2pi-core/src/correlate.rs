@@ -671,6 +671,15 @@ pub fn rotate_bilinear(src: &[f32], height: usize, width: usize, theta_rad: f64,
     Ok(())
 }
 
+/// How an image's axes relate to the frame it is drawn in (the frame origin at the centre).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageLayout {
+    /// Columns = frame +x, rows = frame −y (north-up map view; `CartesianPlan` `frame="world"`).
+    MapView,
+    /// Rows = frame −x (forward is up), columns = frame −y (`CartesianPlan` `frame="vehicle"`).
+    VehicleUp,
+}
+
 /// A rotation + translation match: the result of [`RotationSearch`] or
 /// [`crate::fourier_mellin::FourierMellin`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -700,6 +709,32 @@ impl RigidMatch {
     /// is drawn at `c + D p/cell` with `D = diag(1, −1)`, so `p_c = R(−θ) p_r + cell·D t`,
     /// i.e. `p_r = R(θ) p_c − R(θ)·cell·D t`: yaw = θ, translation = −cell·R(θ)(dx, −dy).
     pub fn reference_from_current(&self, cell_size_m: f64) -> ([f64; 3], [[f64; 3]; 3]) {
+        self.reference_from_current_in(cell_size_m, ImageLayout::MapView)
+    }
+
+    /// [`Self::reference_from_current`] for either image layout.
+    pub fn reference_from_current_in(&self, cell_size_m: f64, layout: ImageLayout) -> ([f64; 3], [[f64; 3]; 3]) {
+        let (p, c) = self.reference_from_current_map(cell_size_m);
+        match layout {
+            ImageLayout::MapView => (p, c),
+            ImageLayout::VehicleUp => {
+                // Map-view axes m = R(π/2)·v (right = −y, up = +x): back with R(−π/2).
+                let a = Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+                let cm = Matrix3::from_fn(|r, k| c[r][k]);
+                let cv = a * cm * a.transpose();
+                (
+                    [p[1], -p[0], p[2]],
+                    [
+                        [cv[(0, 0)], cv[(0, 1)], cv[(0, 2)]],
+                        [cv[(1, 0)], cv[(1, 1)], cv[(1, 2)]],
+                        [cv[(2, 0)], cv[(2, 1)], cv[(2, 2)]],
+                    ],
+                )
+            }
+        }
+    }
+
+    fn reference_from_current_map(&self, cell_size_m: f64) -> ([f64; 3], [[f64; 3]; 3]) {
         let (s, c) = self.theta_rad.sin_cos();
         let (u, v) = (self.dx_px, -self.dy_px);
         let x = -cell_size_m * (c * u - s * v);

@@ -3,7 +3,7 @@
 
 use k2pi_core::Pose2;
 use k2pi_core::correlate::{
-    CorrelationMode, Correlator, CorrelatorConfig, RigidMatch, RotationSearch, TranslationMatch,
+    CorrelationMode, Correlator, CorrelatorConfig, ImageLayout, RigidMatch, RotationSearch, TranslationMatch,
     rotate_bilinear,
 };
 use k2pi_core::ekf::{TrajectoryEkf, UpdateOutcome};
@@ -160,11 +160,17 @@ impl PyRigidMatch {
     }
     /// `reference_from_current` as ((x_m, y_m, yaw_rad), 3×3 covariance) for map-view images
     /// (columns = frame x, rows = −y, origin at the centre) with square cells.
-    fn reference_from_current<'py>(&self, py: Python<'py>, cell_size_m: f64) -> PyResult<((f64, f64, f64), Bound<'py, PyArray2<f64>>)> {
+    #[pyo3(signature = (cell_size_m, layout = "map"))]
+    fn reference_from_current<'py>(&self, py: Python<'py>, cell_size_m: f64, layout: &str) -> PyResult<((f64, f64, f64), Bound<'py, PyArray2<f64>>)> {
+        let lay = match layout {
+            "map" | "world" => ImageLayout::MapView,
+            "vehicle" => ImageLayout::VehicleUp,
+            _ => return Err(crate::errors::InvalidInputError::new_err(format!("layout must be 'map' or 'vehicle', got '{layout}'"))),
+        };
         if !(cell_size_m.is_finite() && cell_size_m > 0.0) {
             return Err(crate::errors::InvalidInputError::new_err(format!("cell_size_m must be > 0, got {cell_size_m}")));
         }
-        let (p, c) = self.inner.reference_from_current(cell_size_m);
+        let (p, c) = self.inner.reference_from_current_in(cell_size_m, lay);
         Ok(((p[0], p[1], p[2]), mat3_out(py, &c)))
     }
     fn __repr__(&self) -> String {
