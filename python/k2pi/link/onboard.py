@@ -147,6 +147,52 @@ def _forward_speed_mps(odometer_rows, span_s: float) -> float:
     return float(np.sum(odometer_rows["distance_m"])) / span_s
 
 
+def _prefetched(sim, max_revolutions: int | None) -> Iterator:
+    """``sim.next_revolution()`` run one revolution ahead in a thread, so that synthesising
+    revolution k+1 overlaps the paced serving of revolution k (as on the radar, where beats
+    arrive continuously)."""
+    import queue
+
+    q: queue.Queue = queue.Queue(maxsize=1)
+    done = threading.Event()
+
+    def put(item) -> None:
+        while not done.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def work() -> None:
+        n = 0
+        try:
+            while not done.is_set() and (max_revolutions is None or n < max_revolutions):
+                rev = sim.next_revolution()
+                if rev is None:
+                    break
+                n += 1
+                put(rev)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(exc)
+            return
+        put(None)
+
+    th = threading.Thread(target=work, name="sim-prefetch", daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        done.set()
+        th.join(5.0)
+
+
 def simulator_events(sim, processor, *, sensors: SimSensorEncoder | None = None,
                      max_revolutions: int | None = None) -> Iterator[Event]:
     """Events from a live simulator, each azimuth's spectrum computed as it arrives.
@@ -157,10 +203,7 @@ def simulator_events(sim, processor, *, sensors: SimSensorEncoder | None = None,
     """
     speed = 0.0
     n = 0
-    while max_revolutions is None or n < max_revolutions:
-        rev = sim.next_revolution()
-        if rev is None:
-            return
+    for rev in _prefetched(sim, max_revolutions):
         n += 1
         lines = []
         if sensors is not None:
