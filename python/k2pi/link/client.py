@@ -139,7 +139,11 @@ class ColossusClient:
             if self._assembler is not None:
                 self._assembler.reset()
             if good:
+                # A session that worked: retry after the initial delay (not in a tight loop
+                # should the radar accept and hang up at once), then back off again.
                 backoff = self.backoff_initial_s
+                if self._stop.wait(backoff):
+                    return
             elif not self._stop.is_set():
                 if self._stop.wait(backoff):
                     return
