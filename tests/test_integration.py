@@ -133,3 +133,62 @@ def test_cli_image_on_a_recording(tmp_path) -> None:
     assert main(["image", str(path), "--out", str(out), "--width", "256", "--cell-m", "0.4"]) == 0
     for name in ("ppi.png", "cartesian.png", "integrated.png"):
         assert (out / name).stat().st_size > 10_000
+
+
+def test_enl_on_the_simulator(tmp_path) -> None:
+    """Ten revolutions 1 m apart over a dense homogeneous clutter patch of the simulator,
+    integrated with their true per-azimuth poses: the ENL of the patch rises ≈9× (measured
+    9.12). The simulator's clutter also has a texture (exponential RCS per scatterer, fixed in
+    the world) that no integration removes, 1/ENL ≈ 1/L + 1/ν, which is why the patch is dense
+    (20 scatterers/m²); at 2/m² the factor falls to ≈3–4."""
+    import k2pi
+    from test_polar2cart import _SIM_SENSORS, sim_spectra
+
+    scen = tmp_path / "enl.toml"
+    scen.write_text(
+        """
+[scenario]
+name = "enl"
+description = "homogeneous clutter patch beside a slow straight drive"
+[[clutter]]
+area_m = [130, 118, 170, 157]
+density_per_m2 = 20.0
+sigma0_m2_per_m2 = 0.01
+[trajectory]
+waypoints = [[140, 100], [200, 100]]
+speed_kmh = 3.6
+accel_mps2 = 2.0
+"""
+        + _SIM_SENSORS
+    )
+    sim = k2pi.Simulator(str(scen), seed=3)
+    scans, poses = [], []
+    for rev in sim:
+        speed = float(np.ptp(rev.true_pose[:, 0]))  # m per 1 s revolution
+        rg, p = sim_spectra(sim.config, rev.beats, speed, rev.encoder_angle_rad)
+        scans.append(PolarScan(rev.t_s.copy(), rev.encoder_angle_rad.copy(), rg, p, {"db_per_unit": 1.0}))
+        poses.append(rev.true_pose.copy())
+        if len(scans) == 11:
+            break
+    t_all = np.concatenate([s.t_s for s in scans])
+    p_all = np.concatenate(poses)
+    pose_fn = lambda t: np.column_stack([np.interp(t, t_all, p_all[:, k]) for k in range(3)])
+    kw = dict(width=300, cell_m=0.25, centre_xy_m=(150.0, 130.0))
+    one = integrate_scans(scans[1:], pose_fn, n_scans=1, **kw)
+    ten = integrate_scans(scans[1:], pose_fn, n_scans=10, **kw)
+    travelled = np.hypot(*(ten.track[-1, :2] - ten.track[0, :2]))
+    j, i = np.meshgrid(np.arange(300), np.arange(300))
+    x, y = 150 + (j - 149.5) * 0.25, 130 + (149.5 - i) * 0.25
+    region = (x > 135) & (x < 165) & (y > 125) & (y < 150)
+
+    def enl(res) -> float:
+        # Remove the slow mean variation with range (1 m rings around the last pose) first.
+        lin = res.mean_linear.astype(np.float64)
+        rr = np.round(np.hypot(x - res.track[-1, 0], y - res.track[-1, 1])).astype(int)
+        ring = np.bincount(rr[region], lin[region], minlength=rr.max() + 1) / np.maximum(np.bincount(rr[region], minlength=rr.max() + 1), 1)
+        return equivalent_number_of_looks((lin / np.maximum(ring[rr], 1e-30))[region])
+
+    e1, e10 = enl(one), enl(ten)
+    print(f"simulator ENL: 1 scan {e1:.2f}, 10 scans over {travelled:.1f} m {e10:.2f}, factor {e10 / e1:.2f}")
+    assert 8.5 < travelled < 10.5
+    assert 6.0 < e10 / e1 < 11.0

@@ -184,3 +184,126 @@ def test_motion_compensation_at_15_kmh() -> None:
     print(f"motion compensation at 15 km/h: relative linear-power error vs at rest {e_comp:.3f} (compensated) vs {e_unco:.3f} (uncompensated)")
     assert e_comp < 0.25 * e_unco
     assert e_unco > 0.5  # the uncompensated image really is wrong: ≈4 m of travel per revolution
+
+
+# --- the same check on the simulator (k2pi.Simulator) -----------------------------------------
+
+_SIM_SENSORS = """
+[odometer]
+rate_hz = 50.0
+scale_error = 0.0
+noise_m_per_sqrt_m = 0.001
+tick_m = 0.001
+[compass]
+rate_hz = 10.0
+bias_deg = 0.0
+noise_std_deg = 0.05
+disturbance_std_deg = 0.0
+disturbance_length_m = 50.0
+"""
+
+
+def sim_spectra(cfg, beats: np.ndarray, speed_mps: float, az: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An independent numpy range processor for the tests: Hann window, FFT of both ramps,
+    each ramp's spectrum moved by the Doppler of a stationary scatterer (v_r = −v cos θ; up
+    ramp at R + δ, down ramp at R − δ), linear mean of the two, dB, gate 3–100 m."""
+    n = beats.shape[-1]
+    w = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)
+    sp = np.fft.rfft(beats.astype(np.float64) * w, axis=-1)
+    r = np.arange(sp.shape[-1]) * (cfg.sample_rate_hz / n) / cfg.beat_hz_per_m
+    pu, pd = np.abs(sp[:, 0]) ** 2, np.abs(sp[:, 1]) ** 2
+    d = cfg.doppler_hz_per_mps * (-speed_mps * np.cos(az)) / cfg.beat_hz_per_m
+    pu = np.array([np.interp(r + d[a], r, pu[a]) for a in range(len(az))])
+    pd = np.array([np.interp(r - d[a], r, pd[a]) for a in range(len(az))])
+    g = (r >= 3) & (r <= 100)
+    return r[g].copy(), np.ascontiguousarray(10 * np.log10(0.5 * (pu + pd)[:, g] + 1e-3), dtype=np.float32)
+
+
+def _mc_scenario(stop_x_m: float | None) -> str:
+    stop = "stops = [{ waypoint = 1, duration_s = 3.0 }]" if stop_x_m is not None else ""
+    wx = 150.0 if stop_x_m is None else stop_x_m
+    return f"""
+[scenario]
+name = "mc"
+description = "posts and two buildings beside a straight road, 15 km/h"
+[[clutter]]
+area_m = [0, 0, 300, 200]
+density_per_m2 = 0.2
+sigma0_m2_per_m2 = 0.002
+[[buildings]]
+corners = [[120, 120], [180, 120], [180, 140], [120, 140]]
+rcs_per_m = 2.0
+height_m = 8
+[[buildings]]
+corners = [[100, 60], [130, 60], [130, 75], [100, 75]]
+rcs_per_m = 2.0
+height_m = 8
+[[poles]]
+positions = [[140, 90], [160, 112], [175, 85], [190, 100], [120, 105], [200, 80]]
+rcs_m2 = 5.0
+height_m = 2
+[trajectory]
+waypoints = [[110, 100], [{wx}, 100], [260, 100]]
+speed_kmh = 15.0
+accel_mps2 = 2.0
+{stop}
+""" + _SIM_SENSORS
+
+
+def test_motion_compensation_on_the_simulator(tmp_path) -> None:
+    """A revolution at 15 km/h, placed with dead-reckoned per-azimuth poses, puts the posts
+    where the revolution taken at rest at its mid-point puts them; the uncompensated one
+    misplaces them by up to ≈2 m."""
+    move = tmp_path / "move.toml"
+    move.write_text(_mc_scenario(None))
+    sim = k2pi.Simulator(str(move), seed=1)
+    dr = k2pi.DeadReckoner(0.0, (110.0, 100.0, 0.0))
+    moving = None
+    for rev in sim:
+        dr.push_streams(
+            np.ascontiguousarray(rev.odometer["t_s"]), np.ascontiguousarray(rev.odometer["distance_m"]),
+            np.ascontiguousarray(rev.compass["t_s"]), np.ascontiguousarray(rev.compass["heading_rad"]),
+        )
+        if moving is not None:
+            break  # the next revolution's messages cover the end of the moving one
+        if rev.true_pose[180, 0] > 148.0 and np.ptp(rev.true_pose[:, 0]) > 4.0:
+            moving = rev
+    assert moving is not None
+    # The rest scan: same scene and seed, the vehicle stopped exactly at that mid pose.
+    mid = moving.true_pose[180]
+    stop = tmp_path / "stop.toml"
+    stop.write_text(_mc_scenario(float(mid[0])))
+    rest = next(r for r in k2pi.Simulator(str(stop), seed=1) if np.ptp(r.true_pose[:, 0]) < 1e-9 and abs(r.true_pose[0, 0] - mid[0]) < 1e-6)
+    cfg = sim.config
+    rg, p_rest = sim_spectra(cfg, rest.beats, 0.0, rest.encoder_angle_rad)
+    _, p_move = sim_spectra(cfg, moving.beats, 15 / 3.6, moving.encoder_angle_rad)
+    az = np.ascontiguousarray(moving.encoder_angle_rad)
+    poses_dr, _ = dr.poses_at(np.ascontiguousarray(moving.t_s))
+    assert np.max(np.abs(poses_dr[:, :2] - moving.true_pose[:, :2])) < 0.05
+    kw = dict(frame="world", centre_x_m=150.0, centre_y_m=100.0)
+    img = {
+        "rest": CartesianPlan(rg, np.ascontiguousarray(rest.encoder_angle_rad), 500, 0.2, frame_from_radar=np.ascontiguousarray(rest.true_pose[0]), **kw).apply(p_rest),
+        "compensated": CartesianPlan(rg, az, 500, 0.2, frame_from_radar=np.ascontiguousarray(poses_dr), **kw).apply(p_move),
+        "uncompensated": CartesianPlan(rg, az, 500, 0.2, frame_from_radar=np.ascontiguousarray(poses_dr[180]), **kw).apply(p_move),
+    }
+    from scipy.ndimage import gaussian_filter
+
+    poles = np.array([[140, 90], [160, 112], [175, 85], [190, 100], [120, 105], [200, 80]], float)
+
+    def pole_errors(im: np.ndarray) -> np.ndarray:
+        lin = gaussian_filter(np.nan_to_num(10 ** (im / 10)), 1.0)
+        errs = []
+        for px, py in poles:
+            r0, c0 = int(round(249.5 - (py - 100) / 0.2)), int(round((px - 150) / 0.2 + 249.5))
+            win = lin[r0 - 15 : r0 + 16, c0 - 15 : c0 + 16]
+            k = np.unravel_index(np.argmax(win), win.shape)
+            x = 150 + (c0 - 15 + k[1] - 249.5) * 0.2
+            y = 100 + (249.5 - (r0 - 15 + k[0])) * 0.2
+            errs.append(np.hypot(x - px, y - py))
+        return np.array(errs)
+
+    e = {k: pole_errors(v) for k, v in img.items()}
+    print("simulator, 15 km/h: post position error (m) " + ", ".join(f"{k} mean {v.mean():.2f} max {v.max():.2f}" for k, v in e.items()))
+    assert e["rest"].max() < 0.3
+    assert e["compensated"].max() < 0.5 and e["compensated"].mean() < 0.3
+    assert e["uncompensated"].max() > 1.5 and e["uncompensated"].mean() > 3 * e["compensated"].mean()

@@ -130,6 +130,9 @@ pub struct DeadReckoner {
     cov: Matrix4<f64>,
     t_s: f64,
     history: Vec<ReckonedPose>,
+    /// Indices into `history` of the records that carry a new position (the initial one and
+    /// every odometer message): positions are interpolated between these only.
+    position_records: Vec<usize>,
     increments: Vec<OdometryIncrement>,
 }
 
@@ -153,6 +156,7 @@ impl DeadReckoner {
             cov,
             t_s: t0_s,
             history: Vec::new(),
+            position_records: vec![0],
             increments: Vec::new(),
         };
         r.record();
@@ -205,6 +209,7 @@ impl DeadReckoner {
         });
         self.pose = next;
         self.t_s = t_s;
+        self.position_records.push(self.history.len());
         self.record();
         Ok(())
     }
@@ -228,14 +233,15 @@ impl DeadReckoner {
         Ok(())
     }
 
-    /// Feeds two time-ordered message streams, merged by time (compass first on ties).
+    /// Feeds two time-ordered message streams, merged by time (odometer first on ties: its
+    /// increment was travelled before that instant, along the previous heading).
     pub fn push_streams(&mut self, odometer: &[(f64, f64)], compass: &[(f64, f64)]) -> Result<()> {
         crate::scan::check_times("odometer t_s", &odometer.iter().map(|m| m.0).collect::<Vec<_>>())?;
         crate::scan::check_times("compass t_s", &compass.iter().map(|m| m.0).collect::<Vec<_>>())?;
         let (mut i, mut j) = (0, 0);
         while i < odometer.len() || j < compass.len() {
             let take_compass = match (odometer.get(i), compass.get(j)) {
-                (Some(o), Some(c)) => c.0 <= o.0,
+                (Some(o), Some(c)) => c.0 < o.0,
                 (None, Some(_)) => true,
                 _ => false,
             };
@@ -299,9 +305,24 @@ impl DeadReckoner {
         };
         let dt = b.t_s - a.t_s;
         let alpha = if dt > 0.0 { (t_s - a.t_s) / dt } else { 1.0 };
+        let mut pose = a.pose.interpolate(&b.pose, alpha);
+        // Position: between the position-carrying records around t_s (a compass record only
+        // repeats the last position, which would make the track stall between odometer
+        // messages); held after the last odometer message.
+        let pr = &self.position_records;
+        let m = pr.partition_point(|&k| h[k].t_s <= t_s).saturating_sub(1);
+        if let (Some(pa), Some(pb)) = (pr.get(m).and_then(|&k| h.get(k)), pr.get(m + 1).and_then(|&k| h.get(k))) {
+            let dtp = pb.t_s - pa.t_s;
+            let beta = if dtp > 0.0 { ((t_s - pa.t_s) / dtp).clamp(0.0, 1.0) } else { 1.0 };
+            pose.x_m = pa.pose.x_m + beta * (pb.pose.x_m - pa.pose.x_m);
+            pose.y_m = pa.pose.y_m + beta * (pb.pose.y_m - pa.pose.y_m);
+        } else if let Some(pa) = pr.get(m).and_then(|&k| h.get(k)) {
+            pose.x_m = pa.pose.x_m;
+            pose.y_m = pa.pose.y_m;
+        }
         Ok(ReckonedPose {
             t_s,
-            pose: a.pose.interpolate(&b.pose, alpha),
+            pose,
             covariance: a.covariance * (1.0 - alpha) + b.covariance * alpha,
         })
     }
@@ -337,6 +358,19 @@ mod tests {
         assert!((mid.y_m - 2.75).abs() < 1e-12);
         assert!(dr.pose_at(1.2).is_err() && dr.pose_at(-0.1).is_err());
         assert!(matches!(dr.push_odometer(0.5, 1.0), Err(K2piError::Time { .. })));
+    }
+
+    #[test]
+    fn position_is_interpolated_between_odometer_messages() {
+        let mut dr = DeadReckoner::new(DeadReckoningConfig::default(), 0.0, Pose2::identity(), Matrix3::zeros()).unwrap();
+        dr.push_compass(0.0, FRAC_PI_2).unwrap(); // east
+        dr.push_odometer(1.0, 1.0).unwrap();
+        dr.push_compass(1.5, FRAC_PI_2).unwrap(); // only repeats the position
+        dr.push_odometer(2.0, 1.0).unwrap();
+        let p = dr.pose_at(1.25).unwrap().pose;
+        assert!((p.x_m - 1.25).abs() < 1e-12, "{}", p.x_m);
+        let p = dr.pose_at(1.75).unwrap().pose;
+        assert!((p.x_m - 1.75).abs() < 1e-12, "{}", p.x_m);
     }
 
     /// Monte Carlo: the propagated covariance matches the spread of simulated runs.
