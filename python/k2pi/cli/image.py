@@ -10,9 +10,9 @@ referenced) and, where poses are known, ``integrated.png`` (the last ``--scans``
 integrated north-up in linear power, with the track and a scale bar).
 
 Poses of real data: Oxford's ``gt/radar_odometry.csv`` beside ``radar/`` is chained into a
-trajectory (rows are the newer scan's pose in the older scan's frame; Oxford's vehicle frame is
-x forward, y right, so y and yaw change sign into k2pi's x forward, y left). Without poses
-no integrated image is written (said on stdout).
+trajectory, with the row convention that ``tests/test_oxford_odometry.py`` establishes against
+the GPS track (a row is newer_from_older with the x axis reversed). Without poses no
+integrated image is written (said on stdout).
 """
 
 from __future__ import annotations
@@ -48,7 +48,12 @@ def _oxford_poses(run: Path, scans: list) -> object | None:
         for row in csv.DictReader(fh):
             dst = int(row["destination_radar_timestamp"])
             src = int(row["source_radar_timestamp"])
-            rel[dst] = (src, float(row["x"]), -float(row["y"]), -float(row["yaw"]))
+            # Convention established against GPS in tests/test_oxford_odometry.py: a row is
+            # newer_from_older, expressed with the vehicle x axis reversed; as k2pi
+            # older_from_newer that is R(π)·inverse(row)·R(π)⁻¹.
+            x, y, yaw = float(row["x"]), float(row["y"]), float(row["yaw"])
+            c, s = np.cos(yaw), np.sin(yaw)
+            rel[dst] = (src, c * x + s * y, -s * x + c * y, -yaw)
     t0_us = round(scans[0].metadata["t0_unix_s"] * 1e6)
     first = int(Path(scans[0].metadata["file"]).stem)
     times, poses = [first], [np.zeros(3)]
