@@ -6,8 +6,9 @@
 //!   `beamwidth_3db_deg`), so the two-way voltage factor of the spec is
 //!   g(δ)² = exp(−4·ln2·(δ/θ3)²) (−6 dB two-way at δ = ±θ3/2). The lobe is cut at
 //!   |δ| ≤ 1.5·θ3 (two-way power −54 dB). In elevation, a fan beam pointing at the horizon
-//!   with a Gaussian pattern of the same form and beamwidth θel = 30000/(G·θ3) degrees
-//!   (the gain–beamwidth rule of thumb: ≈ 60° for 20 dB and 5°), clamped to [5°, 120°].
+//!   with a Gaussian pattern in the sine of the elevation ε, exp(−ln2·(sin ε/sin(θel/2))²)
+//!   two-way voltage (3 dB one-way at ε = ±θel/2), θel = 30000/(G·θ3) degrees (the
+//!   gain–beamwidth rule of thumb: ≈ 60° for 20 dB and 5°), clamped to [5°, 120°].
 //! - Radar equation: received power P = Pt·G²·λ²·σ/((4π)³·R⁴) with R the slant range
 //!   from the antenna (mount height) to the scatterer; amplitude A = g²·√P·(LSB/√W).
 //! - Range gate: scatterers with slant range < 0.5 m or horizontal range > 1.1·range_max_m
@@ -20,7 +21,7 @@
 //!   (v_scatterer − v_radar)·u with u the unit vector from the antenna to the scatterer.
 
 use super::beat::Echo;
-use super::scene::{Scatterers, Segment};
+use super::scene::{CellIndex, Segment};
 use crate::config::RadarConfig;
 use crate::physics::{dbm_to_w, db_to_linear};
 
@@ -84,7 +85,7 @@ impl Beam {
         let rays = (2.0 * cut / RAY_STEP_RAD).ceil() as usize + 1;
         Self {
             k_az: 4.0 * std::f64::consts::LN_2 / (th3 * th3),
-            k_el: 4.0 * std::f64::consts::LN_2 / (th_el * th_el),
+            k_el: std::f64::consts::LN_2 / (th_el / 2.0).sin().powi(2),
             cut_rad: cut,
             tan_cut: cut.tan(),
             far_m: FAR_CUT_FACTOR * config.range_max_m,
@@ -103,9 +104,16 @@ impl Beam {
         self.cut_rad
     }
 
-    /// Two-way voltage pattern g² at azimuth offset `d_az` and elevation `el` (rad).
+    /// Two-way voltage pattern g² at azimuth offset `d_az` (rad) and elevation `el` (rad).
     pub fn pattern(&self, d_az_rad: f64, el_rad: f64) -> f64 {
-        (-self.k_az * d_az_rad * d_az_rad - self.k_el * el_rad * el_rad).exp()
+        self.pattern_sine(d_az_rad, el_rad.sin())
+    }
+
+    /// The same with the elevation given by its sine (the elevation lobe is Gaussian in
+    /// sin ε, 3 dB one-way at sin ε = ±sin(θel/2)).
+    #[inline]
+    pub fn pattern_sine(&self, d_az_rad: f64, sin_el: f64) -> f64 {
+        (-self.k_az * d_az_rad * d_az_rad - self.k_el * sin_el * sin_el).exp()
     }
 
     /// Amplitude before the front end (LSB) of an RCS `rcs_m2` at slant range `r_m`
@@ -184,12 +192,13 @@ impl Beam {
         dist_m <= lim + OCCLUSION_SLACK_M
     }
 
-    /// Appends to `out` the echoes of the static candidates and the moving points seen
-    /// by the antenna `ant`, with `walls` as occluders.
+    /// Appends to `out` the echoes of the static scatterers of `index` and of the moving
+    /// points seen by the antenna `ant`, with `walls` as occluders. Only the cells that
+    /// overlap the beam's wedge are visited.
     pub fn gather(
         &mut self,
         ant: &Antenna,
-        cand: &Scatterers,
+        index: &CellIndex,
         movers: &[MovingPoint],
         walls: &[Segment],
         out: &mut Vec<Echo>,
@@ -197,28 +206,52 @@ impl Beam {
         self.occlusion(ant, walls);
         let (s, c) = ant.beam_yaw_rad.sin_cos();
         let far2 = self.far_m * self.far_m;
-        let n = cand.len();
-        let (xs, ys, zs) = (&cand.x_m[..n], &cand.y_m[..n], &cand.z_m[..n]);
-        let (rcs, ph) = (&cand.rcs_m2[..n], &cand.phase_rad[..n]);
-        for i in 0..n {
-            let dx = xs[i] - ant.x_m;
-            let dy = ys[i] - ant.y_m;
-            let u = dx * c + dy * s;
-            if u <= 0.0 {
-                continue;
+        // The wedge (apex at the antenna, half-angle cut, length far) lies inside the
+        // triangle apex, far·(1, ±tan cut) in the beam frame: its bounding box.
+        let (fx, fy) = (self.far_m * c, self.far_m * s);
+        let (wx, wy) = (-self.far_m * self.tan_cut * s, self.far_m * self.tan_cut * c);
+        let xs4 = [ant.x_m, ant.x_m + fx + wx, ant.x_m + fx - wx];
+        let ys4 = [ant.y_m, ant.y_m + fy + wy, ant.y_m + fy - wy];
+        let x_lo = xs4.iter().copied().fold(f64::INFINITY, f64::min);
+        let x_hi = xs4.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let y_lo = ys4.iter().copied().fold(f64::INFINITY, f64::min);
+        let y_hi = ys4.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // A cell can hold a point of the wedge only if its centre is within the cell's
+        // half-diagonal of the wedge.
+        let rc = index.cell_m() * std::f64::consts::FRAC_1_SQRT_2;
+        let rc_side = rc / self.cut_rad.cos();
+        let pts = &index.points;
+        let (xs, ys, zs) = (&pts.x_m[..], &pts.y_m[..], &pts.z_m[..]);
+        let (rcs, ph) = (&pts.rcs_m2[..], &pts.phase_rad[..]);
+        let tan_cut = self.tan_cut;
+        let far = self.far_m;
+        index.for_cells_in_box(x_lo, x_hi, y_lo, y_hi, |range, cx, cy| {
+            let (dx, dy) = (cx - ant.x_m, cy - ant.y_m);
+            let cu = dx * c + dy * s;
+            let cv = -dx * s + dy * c;
+            if cu < -rc || cu > far + rc || cv.abs() > cu.max(0.0) * tan_cut + rc_side {
+                return;
             }
-            let v = -dx * s + dy * c;
-            if v.abs() > u * self.tan_cut {
-                continue;
+            for i in range {
+                let dx = xs[i] - ant.x_m;
+                let dy = ys[i] - ant.y_m;
+                let u = dx * c + dy * s;
+                if u <= 0.0 {
+                    continue;
+                }
+                let v = -dx * s + dy * c;
+                if v.abs() > u * tan_cut {
+                    continue;
+                }
+                let h2 = dx * dx + dy * dy;
+                if h2 > far2 {
+                    continue;
+                }
+                if let Some(e) = self.echo(ant, dx, dy, zs[i], u, v, h2, rcs[i], ph[i], 0.0, 0.0) {
+                    out.push(e);
+                }
             }
-            let h2 = dx * dx + dy * dy;
-            if h2 > far2 {
-                continue;
-            }
-            if let Some(e) = self.echo(ant, dx, dy, zs[i], u, v, h2, rcs[i], ph[i], 0.0, 0.0) {
-                out.push(e);
-            }
-        }
+        });
         for m in movers {
             let dx = m.x_m - ant.x_m;
             let dy = m.y_m - ant.y_m;
@@ -268,8 +301,7 @@ impl Beam {
         if !self.visible(d_az, h) {
             return None;
         }
-        let el = dz.atan2(h);
-        let amp = self.amp_1m * rcs.sqrt() / r2 * self.pattern(d_az, el);
+        let amp = self.amp_1m * rcs.sqrt() / r2 * self.pattern_sine(d_az, dz / r);
         let vr = ((vx - ant.vx_mps) * dx + (vy - ant.vy_mps) * dy) / r;
         Some(Echo { amp_lsb: amp, range_m: r, radial_velocity_mps: vr, phase_rad: phase })
     }
@@ -278,6 +310,11 @@ impl Beam {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::scene::Scatterers;
+
+    fn idx(sc: &Scatterers) -> CellIndex {
+        CellIndex::new(sc, 8.0)
+    }
 
     fn antenna() -> Antenna {
         Antenna { x_m: 0.0, y_m: 0.0, z_m: 3.0, beam_yaw_rad: 0.0, vx_mps: 0.0, vy_mps: 0.0 }
@@ -301,7 +338,7 @@ mod tests {
         cand.push(30.0, 0.0, 3.0, 1.0, 0.0); // on it
         let walls = [[30.0, -10.0, 30.0, 10.0]];
         let mut out = Vec::new();
-        b.gather(&antenna(), &cand, &[], &walls, &mut out);
+        b.gather(&antenna(), &idx(&cand), &[], &walls, &mut out);
         let ranges: Vec<f64> = out.iter().map(|e| e.range_m).collect();
         assert_eq!(ranges.len(), 2, "{ranges:?}");
         assert!((ranges[0] - 20.0).abs() < 1e-9 && (ranges[1] - 30.0).abs() < 1e-9);
@@ -316,12 +353,12 @@ mod tests {
         let mut ant = antenna();
         ant.vx_mps = 2.0; // driving towards it: it approaches
         let mut out = Vec::new();
-        b.gather(&ant, &cand, &[], &[], &mut out);
+        b.gather(&ant, &idx(&cand), &[], &[], &mut out);
         assert!((out[0].radial_velocity_mps + 2.0).abs() < 1e-12);
         // A mover receding at 3 m/s on the axis.
         let m = MovingPoint { x_m: 30.0, y_m: 0.0, z_m: 3.0, rcs_m2: 1.0, phase_rad: 0.0, vx_mps: 3.0, vy_mps: 0.0 };
         out.clear();
-        b.gather(&antenna(), &Scatterers::default(), &[m], &[], &mut out);
+        b.gather(&antenna(), &idx(&Scatterers::default()), &[m], &[], &mut out);
         assert!((out[0].radial_velocity_mps - 3.0).abs() < 1e-12);
     }
 }

@@ -24,16 +24,19 @@
 //!    a few hundred hertz, inside the first FFT bin) whose power at the ADC is
 //!    `leakage_power_dbm` referred to the antenna port through the pass-band gain (i.e.
 //!    the residual the filter lets through), same phase on every ramp.
-//! 3. Thermal noise, white Gaussian, kT0·F·(fs/2) referred to the antenna port; the gain
+//! 3. Thermal noise, white Gaussian (polar method), kT0·F·(fs/2) referred to the antenna port; the gain
 //!    staging maps it to `adc_noise_rms_lsb` LSB rms at the ADC, so a tone of received
 //!    power P has the amplitude `adc_noise_rms_lsb·√(2P/N)` LSB in the pass band.
 //! 4. ADC: rounding to the nearest code and clipping to the signed `adc_bits` range
 //!    [−2^(b−1), 2^(b−1) − 1]; clipped samples are counted.
 //!
-//! Synthesis uses a phasor recurrence, not a cosine per sample: each tone is
-//! Re(Z_b·p_l) on blocks of 8 samples, p_l = e^{jωl} (f32 lanes, vectorised), and
-//! the block phasor Z_{b+1} = Z_b·e^{j8ω} in f64, so the error does not grow.
+//! Synthesis never evaluates a cosine per sample. With few echoes each tone is a phasor
+//! recurrence, Re(Z_b·p_l) on blocks of 8 samples, p_l = e^{jωl} (f32 lanes,
+//! vectorised), and the block phasor Z_{b+1} = Z_b·e^{j8ω} in f64, so the error does not
+//! grow. With more than [`DIRECT_MAX_ECHOES`] echoes the tones are gridded
+//! ([`crate::sim::grid`]) and each ramp costs one inverse FFT.
 
+use super::grid::Gridder;
 use super::scenario::FrontendSpec;
 use crate::config::{RadarConfig, Receiver};
 use crate::error::{K2piError, Result};
@@ -75,7 +78,16 @@ pub struct BeatSynth {
     /// Leakage waveform of one ramp pair (2n), added to every azimuth.
     leakage: Vec<f32>,
     acc: Vec<f32>,
+    /// Block phasors of the two tones being added (scratch, 4 × blocks).
+    blocks: Vec<f32>,
+    grid_up: Gridder,
+    grid_down: Gridder,
 }
+
+/// Up to this many echoes an azimuth is synthesised tone by tone (exact phasor
+/// recurrence); above, by Gaussian gridding and one inverse FFT per ramp ([`Gridder`],
+/// ≈ −100 dB of the strongest echo), which costs ≈ 12 grid updates per echo instead of N.
+pub const DIRECT_MAX_ECHOES: usize = 24;
 
 impl BeatSynth {
     /// Plans the synthesis for `config` and the front end `frontend`; `leak_phase_rad`
@@ -117,6 +129,9 @@ impl BeatSynth {
             adc_max: full - 1.0,
             leakage: vec![0.0; 2 * n],
             acc: vec![0.0; 2 * n],
+            blocks: vec![0.0; 4 * n.div_ceil(8)],
+            grid_up: Gridder::new(n),
+            grid_down: Gridder::new(n),
         };
         let leak_amp = lsb_per_sqrt_w * dbm_to_w(config.leakage_power_dbm).sqrt();
         let leak_f = frontend.leakage_range_m * s.beat_hz_per_m;
@@ -137,6 +152,13 @@ impl BeatSynth {
     /// Complex gain of the front-end filter at beat frequency `f_hz` (negative
     /// frequencies give the conjugate): (|H|, ∠H).
     pub fn frontend_gain(&self, f_hz: f64) -> (f64, f64) {
+        let (hr, hi) = self.frontend_response(f_hz);
+        ((hr * hr + hi * hi).sqrt(), hi.atan2(hr))
+    }
+
+    /// Complex gain H(f) = (re, im) of the front-end filter at beat frequency `f_hz`.
+    #[inline]
+    pub fn frontend_response(&self, f_hz: f64) -> (f64, f64) {
         if self.hp_order == 0 {
             return (1.0, 0.0);
         }
@@ -156,9 +178,10 @@ impl BeatSynth {
             den_re = a;
         }
         let den2 = den_re * den_re + den_im * den_im;
-        let hr = (num_re * den_re + num_im * den_im) / den2;
-        let hi = (num_im * den_re - num_re * den_im) / den2;
-        ((hr * hr + hi * hi).sqrt(), hi.atan2(hr))
+        (
+            (num_re * den_re + num_im * den_im) / den2,
+            (num_im * den_re - num_re * den_im) / den2,
+        )
     }
 
     /// Samples per ramp.
@@ -172,24 +195,61 @@ impl BeatSynth {
         let n = self.n;
         self.acc.copy_from_slice(&self.leakage);
         let fs = self.fs_hz;
+        let gridded = echoes.len() > DIRECT_MAX_ECHOES;
+        if gridded {
+            self.grid_up.clear();
+            self.grid_down.clear();
+        }
         for e in echoes {
             let f_r = self.beat_hz_per_m * e.range_m;
             let f_d = self.doppler_hz_per_mps * e.radial_velocity_mps;
             let f_up = f_r + f_d;
             let f_down = f_r - f_d;
-            let (g_up, ph_up) = self.frontend_gain(f_up);
-            let (g_dn, ph_dn) = self.frontend_gain(f_down);
-            let phase_up = reduce(self.four_pi_f0_over_c * e.range_m) + e.phase_rad + ph_up;
+            let geo_up = reduce(self.four_pi_f0_over_c * e.range_m) + e.phase_rad;
             let r_down = e.range_m + e.radial_velocity_mps * self.ramp_s;
-            let phase_dn = -(reduce(self.four_pi_f0_over_c * r_down) + e.phase_rad) + ph_dn;
+            let geo_dn = -(reduce(self.four_pi_f0_over_c * r_down) + e.phase_rad);
+            if gridded {
+                // z = amp·e^{jφ}·H(f): no angle of H needed.
+                let (hr, hi) = self.frontend_response(f_up);
+                let (s_, c_) = geo_up.sin_cos();
+                let (zr, zi) = (e.amp_lsb * (c_ * hr - s_ * hi), e.amp_lsb * (c_ * hi + s_ * hr));
+                self.grid_up.add_complex(zr, zi, TAU * f_up / fs);
+                let (hr, hi) = self.frontend_response(f_down);
+                let (s_, c_) = geo_dn.sin_cos();
+                let (zr, zi) = (e.amp_lsb * (c_ * hr - s_ * hi), e.amp_lsb * (c_ * hi + s_ * hr));
+                self.grid_down.add_complex(zr, zi, TAU * f_down / fs);
+            } else {
+                let (g_up, ph_up) = self.frontend_gain(f_up);
+                let (g_dn, ph_dn) = self.frontend_gain(f_down);
+                let (up, down) = self.acc.split_at_mut(n);
+                add_tone_pair(
+                    [up, down],
+                    [e.amp_lsb * g_up, e.amp_lsb * g_dn],
+                    [f_up, f_down],
+                    [geo_up + ph_up, geo_dn + ph_dn],
+                    fs,
+                    &mut self.blocks,
+                );
+            }
+        }
+        if gridded {
             let (up, down) = self.acc.split_at_mut(n);
-            add_tone(up, e.amp_lsb * g_up, f_up, phase_up, fs);
-            add_tone(down, e.amp_lsb * g_dn, f_down, phase_dn, fs);
+            self.grid_up.finish_into(up);
+            self.grid_down.finish_into(down);
         }
         let mut clipped = 0usize;
         let sigma = self.noise_rms_lsb;
+        let mut spare: Option<f64> = None;
         for (o, &a) in out.iter_mut().zip(self.acc.iter()) {
-            let v = (a as f64 + sigma * rng.normal()).round() as f32;
+            let z = match spare.take() {
+                Some(z) => z,
+                None => {
+                    let (z0, z1) = polar_normals(rng);
+                    spare = Some(z1);
+                    z0
+                }
+            };
+            let v = (a as f64 + sigma * z).round() as f32;
             let q = if v < self.adc_min {
                 clipped += 1;
                 self.adc_min
@@ -205,10 +265,105 @@ impl BeatSynth {
     }
 }
 
+/// Two independent standard normal deviates (Marsaglia's polar method: no
+/// trigonometric call, unlike Box–Muller).
+#[inline]
+fn polar_normals(rng: &mut Rng) -> (f64, f64) {
+    loop {
+        let u = 2.0 * rng.uniform() - 1.0;
+        let v = 2.0 * rng.uniform() - 1.0;
+        let s = u * u + v * v;
+        if s > 0.0 && s < 1.0 {
+            let f = (-2.0 * s.ln() / s).sqrt();
+            return (u * f, v * f);
+        }
+    }
+}
+
 /// x modulo 2π (in [0, 2π) up to rounding), cheaper than `rem_euclid`.
 #[inline]
 fn reduce(x: f64) -> f64 {
     x - (x * (1.0 / TAU)).floor() * TAU
+}
+
+/// Lane phasors p_l = e^{jωl}, l = 0..8 (f32), and e^{j8ω} (f64), by recurrence in f64.
+#[inline]
+fn lanes(w: f64) -> ([f32; 8], [f32; 8], f64, f64) {
+    let (s1, c1) = w.sin_cos();
+    let mut pr = [0f32; 8];
+    let mut pi = [0f32; 8];
+    let (mut qr, mut qi) = (1.0f64, 0.0f64);
+    for l in 0..8 {
+        pr[l] = qr as f32;
+        pi[l] = qi as f32;
+        let a = qr * c1 - qi * s1;
+        qi = qr * s1 + qi * c1;
+        qr = a;
+    }
+    (pr, pi, qr, qi)
+}
+
+/// Two tones at once (the up and the down ramp of one echo): [`add_tone`] for each,
+/// with the two block-phasor recurrences interleaved (independent chains) into
+/// `blocks`, then the lane loops free of any dependency.
+pub fn add_tone_pair(
+    acc: [&mut [f32]; 2],
+    amp: [f64; 2],
+    f_hz: [f64; 2],
+    phase_rad: [f64; 2],
+    fs_hz: f64,
+    blocks: &mut [f32],
+) {
+    let n = acc[0].len();
+    let nb = n.div_ceil(8);
+    if acc[1].len() != n || blocks.len() < 4 * nb {
+        // Not the planned shape: fall back to the one-tone path.
+        let [a0, a1] = acc;
+        add_tone(a0, amp[0], f_hz[0], phase_rad[0], fs_hz);
+        add_tone(a1, amp[1], f_hz[1], phase_rad[1], fs_hz);
+        return;
+    }
+    let (pr0, pi0, c0, s0) = lanes(TAU * f_hz[0] / fs_hz);
+    let (pr1, pi1, c1, s1) = lanes(TAU * f_hz[1] / fs_hz);
+    let (sp0, cp0) = phase_rad[0].sin_cos();
+    let (sp1, cp1) = phase_rad[1].sin_cos();
+    let (mut zr0, mut zi0) = (amp[0] * cp0, amp[0] * sp0);
+    let (mut zr1, mut zi1) = (amp[1] * cp1, amp[1] * sp1);
+    let (b0, rest) = blocks.split_at_mut(2 * nb);
+    let (b1, _) = rest.split_at_mut(2 * nb);
+    for (q0, q1) in b0.chunks_exact_mut(2).zip(b1.chunks_exact_mut(2)) {
+        q0[0] = zr0 as f32;
+        q0[1] = zi0 as f32;
+        q1[0] = zr1 as f32;
+        q1[1] = zi1 as f32;
+        let t0 = zr0 * c0 - zi0 * s0;
+        zi0 = zr0 * s0 + zi0 * c0;
+        zr0 = t0;
+        let t1 = zr1 * c1 - zi1 * s1;
+        zi1 = zr1 * s1 + zi1 * c1;
+        zr1 = t1;
+    }
+    let [a0, a1] = acc;
+    lane_loop(a0, b0, &pr0, &pi0);
+    lane_loop(a1, b1, &pr1, &pi1);
+}
+
+/// acc[8b + l] += Re(Z_b·p_l) with Z_b = (blocks[2b], blocks[2b+1]).
+#[inline]
+fn lane_loop(acc: &mut [f32], blocks: &[f32], pr: &[f32; 8], pi: &[f32; 8]) {
+    let (full, rest) = acc.as_chunks_mut::<8>();
+    let (zs, _) = blocks.as_chunks::<2>();
+    for (blk, z) in full.iter_mut().zip(zs.iter()) {
+        let (a, b) = (z[0], z[1]);
+        for l in 0..8 {
+            blk[l] += a * pr[l] - b * pi[l];
+        }
+    }
+    if let Some(z) = zs.get(full.len()) {
+        for (l, v) in rest.iter_mut().enumerate() {
+            *v += z[0] * pr[l] - z[1] * pi[l];
+        }
+    }
 }
 
 /// Adds amp·cos(2π·f·n/fs + phase) for n = 0..acc.len() to `acc` (phasor recurrence).
@@ -259,6 +414,56 @@ mod tests {
                 let want = 1000.0 * (TAU * f * i as f64 / fs + ph).cos();
                 assert!((v as f64 - want).abs() < 2e-3, "n={n} i={i}: {v} vs {want}");
             }
+        }
+    }
+
+    #[test]
+    fn tone_pair_matches_direct_cosine() {
+        for &n in &[512usize, 100, 13] {
+            let mut a = vec![0f32; n];
+            let mut b = vec![0f32; n];
+            let mut blocks = vec![0f32; 4 * n.div_ceil(8)];
+            let fs = 512e3;
+            add_tone_pair([&mut a, &mut b], [1000.0, 20.0], [73_456.7, -812.5], [1.234, -3.0], fs, &mut blocks);
+            for i in 0..n {
+                let t = i as f64 / fs;
+                let wa = 1000.0 * (TAU * 73_456.7 * t + 1.234).cos();
+                let wb = 20.0 * (TAU * -812.5 * t - 3.0).cos();
+                assert!((a[i] as f64 - wa).abs() < 2e-3 && (b[i] as f64 - wb).abs() < 1e-4, "n={n} i={i}");
+            }
+        }
+    }
+
+    #[test]
+    fn gridded_and_direct_paths_agree() {
+        let cfg = RadarConfig { leakage_power_dbm: -300.0, adc_noise_rms_lsb: 0.01, ..RadarConfig::k2pi() };
+        let fe = FrontendSpec { highpass_order: 2, highpass_corner_m: 80.0, leakage_range_m: 0.3 };
+        let mut s = BeatSynth::new(&cfg, &fe, 0.0).unwrap();
+        let mut rng = Rng::new(3);
+        let echoes: Vec<Echo> = (0..100)
+            .map(|_| Echo {
+                amp_lsb: rng.uniform_range(1.0, 20.0),
+                range_m: rng.uniform_range(1.0, 110.0),
+                radial_velocity_mps: rng.uniform_range(-5.0, 5.0),
+                phase_rad: rng.uniform() * TAU,
+            })
+            .collect();
+        // The gridded sum of all 100, against the direct sums of 4 groups of 25... of 24.
+        let mut grid_out = vec![0i16; 1024];
+        s.synthesize(&echoes, &mut Rng::new(1), &mut grid_out);
+        let mut direct = vec![0f32; 1024];
+        for chunk in echoes.chunks(20) {
+            s.acc.fill(0.0);
+            let mut tmp = vec![0i16; 1024];
+            s.leakage.fill(0.0);
+            s.noise_rms_lsb = 0.0;
+            s.synthesize(chunk, &mut Rng::new(1), &mut tmp);
+            for (d, &a) in direct.iter_mut().zip(s.acc.iter()) {
+                *d += a;
+            }
+        }
+        for (i, (&g, &d)) in grid_out.iter().zip(direct.iter()).enumerate() {
+            assert!((g as f32 - d).abs() <= 1.0, "sample {i}: gridded {g} direct {d}");
         }
     }
 

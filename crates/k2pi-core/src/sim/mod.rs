@@ -22,6 +22,7 @@
 
 pub mod beam;
 pub mod beat;
+pub mod grid;
 pub mod scenario;
 pub mod scene;
 pub mod sensors;
@@ -34,7 +35,7 @@ use crate::rng::Rng;
 use beam::{Antenna, Beam, MovingPoint};
 use beat::{BeatSynth, Echo};
 use scenario::Scenario;
-use scene::{Scatterers, Scene, Segment, body_to_world, point_segment_distance};
+use scene::{Scene, Segment, body_to_world, point_segment_distance};
 use sensors::{Compass, CompassMsg, Gps, GpsMsg, Odometer, OdometerMsg, TruthMsg};
 use trajectory::Trajectory;
 
@@ -95,7 +96,6 @@ pub struct Simulator {
     revolutions: usize,
     next_index: usize,
     // Per-revolution / per-azimuth scratch (reused: the hot path allocates nothing).
-    cand: Scatterers,
     walls_near: Vec<Segment>,
     movers_now: Vec<MovingPoint>,
     echoes: Vec<Echo>,
@@ -140,7 +140,6 @@ impl Simulator {
             duration_s,
             revolutions,
             next_index: 0,
-            cand: Scatterers::default(),
             walls_near: Vec::new(),
             movers_now: Vec::new(),
             echoes: Vec::new(),
@@ -227,18 +226,9 @@ impl Simulator {
         rev.clipped_samples = 0;
         rev.echoes = 0;
 
-        // Candidates of this revolution: everything within reach of the antenna path.
+        // Occluders of this revolution: every wall within reach of the antenna path.
         let start = self.antenna_at(t0, 0.0);
         let reach = self.beam.far_m() + MAX_SPEED_MPS * (t_end - t0) + 2.0 + cfg.mount_x_m.hypot(cfg.mount_y_m);
-        let reach2 = reach * reach;
-        self.cand.clear();
-        let sc = &self.scene.scatterers;
-        for i in 0..sc.len() {
-            let (dx, dy) = (sc.x_m[i] - start.x_m, sc.y_m[i] - start.y_m);
-            if dx * dx + dy * dy <= reach2 {
-                self.cand.push(sc.x_m[i], sc.y_m[i], sc.z_m[i], sc.rcs_m2[i], sc.phase_rad[i]);
-            }
-        }
         self.walls_near.clear();
         for w in &self.scene.walls {
             if point_segment_distance(start.x_m, start.y_m, w) <= reach {
@@ -269,7 +259,7 @@ impl Simulator {
                 }
             }
             self.echoes.clear();
-            self.beam.gather(&ant, &self.cand, &self.movers_now, &self.walls_near, &mut self.echoes);
+            self.beam.gather(&ant, &self.scene.index, &self.movers_now, &self.walls_near, &mut self.echoes);
             let out = &mut rev.beats[k * 2 * n..(k + 1) * 2 * n];
             rev.clipped_samples += self.synth.synthesize(&self.echoes, &mut noise, out);
             rev.echoes += self.echoes.len();

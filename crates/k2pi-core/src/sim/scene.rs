@@ -58,6 +58,99 @@ impl Scatterers {
     }
 }
 
+/// Static scatterers sorted into square cells, so that a beam visits only the cells
+/// its wedge covers (counting sort; each cell's scatterers are contiguous).
+#[derive(Debug, Clone, Default)]
+pub struct CellIndex {
+    x0_m: f64,
+    y0_m: f64,
+    cell_m: f64,
+    nx: usize,
+    ny: usize,
+    /// Cell c holds points `start[c]..start[c + 1]`.
+    start: Vec<usize>,
+    /// The scatterers in cell order.
+    pub points: Scatterers,
+}
+
+impl CellIndex {
+    /// Indexes `sc` with square cells of `cell_m` metres.
+    pub fn new(sc: &Scatterers, cell_m: f64) -> Self {
+        let n = sc.len();
+        if n == 0 {
+            return Self { cell_m, nx: 0, ny: 0, start: vec![0], ..Self::default() };
+        }
+        let fold = |v: &[f64], f: fn(f64, f64) -> f64, init: f64| v.iter().copied().fold(init, f);
+        let (x0, x1) = (fold(&sc.x_m, f64::min, f64::INFINITY), fold(&sc.x_m, f64::max, f64::NEG_INFINITY));
+        let (y0, y1) = (fold(&sc.y_m, f64::min, f64::INFINITY), fold(&sc.y_m, f64::max, f64::NEG_INFINITY));
+        let nx = (((x1 - x0) / cell_m).floor() as usize + 1).max(1);
+        let ny = (((y1 - y0) / cell_m).floor() as usize + 1).max(1);
+        let cell_of = |i: usize| {
+            let ix = (((sc.x_m[i] - x0) / cell_m) as usize).min(nx - 1);
+            let iy = (((sc.y_m[i] - y0) / cell_m) as usize).min(ny - 1);
+            iy * nx + ix
+        };
+        let mut start = vec![0usize; nx * ny + 1];
+        for i in 0..n {
+            start[cell_of(i) + 1] += 1;
+        }
+        for c in 0..nx * ny {
+            start[c + 1] += start[c];
+        }
+        let mut next = start.clone();
+        let mut order = vec![0usize; n];
+        for i in 0..n {
+            let c = cell_of(i);
+            order[next[c]] = i;
+            next[c] += 1;
+        }
+        let mut points = Scatterers::default();
+        for &i in &order {
+            points.push(sc.x_m[i], sc.y_m[i], sc.z_m[i], sc.rcs_m2[i], sc.phase_rad[i]);
+        }
+        Self { x0_m: x0, y0_m: y0, cell_m, nx, ny, start, points }
+    }
+
+    /// Cell size (m).
+    pub fn cell_m(&self) -> f64 {
+        self.cell_m
+    }
+
+    /// Calls `f(range of point indices, cell centre x, cell centre y)` for every cell
+    /// that overlaps the axis-aligned box [x_lo, x_hi] × [y_lo, y_hi].
+    pub fn for_cells_in_box(&self, x_lo: f64, x_hi: f64, y_lo: f64, y_hi: f64, mut f: impl FnMut(std::ops::Range<usize>, f64, f64)) {
+        if self.nx == 0 {
+            return;
+        }
+        let to_ix = |x: f64, n: usize| -> Option<usize> {
+            let v = ((x - 0.0) / self.cell_m).floor();
+            if v < 0.0 { Some(0) } else if v as usize >= n { Some(n - 1) } else { Some(v as usize) }
+        };
+        if x_hi < self.x0_m || y_hi < self.y0_m {
+            return;
+        }
+        let (Some(ix0), Some(ix1)) = (to_ix(x_lo - self.x0_m, self.nx), to_ix(x_hi - self.x0_m, self.nx)) else {
+            return;
+        };
+        let (Some(iy0), Some(iy1)) = (to_ix(y_lo - self.y0_m, self.ny), to_ix(y_hi - self.y0_m, self.ny)) else {
+            return;
+        };
+        if x_lo > self.x0_m + self.nx as f64 * self.cell_m || y_lo > self.y0_m + self.ny as f64 * self.cell_m {
+            return;
+        }
+        for iy in iy0..=iy1 {
+            let cy = self.y0_m + (iy as f64 + 0.5) * self.cell_m;
+            for ix in ix0..=ix1 {
+                let c = iy * self.nx + ix;
+                let (a, b) = (self.start[c], self.start[c + 1]);
+                if a < b {
+                    f(a..b, self.x0_m + (ix as f64 + 0.5) * self.cell_m, cy);
+                }
+            }
+        }
+    }
+}
+
 /// An occluding wall segment [x0, y0, x1, y1] (m).
 pub type Segment = [f64; 4];
 
@@ -182,7 +275,12 @@ pub struct Scene {
     pub walls: Vec<Segment>,
     /// Moving objects.
     pub movers: Vec<Mover>,
+    /// The static scatterers sorted into cells (what the beam searches).
+    pub index: CellIndex,
 }
+
+/// Cell size of the scene's [`CellIndex`] (m).
+pub const CELL_M: f64 = 8.0;
 
 impl Scene {
     /// Draws the scene of `scenario` from `rng` (one fork per component).
@@ -269,7 +367,8 @@ impl Scene {
 
         let mut r = rng.fork(15);
         let movers = scenario.movers.iter().map(|m| Mover::new(m, &mut r)).collect();
-        Self { scatterers: sc, walls, movers }
+        let index = CellIndex::new(&sc, CELL_M);
+        Self { scatterers: sc, walls, movers, index }
     }
 }
 
@@ -301,6 +400,30 @@ mod tests {
         assert_eq!(scene.scatterers.len(), 20000);
         let total: f64 = scene.scatterers.rcs_m2.iter().sum();
         assert!((total / 1e4 - 0.02).abs() < 0.001, "{}", total / 1e4);
+    }
+
+    #[test]
+    fn cell_index_keeps_every_point_once() {
+        let mut sc = Scatterers::default();
+        let mut r = Rng::new(2);
+        for _ in 0..1000 {
+            sc.push(r.uniform_range(-50.0, 70.0), r.uniform_range(10.0, 40.0), 0.0, 1.0, r.uniform());
+        }
+        let idx = CellIndex::new(&sc, 8.0);
+        let mut seen = 0;
+        idx.for_cells_in_box(-1e9, 1e9, -1e9, 1e9, |rg, cx, cy| {
+            for i in rg {
+                assert!((idx.points.x_m[i] - cx).abs() <= 4.0 + 1e-9 || idx.points.x_m[i] >= 70.0 - 8.0);
+                assert!((idx.points.y_m[i] - cy).abs() <= 4.0 + 1e-9 || idx.points.y_m[i] >= 40.0 - 8.0);
+                seen += 1;
+            }
+        });
+        assert_eq!(seen, 1000);
+        let mut part = 0;
+        idx.for_cells_in_box(0.0, 10.0, 0.0, 100.0, |rg, _, _| part += rg.len());
+        let inside = (0..1000).filter(|&i| sc.x_m[i] >= 0.0 && sc.x_m[i] <= 10.0).count();
+        let near = (0..1000).filter(|&i| sc.x_m[i] >= -8.0 && sc.x_m[i] <= 18.0).count();
+        assert!(part >= inside && part <= near, "{inside} <= {part} <= {near}");
     }
 
     #[test]
