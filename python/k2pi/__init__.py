@@ -23,6 +23,7 @@ from k2pi._core import (
     UpdateOutcome,
     rotate_image,
 )
+from k2pi._core import RangeProcessor, Window, window_info
 
 __all__ = [
     "__version__",
@@ -49,4 +50,7 @@ __all__ = [
     "rotate_image",
     "TrajectoryEkf",
     "UpdateOutcome",
+    "RangeProcessor",
+    "Window",
+    "window_info",
 ]

@@ -9,6 +9,7 @@ mod errors;
 mod sim;
 mod imaging;
 mod slam;
+mod range;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -17,5 +18,6 @@ fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     sim::register(m)?;
     imaging::register(m)?;
     slam::register(m)?;
+    range::register(m)?;
     Ok(())
 }
