@@ -192,3 +192,17 @@ accel_mps2 = 2.0
     print(f"simulator ENL: 1 scan {e1:.2f}, 10 scans over {travelled:.1f} m {e10:.2f}, factor {e10 / e1:.2f}")
     assert 8.5 < travelled < 10.5
     assert 6.0 < e10 / e1 < 11.0
+
+
+def test_pose_stream_ending_before_the_scan_is_an_error() -> None:
+    from k2pi import DeadReckoner
+
+    scans = _speckle_scans(3, 0.0, seed=4)  # covers 0 .. 2.997 s
+    dr = DeadReckoner(0.0, (0.0, 0.0, 0.0))
+    dr.push_compass(0.0, 0.0)
+    for k in range(1, 51):
+        dr.push_odometer(k * 0.05, 0.05)  # ends at 2.5 s, inside the last scan
+    with pytest.raises(InvalidInputError, match="outside the dead-reckoned span"):
+        integrate_scans(scans, dr, width=64, cell_m=1.0)
+    res = integrate_scans(scans[:2], dr, width=64, cell_m=1.0)  # the first two are covered
+    assert res.scans_used == 2
