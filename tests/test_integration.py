@@ -138,7 +138,7 @@ def test_cli_image_on_a_recording(tmp_path) -> None:
 def test_enl_on_the_simulator(tmp_path) -> None:
     """Ten revolutions 1 m apart over a dense homogeneous clutter patch of the simulator,
     integrated with their true per-azimuth poses: the ENL of the patch rises ≈9× (measured
-    9.12). The simulator's clutter also has a texture (exponential RCS per scatterer, fixed in
+    9.08). The simulator's clutter also has a texture (exponential RCS per scatterer, fixed in
     the world) that no integration removes, 1/ENL ≈ 1/L + 1/ν, which is why the patch is dense
     (20 scatterers/m²); at 2/m² the factor falls to ≈3–4."""
     import k2pi
