@@ -21,6 +21,7 @@ from k2pi.recording import Recording, RecordingWriter
 
 AZ, BINS = 36, 40
 ORIGIN_NS = 1_750_000_000_000_000_000
+T0_SIM = 1_700_000_000.0
 
 
 def write_spectra_run(path, n_rev=3):
@@ -80,3 +81,33 @@ def test_k2pi_serve_runs_a_recording_to_the_end(tmp_path, capsys):
     assert main(["serve", str(path), "--port", "0", "--sensor-port", "-1", "--rate", "0"]) == 0
     err = capsys.readouterr().err
     assert f"{2 * AZ} azimuths" in err and "spectra" in err
+
+
+@pytest.mark.skipif(not (hasattr(k2pi, "Simulator") and hasattr(k2pi, "RangeProcessor")),
+                    reason="needs k2pi.Simulator and k2pi.RangeProcessor")
+def test_replay_of_a_simulated_beat_recording_computes_the_spectra(tmp_path):
+    path = tmp_path / "sim.mcap"
+    sim = k2pi.Simulator("park", seed=1)
+    with RecordingWriter(path, sim.config, metadata={"scenario": "park"}) as w:
+        for _ in range(2):
+            w.write_revolution(sim.next_revolution())
+    with Recording(path) as rec:
+        colossus, revs, is_spectra, proc = open_replay(rec, processor_factory=k2pi.RangeProcessor)
+        assert not is_spectra and colossus.range_in_bins == len(proc.range_axis_m)
+        with ColossusServer(colossus, port=0) as radar:
+            client = ColossusClient(*radar.address, idle_timeout_s=5.0)
+            got = []
+            th = threading.Thread(target=lambda: got.extend(
+                client.revolutions(max_revolutions=2, max_connects=1)), daemon=True)
+            th.start()
+            deadline = time.monotonic() + 3
+            while radar.n_clients < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(0.1)
+            onboard = Onboard(radar, None, t0_unix_s=T0_SIM, rate=None)
+            onboard.run(recording_events(revs, spectra=False, processor=proc))
+            th.join(10)
+    ref = k2pi.Simulator("park", seed=1).next_revolution()
+    counts = onboard.quantiser.to_counts(proc.process(ref.beats))
+    assert len(got) == 2
+    assert np.max(np.abs(got[0].bins.astype(int) - counts.astype(int))) <= 1
