@@ -15,11 +15,12 @@ iterable of events (synthetic spectra, a recording) works the same.
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
 from dataclasses import dataclass, fields
-from typing import Iterable, Iterator, Union
+from typing import Callable, Iterable, Iterator, Union
 
 import numpy as np
 
@@ -33,10 +34,15 @@ DEFAULT_ENCODER_SIZE = 5760  # 16 counts per degree: k2pi's choice (the K2Pi's i
 
 @dataclass(slots=True)
 class RadarRow:
+    """One azimuth. ``power_db`` float32 (bins,) dB or already-quantised uint8/uint16 counts;
+    or ``None`` with ``compute`` a function returning it from the beat frame, which
+    :class:`Onboard` calls when the azimuth comes due (that moment is the "beat frame in" of
+    the latency figures)."""
+
     t_s: float
     encoder_angle_rad: float
-    power_db: np.ndarray   # float32 (bins,), or already-quantised uint8/uint16 counts
-    t_in_s: float = 0.0    # perf_counter when the beat frame came in (latency bookkeeping)
+    power_db: np.ndarray | None
+    compute: Callable[[], np.ndarray] | None = None
 
 
 @dataclass(slots=True)
@@ -100,7 +106,9 @@ class Onboard:
         self.t0_unix_s = time.time() if t0_unix_s is None else float(t0_unix_s)
         self.rate = rate
         self.stats = OnboardStats()
-        self.latencies_s: list[float] = []   # beat in → frame queued, per radar row
+        # beat frame in (due) → spectrum computed, quantised, queued to every client; per row
+        # computed here (bounded: the last 100,000)
+        self.latencies_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self._stop = threading.Event()
 
     def stop(self) -> None:
@@ -128,17 +136,22 @@ class Onboard:
                         self.stats.late_events += 1
                     self.stats.max_lag_s = max(self.stats.max_lag_s, lag)
             if isinstance(ev, RadarRow):
-                p = ev.power_db
+                t_in = time.perf_counter()
+                p = ev.power_db if ev.compute is None else ev.compute()
                 counts = p if p.dtype in (np.uint8, np.uint16) else q.to_counts(p)
                 self.radar.publish_azimuth(self.t0_unix_s + ev.t_s,
                                            encoder_count(ev.encoder_angle_rad, enc), counts)
-                if ev.t_in_s:
-                    self.latencies_s.append(time.perf_counter() - ev.t_in_s)
+                if ev.compute is not None:
+                    self.latencies_s.append(time.perf_counter() - t_in)
                 self.stats.radar_rows += 1
             elif self.sensors is not None:
                 self.sensors.publish(ev.line)
                 self.stats.sensor_lines += 1
         return self.stats
+
+
+def _spectrum(processor, beats: np.ndarray, v: np.ndarray) -> Callable[[], np.ndarray]:
+    return lambda: np.asarray(processor.process(beats, v)[0])
 
 
 def _forward_speed_mps(odometer_rows, span_s: float) -> float:
@@ -217,10 +230,9 @@ def simulator_events(sim, processor, *, sensors: SimSensorEncoder | None = None,
             while li < len(lines) and lines[li][0] <= t[i]:
                 yield SensorLine(*lines[li])
                 li += 1
-            t_in = time.perf_counter()
             v = np.array([-speed * math.cos(theta[i])], dtype=np.float64)
-            power = processor.process(beats[i:i + 1], v)
-            yield RadarRow(float(t[i]), float(theta[i]), np.asarray(power[0]), t_in)
+            yield RadarRow(float(t[i]), float(theta[i]), None,
+                           _spectrum(processor, beats[i:i + 1], v))
         for tl in lines[li:]:
             yield SensorLine(*tl)
         span = float(t[-1] - t[0]) * t.shape[0] / (t.shape[0] - 1) if t.shape[0] > 1 else 0.0
