@@ -144,6 +144,15 @@ impl Fft2Plan {
 
     /// Inverse transform, normalised by `1/(H·W)`. `spec` is destroyed.
     pub fn inverse(&mut self, spec: &mut [Complex32], image: &mut [f32]) -> Result<()> {
+        self.inverse_scaled(spec, image, 1.0 / (self.height * self.width) as f32)
+    }
+
+    /// Inverse transform without normalisation (the caller folded `1/(H·W)` into `spec`).
+    pub fn inverse_unnormalised(&mut self, spec: &mut [Complex32], image: &mut [f32]) -> Result<()> {
+        self.inverse_scaled(spec, image, 1.0)
+    }
+
+    fn inverse_scaled(&mut self, spec: &mut [Complex32], image: &mut [f32], norm: f32) -> Result<()> {
         let (h, w, wc) = (self.height, self.width, self.wc);
         if image.len() != h * w || spec.len() != h * wc {
             return Err(K2piError::shape(
@@ -154,7 +163,6 @@ impl Fft2Plan {
         }
         self.col_inv.process_with_scratch(spec, &mut self.col_scratch);
         transpose(spec, &mut self.rows_spec, wc, h);
-        let norm = 1.0 / (h * w) as f32;
         for (row_spec, out) in self.rows_spec.chunks_exact_mut(wc).zip(image.chunks_exact_mut(w)) {
             // A real signal has real DC and Nyquist bins; rounding leaves a tiny imaginary part.
             row_spec[0].im = 0.0;
@@ -162,8 +170,10 @@ impl Fft2Plan {
             self.row_inv
                 .process_with_scratch(row_spec, out, &mut self.row_scratch)
                 .map_err(|e| K2piError::numerical("row irfft", e.to_string()))?;
-            for v in out.iter_mut() {
-                *v *= norm;
+            if norm != 1.0 {
+                for v in out.iter_mut() {
+                    *v *= norm;
+                }
             }
         }
         Ok(())
@@ -266,10 +276,14 @@ pub struct Correlator {
     cur_energy: f64,
     cur_valid: usize,
     work_spec: Vec<Complex32>,
+    /// `conj(ref)·cur` of the last match (for the sub-cell Taylor expansion).
+    cross_spec: Vec<Complex32>,
     surface: Vec<f32>,
     phasor_y: Vec<(f32, f32)>,
     phasor_x: Vec<(f32, f32)>,
     omega_y: Vec<f32>,
+    phasor_y_re: Vec<f32>,
+    phasor_y_im: Vec<f32>,
 }
 
 impl std::fmt::Debug for Correlator {
@@ -323,9 +337,12 @@ impl Correlator {
             cur_energy: 0.0,
             cur_valid: 0,
             work_spec: vec![Complex32::default(); ns],
+            cross_spec: vec![Complex32::default(); ns],
             surface: vec![0.0; n],
             phasor_y: vec![(0.0, 0.0); height],
             phasor_x: vec![(0.0, 0.0); width / 2 + 1],
+            phasor_y_re: vec![0.0; height],
+            phasor_y_im: vec![0.0; height],
             omega_y: (0..height)
                 .map(|k| (std::f64::consts::TAU / height as f64 * signed_bin(k, height)) as f32)
                 .collect(),
@@ -432,16 +449,18 @@ impl Correlator {
 
     fn correlate_spectra(&mut self) -> Result<TranslationMatch> {
         let phase = self.cfg.mode == CorrelationMode::Phase;
-        for ((o, a), b) in self.work_spec.iter_mut().zip(&self.ref_spec).zip(&self.cur_spec) {
+        let inv_n = 1.0 / (self.plan.height * self.plan.width) as f32;
+        for (((o, xs), a), b) in self.work_spec.iter_mut().zip(self.cross_spec.iter_mut()).zip(&self.ref_spec).zip(&self.cur_spec) {
             let x = a.conj() * b;
+            *xs = x;
             *o = if phase {
-                let m = x.norm();
-                if m > 1e-20 { x / m } else { Complex32::default() }
+                let m2 = x.re * x.re + x.im * x.im;
+                if m2 > 1e-30 { x * (inv_n / m2.sqrt()) } else { Complex32::default() }
             } else {
-                x
+                x * inv_n
             };
         }
-        self.plan.inverse(&mut self.work_spec, &mut self.surface)?;
+        self.plan.inverse_unnormalised(&mut self.work_spec, &mut self.surface)?;
         self.analyse_surface()
     }
 
@@ -452,13 +471,42 @@ impl Correlator {
         let mut best_v = f32::NEG_INFINITY;
         let mut sum = 0.0f64;
         let mut sum2 = 0.0f64;
-        for (i, &v) in s.iter().enumerate() {
-            if v > best_v {
-                best_v = v;
-                best = i;
+        const L: usize = 8;
+        for (r, row) in s.chunks_exact(w).enumerate() {
+            // Lane-wise max and sums (vectorised); the arg-max is located only in a row whose
+            // maximum beats the best so far.
+            let mut mx = [f32::NEG_INFINITY; L];
+            let mut s1 = [0.0f32; L];
+            let mut s2 = [0.0f32; L];
+            let chunks = row.chunks_exact(L);
+            let rem = chunks.remainder();
+            for ch in chunks {
+                for l in 0..L {
+                    let v = ch[l];
+                    mx[l] = if v > mx[l] { v } else { mx[l] };
+                    s1[l] += v;
+                    s2[l] += v * v;
+                }
             }
-            sum += v as f64;
-            sum2 += (v as f64) * (v as f64);
+            let mut row_max = mx.iter().fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+            let mut rs1: f64 = s1.iter().map(|&v| v as f64).sum();
+            let mut rs2: f64 = s2.iter().map(|&v| v as f64).sum();
+            for &v in rem {
+                row_max = if v > row_max { v } else { row_max };
+                rs1 += v as f64;
+                rs2 += (v as f64) * (v as f64);
+            }
+            sum += rs1;
+            sum2 += rs2;
+            if row_max > best_v {
+                if let Some(c) = row.iter().position(|&v| v == row_max) {
+                    best_v = row_max;
+                    best = r * w + c;
+                }
+            }
+        }
+        if !(sum.is_finite() && sum2.is_finite()) {
+            return Err(K2piError::numerical("correlation", "the correlation surface is not finite"));
         }
         if !best_v.is_finite() {
             return Err(K2piError::numerical("correlation", "the correlation surface is not finite"));
@@ -513,8 +561,9 @@ impl Correlator {
         // the sub-cell maximum of the likelihood, free of the interpolation bias of a 3-point fit.
         let (iy, ix) = (signed_bin(py, h), signed_bin(px, w));
         let mut taylor = self.spectral_taylor(dy, dx);
+        let mut cross = taylor.0;
         for _ in 0..self.cfg.newton_steps {
-            let (_, gy, gx, hyy, hxx, hxy) = taylor;
+            let (c0, gy, gx, hyy, hxx, hxy) = taylor;
             let det = hyy * hxx - hxy * hxy;
             if !(hyy < 0.0 && det > 0.0) {
                 break;
@@ -527,13 +576,17 @@ impl Correlator {
             }
             dy = ny;
             dx = nx;
-            taylor = self.spectral_taylor(dy, dx);
-            // Newton converges quadratically: after a step this small the next is negligible.
-            if sy.abs() < 0.02 && sx.abs() < 0.02 {
+            if sy.abs() < 0.1 && sx.abs() < 0.1 {
+                // Newton converges quadratically: after a step this small the next one is
+                // negligible; c at the new point from the second-order expansion, and the
+                // Hessian of the last evaluation (it varies little over 0.1 px).
+                cross = c0 + 0.5 * (gy * sy + gx * sx);
                 break;
             }
+            taylor = self.spectral_taylor(dy, dx);
+            cross = taylor.0;
         }
-        let (cross, _, _, hyy, hxx, hxy) = taylor;
+        let (_, _, _, hyy, hxx, hxy) = taylor;
         let n_valid = self.ref_valid.min(self.cur_valid).max(1) as f64;
         let residual_var = ((self.ref_energy + self.cur_energy - 2.0 * cross) / n_valid).max(1e-30);
         let info = Matrix2::new(-hyy, -hxy, -hxy, -hxx);
@@ -579,45 +632,76 @@ impl Correlator {
             let (s, c) = (tx * k as f64 * dx).sin_cos();
             *p = (c as f32, s as f32);
         }
+        for (k, &(c, s)) in self.phasor_y.iter().enumerate() {
+            self.phasor_y_re[k] = c;
+            self.phasor_y_im[k] = s;
+        }
         let mut c_sum = 0.0f64;
         let mut hyy = 0.0f64;
         let mut hxx = 0.0f64;
         let mut hxy = 0.0f64;
         let mut gy = 0.0f64;
         let mut gx = 0.0f64;
+        const L: usize = 8;
         for kx in 0..wc {
             // Hermitian weight: bins 1..W/2 (exclusive of Nyquist) stand for two bins.
             let weight = if kx == 0 || (w % 2 == 0 && kx == w / 2) { 1.0 } else { 2.0 };
             let ox = tx * kx as f64;
             let (pxr, pxi) = self.phasor_x[kx];
-            let a = &self.ref_spec[kx * h..(kx + 1) * h];
-            let b = &self.cur_spec[kx * h..(kx + 1) * h];
-            let mut s0 = 0.0f32;
-            let mut s1 = 0.0f32; // Σ oy·re
-            let mut s2 = 0.0f32; // Σ oy²·re
-            let mut i0 = 0.0f32; // Σ im
-            let mut i1 = 0.0f32; // Σ oy·im
-            for ky in 0..h {
-                let x = a[ky].conj() * b[ky];
-                let (pyr, pyi) = self.phasor_y[ky];
-                // e^{iω·t} = (pyr + i pyi)(pxr + i pxi)
-                let er = pyr * pxr - pyi * pxi;
-                let ei = pyr * pxi + pyi * pxr;
-                let re = x.re * er - x.im * ei;
-                let im = x.re * ei + x.im * er;
-                let oy = self.omega_y[ky];
-                i0 += im;
-                i1 += oy * im;
-                s0 += re;
-                s1 += oy * re;
-                s2 += oy * oy * re;
+            let xc = &self.cross_spec[kx * h..(kx + 1) * h];
+            // Column sums Z_m = Σ_ky ω_yᵐ · X · e^{iω_y t_y} (m = 0, 1, 2), in L lanes so that
+            // the reduction vectorises; the column's e^{iω_x t_x} is applied once afterwards.
+            let mut acc = [[0.0f32; L]; 6];
+            let chunks = h / L;
+            for ch in 0..chunks {
+                let o = ch * L;
+                let xx = &xc[o..o + L];
+                let (pr, pi) = (&self.phasor_y_re[o..o + L], &self.phasor_y_im[o..o + L]);
+                let om = &self.omega_y[o..o + L];
+                for l in 0..L {
+                    let (xr, xi) = (xx[l].re, xx[l].im);
+                    let ur = xr * pr[l] - xi * pi[l];
+                    let ui = xr * pi[l] + xi * pr[l];
+                    let oy = om[l];
+                    acc[0][l] += ur;
+                    acc[1][l] += ui;
+                    acc[2][l] += oy * ur;
+                    acc[3][l] += oy * ui;
+                    acc[4][l] += oy * oy * ur;
+                    acc[5][l] += oy * oy * ui;
+                }
             }
-            c_sum += weight * s0 as f64;
-            hyy -= weight * s2 as f64;
-            hxx -= weight * ox * ox * s0 as f64;
-            hxy -= weight * ox * s1 as f64;
-            gy -= weight * i1 as f64;
-            gx -= weight * ox * i0 as f64;
+            let mut z = [0.0f64; 6];
+            for (zi, lanes) in z.iter_mut().zip(&acc) {
+                *zi = lanes.iter().map(|&v| v as f64).sum();
+            }
+            for ky in chunks * L..h {
+                let x = xc[ky];
+                let (pyr, pyi) = (self.phasor_y_re[ky], self.phasor_y_im[ky]);
+                let ur = (x.re * pyr - x.im * pyi) as f64;
+                let ui = (x.re * pyi + x.im * pyr) as f64;
+                let oy = self.omega_y[ky] as f64;
+                z[0] += ur;
+                z[1] += ui;
+                z[2] += oy * ur;
+                z[3] += oy * ui;
+                z[4] += oy * oy * ur;
+                z[5] += oy * oy * ui;
+            }
+            let (exr, exi) = (pxr as f64, pxi as f64);
+            let re = |r: f64, i: f64| r * exr - i * exi;
+            let im = |r: f64, i: f64| r * exi + i * exr;
+            let s0 = re(z[0], z[1]);
+            let i0 = im(z[0], z[1]);
+            let s1 = re(z[2], z[3]);
+            let i1 = im(z[2], z[3]);
+            let s2 = re(z[4], z[5]);
+            c_sum += weight * s0;
+            hyy -= weight * s2;
+            hxx -= weight * ox * ox * s0;
+            hxy -= weight * ox * s1;
+            gy -= weight * i1;
+            gx -= weight * ox * i0;
         }
         let n = (h * w) as f64;
         (c_sum / n, gy / n, gx / n, hyy / n, hxx / n, hxy / n)
