@@ -122,22 +122,20 @@ impl CellIndex {
         if self.nx == 0 {
             return;
         }
-        let to_ix = |x: f64, n: usize| -> Option<usize> {
-            let v = ((x - 0.0) / self.cell_m).floor();
-            if v < 0.0 { Some(0) } else if v as usize >= n { Some(n - 1) } else { Some(v as usize) }
-        };
-        if x_hi < self.x0_m || y_hi < self.y0_m {
+        if x_hi < self.x0_m
+            || y_hi < self.y0_m
+            || x_lo > self.x0_m + self.nx as f64 * self.cell_m
+            || y_lo > self.y0_m + self.ny as f64 * self.cell_m
+        {
             return;
         }
-        let (Some(ix0), Some(ix1)) = (to_ix(x_lo - self.x0_m, self.nx), to_ix(x_hi - self.x0_m, self.nx)) else {
-            return;
+        // Cell index of an offset from the origin, clamped to the grid.
+        let to_ix = |offset_m: f64, n: usize| -> usize {
+            // `as` saturates (NaN → 0), so no input can index out of the grid.
+            (offset_m / self.cell_m).floor().clamp(0.0, (n - 1) as f64) as usize
         };
-        let (Some(iy0), Some(iy1)) = (to_ix(y_lo - self.y0_m, self.ny), to_ix(y_hi - self.y0_m, self.ny)) else {
-            return;
-        };
-        if x_lo > self.x0_m + self.nx as f64 * self.cell_m || y_lo > self.y0_m + self.ny as f64 * self.cell_m {
-            return;
-        }
+        let (ix0, ix1) = (to_ix(x_lo - self.x0_m, self.nx), to_ix(x_hi - self.x0_m, self.nx));
+        let (iy0, iy1) = (to_ix(y_lo - self.y0_m, self.ny), to_ix(y_hi - self.y0_m, self.ny));
         for iy in iy0..=iy1 {
             let cy = self.y0_m + (iy as f64 + 0.5) * self.cell_m;
             for ix in ix0..=ix1 {

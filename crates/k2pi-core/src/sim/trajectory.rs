@@ -237,7 +237,10 @@ impl Prim {
 
 /// Corner fillet at vertex `p` between incoming direction `d_in` and outgoing `d_out`:
 /// (tangent-in point, tangent-out point, arc) or None for a straight-through vertex.
-fn fillet(p: [f64; 2], d_in: [f64; 2], d_out: [f64; 2], r_wanted: f64, max_cut: f64) -> Option<([f64; 2], [f64; 2], Prim)> {
+/// A corner fillet: tangent-in point, tangent-out point, arc.
+type Fillet = ([f64; 2], [f64; 2], Prim);
+
+fn fillet(p: [f64; 2], d_in: [f64; 2], d_out: [f64; 2], r_wanted: f64, max_cut: f64) -> Option<Fillet> {
     let turn = wrap_angle(d_out[1].atan2(d_out[0]) - d_in[1].atan2(d_in[0]));
     if turn.abs() < 1e-6 {
         return None;
@@ -268,9 +271,12 @@ fn unit(a: [f64; 2], b: [f64; 2]) -> Result<([f64; 2], f64)> {
 }
 
 type PathPoint = (f64, f64, f64, f64); // (s, x, y, yaw)
+/// A stop: (path sample index, dwell in s).
+type Stop = (usize, f64);
 
+#[allow(clippy::needless_range_loop)] // vertex, leg and fillet indices go together
 /// Samples the filleted path; returns the samples and the (sample index, dwell) of each stop.
-fn sample_path(spec: &TrajectorySpec) -> Result<(Vec<PathPoint>, Vec<(usize, f64)>)> {
+fn sample_path(spec: &TrajectorySpec) -> Result<(Vec<PathPoint>, Vec<Stop>)> {
     let w = &spec.waypoints;
     let n = w.len();
     let n_legs = if spec.closed { n } else { n - 1 };
@@ -282,7 +288,7 @@ fn sample_path(spec: &TrajectorySpec) -> Result<(Vec<PathPoint>, Vec<(usize, f64
         lens.push(l);
     }
     // Fillet of each vertex that has two legs.
-    let mut fil: Vec<Option<([f64; 2], [f64; 2], Prim)>> = Vec::with_capacity(n);
+    let mut fil: Vec<Option<Fillet>> = Vec::with_capacity(n);
     for v in 0..n {
         let (lin, lout) = if spec.closed {
             ((v + n_legs - 1) % n_legs, v % n_legs)
