@@ -17,6 +17,8 @@ COMMANDS: dict[str, str] = {
     "simulate": "simulate",
     "image": "image",
     "eval": "eval",
+    "process": "process",
+    "demo": "demo",
 }
 
 

@@ -1,4 +1,6 @@
-"""``k2pi dump-config``: print the default configuration (or a profile's) as TOML."""
+"""``k2pi dump-config``: print the default configuration (or a file's, validated) as TOML:
+the ``[radar]`` table (``k2pi.RadarConfig``) and the pipeline tables (``[range]``,
+``[imaging]``, ``[matching]``, ``[frames]``, ``[ekf]``, ``[output]``; docs/pipeline.md)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,23 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_radar_config(args.config)
+    from k2pi.cli.process import load_pipeline_config
+
+    cfg = load_radar_config(args.config if args.config and _has_radar(args.config) else None)
     print(cfg.to_toml(), end="")
+    print()
+    print(load_pipeline_config(args.config).to_toml(), end="")
     return 0
+
+
+def _has_radar(path: str) -> bool:
+    """Whether the file has a ``[radar]`` table (a pipeline-only file uses the default radar)."""
+    import tomllib
+
+    from k2pi.errors import InvalidInputError
+
+    try:
+        with open(path, "rb") as fh:
+            return "radar" in tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise InvalidInputError(f"cannot read configuration file {path}: {exc}") from exc

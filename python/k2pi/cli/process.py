@@ -1,0 +1,443 @@
+"""``k2pi process RUN.mcap --out DIR``: Scan-SLAM over a recording (docs/pipeline.md).
+
+Writes to ``DIR`` (every file written whole, to a temporary name then renamed, and written
+even when the run stops early on bad data, so the folder is always complete and valid):
+
+- ``trajectory.tum``, ``trajectory.kitti`` + ``trajectory_times.txt``: the SLAM estimate,
+  one pose per revolution (``world_from_vehicle``; see ``k2pi.trajectory_io``);
+- ``dead_reckoning.tum``: odometer + compass alone, same times; ``ground_truth.tum`` when
+  the recording has the true pose;
+- ``map.png`` (the global radar map, north up), ``map.pgm`` + ``map.yaml`` (ROS map_server:
+  dark = strong echo, 205 = unknown), ``fig5.png`` (the paper's Fig. 5: the map with the
+  estimated pose every second, and the GPS / true track beside it);
+- ``report.json``: metrics (ATE/RPE/KITTI of SLAM and of dead reckoning, NEES, end-point
+  error) when a ground truth exists, per-stage timings, counts and the log of everything
+  skipped and why, the configuration used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from k2pi.errors import InvalidInputError
+
+CHI2_3_LO, CHI2_3_HI = 0.2158, 9.348  # two-sided 95 % bounds of χ²₃
+CHI2_2_LO, CHI2_2_HI = 0.0506, 7.378  # two-sided 95 % bounds of χ²₂
+
+
+def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help="Scan-SLAM over a recording: trajectory, radar map, report")
+    p.add_argument("run", help="a k2pi recording (.mcap)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--config", help="TOML with pipeline tables ([range], [imaging], [matching], [frames], [ekf], [output])")
+    p.add_argument("--duration", type=float, default=None, help="process only the first S seconds")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    return p
+
+
+def load_pipeline_config(path: str | None) -> Any:
+    from k2pi.pipeline import PipelineConfig
+
+    if path is None:
+        return PipelineConfig()
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read configuration file {path}: {exc}") from exc
+    try:
+        return PipelineConfig.from_toml(text)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{path}: {exc}") from exc
+
+
+class Progress:
+    """A progress line on stderr (every ~2 s): revolutions, run time covered, speed."""
+
+    def __init__(self, total_s: float | None, quiet: bool = False) -> None:
+        self.total_s = total_s
+        self.quiet = quiet
+        self.t0 = time.perf_counter()
+        self.last = self.t0
+
+    def __call__(self, slam: Any) -> None:
+        if self.quiet:
+            return
+        now = time.perf_counter()
+        if now - self.last < 2.0:
+            return
+        self.last = now
+        r = slam.results[-1] if slam.results else None
+        if r is None:
+            return
+        t_run = r.t_s
+        speed = t_run / max(now - self.t0, 1e-9)
+        tot = f" / {self.total_s:.0f}" if self.total_s else ""
+        print(
+            f"\r  {len(slam.results)} revolutions, {t_run:.0f}{tot} s of run, {speed:.1f}x real time, "
+            f"{len(slam.frames)} landmark frames, {slam.counts.get('updates_accepted', 0)} updates",
+            end="", file=sys.stderr, flush=True,
+        )
+
+    def done(self) -> None:
+        if not self.quiet and self.last != self.t0:
+            print(file=sys.stderr)
+
+
+def run(args: argparse.Namespace) -> int:
+    from k2pi.pipeline import ScanSlam, iter_limited
+    from k2pi.recording import Recording
+
+    cfg = load_pipeline_config(args.config)
+    path = Path(args.run)
+    if not path.is_file():
+        raise InvalidInputError(f"recording {path} does not exist")
+    out = Path(args.out)
+    t_wall = time.perf_counter()
+    with Recording(path) as rec:
+        from k2pi.errors import RecordingError
+
+        note = None
+        try:
+            radar = rec.config
+        except RecordingError as exc:
+            from k2pi import RadarConfig
+
+            radar = RadarConfig()
+            note = f"{exc}; the default k2pi radar configuration is assumed"
+        slam = ScanSlam(radar, cfg)
+        if note:
+            slam._event("no_radar_config", -1, 0.0, note)
+        gps: list[np.ndarray] = []
+        progress = Progress(None, args.quiet)
+        error: str | None = None
+
+        def revs():
+            for r in iter_limited(rec.revolutions(), args.duration):
+                g = getattr(r, "gps", None)
+                if g is not None and len(g):
+                    gps.append(np.asarray(g))
+                yield r
+
+        try:
+            slam.run(revs(), progress)
+        except Exception as exc:  # noqa: BLE001 - the outputs must still be written
+            error = f"{type(exc).__name__}: {exc}"
+        progress.done()
+        problems = [str(p) for p in rec.problems][:100]
+    wall = time.perf_counter() - t_wall
+    report = write_outputs(slam, out, gps=_cat(gps), source=str(path), wall_s=wall, error=error, extra={"recording_problems": problems})
+    print_summary(report, out)
+    return 0 if error is None else 1
+
+
+def _cat(parts: list[np.ndarray]) -> np.ndarray | None:
+    if not parts:
+        return None
+    return np.concatenate(parts)
+
+
+# --------------------------------------------------------------------------------------
+# Outputs
+# --------------------------------------------------------------------------------------
+
+
+def _atomic(path: Path, write: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _traj(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    from k2pi.trajectory_io import TRAJECTORY_DTYPE
+
+    a = np.empty(len(t), dtype=TRAJECTORY_DTYPE)
+    a["t_s"] = t
+    if len(t):
+        a["x_m"], a["y_m"], a["yaw_rad"] = p[:, 0], p[:, 1], p[:, 2]
+    return a
+
+
+def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+    """Normalised estimation error squared of each pose against the truth (3-DoF and the
+    2-DoF position part) and the fraction inside the two-sided 95 % χ² bounds."""
+    from k2pi.pipeline import wrap
+
+    e = est - truth
+    e[:, 2] = wrap(e[:, 2])
+    n3, n2 = [], []
+    for ei, ci in zip(e, cov):
+        try:
+            n3.append(float(ei @ np.linalg.solve(ci, ei)))
+            n2.append(float(ei[:2] @ np.linalg.solve(ci[:2, :2], ei[:2])))
+        except np.linalg.LinAlgError:
+            n3.append(math.inf)
+            n2.append(math.inf)
+    a3, a2 = np.array(n3), np.array(n2)
+    return {
+        "n": len(a3),
+        "mean_3dof": float(np.mean(a3)) if len(a3) else math.nan,
+        "within_95_3dof": float(np.mean((a3 >= CHI2_3_LO) & (a3 <= CHI2_3_HI))) if len(a3) else math.nan,
+        "above_95_3dof": float(np.mean(a3 > CHI2_3_HI)) if len(a3) else math.nan,
+        "mean_position": float(np.mean(a2)) if len(a2) else math.nan,
+        "within_95_position": float(np.mean((a2 >= CHI2_2_LO) & (a2 <= CHI2_2_HI))) if len(a2) else math.nan,
+        "bounds_3dof": [CHI2_3_LO, CHI2_3_HI],
+    }
+
+
+def metrics(slam: Any) -> dict[str, Any] | None:
+    """SLAM and dead-reckoning metrics against the per-revolution true poses (if any)."""
+    from k2pi.evaluation import evaluate, se2_to_se3
+
+    rs = [r for r in slam.results if r.true_pose is not None]
+    if len(rs) < 3:
+        return None
+    t = np.array([r.t_s for r in rs])
+    est = np.array([r.pose for r in rs])
+    dr = np.array([r.dead_reckoning for r in rs])
+    gt = np.array([r.true_pose for r in rs])
+    cov = np.array([r.covariance for r in rs])
+    to3 = lambda p: se2_to_se3(p[:, 0], p[:, 1], p[:, 2])  # noqa: E731
+    m_slam = evaluate(t, to3(est), t, to3(gt), align_mode="se2")
+    m_dr = evaluate(t, to3(dr), t, to3(gt), align_mode="se2")
+    path = m_slam["path_length_m"]
+    fe = float(np.hypot(*(est[-1, :2] - gt[-1, :2])))
+    return {
+        "slam": m_slam,
+        "dead_reckoning": m_dr,
+        "ate_ratio_dead_reckoning_over_slam": float(m_dr["ate"]["rmse_m"] / max(m_slam["ate"]["rmse_m"], 1e-12)),
+        "nees": nees_stats(est, cov, gt),
+        "final_position_error_m": fe,
+        "final_position_error_pct_of_distance": float(100 * fe / path) if path > 0 else math.nan,
+        "final_position_error_started_together_pct": float(100 * m_slam["final_position_error_m"] / path) if path > 0 else math.nan,
+        "path_length_m": path,
+    }
+
+
+def write_outputs(
+    slam: Any, out: Path, *, gps: np.ndarray | None = None, source: str = "", wall_s: float = math.nan,
+    error: str | None = None, extra: dict[str, Any] | None = None, scene: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """Writes every output file of a run into ``out`` (see the module doc) and returns the
+    report. Each file is complete even for an empty or aborted run."""
+    from k2pi.trajectory_io import write_kitti, write_tum
+
+    out.mkdir(parents=True, exist_ok=True)
+    t, est = slam.trajectory()
+    dr = np.array([r.dead_reckoning for r in slam.results]) if slam.results else np.zeros((0, 3))
+    tr = [r for r in slam.results if r.true_pose is not None]
+    _atomic(out / "trajectory.tum", lambda p: write_tum(p, _traj(t, est), comment="k2pi Scan-SLAM estimate"))
+
+    def kitti(p: Path) -> None:
+        times = out / "trajectory_times.txt.tmp2"
+        write_kitti(p, _traj(t, est), times_path=times)
+        os.replace(times, out / "trajectory_times.txt")
+
+    _atomic(out / "trajectory.kitti", kitti)
+    _atomic(out / "dead_reckoning.tum", lambda p: write_tum(p, _traj(t, dr), comment="k2pi dead reckoning (odometer + compass)"))
+    if tr:
+        _atomic(
+            out / "ground_truth.tum",
+            lambda p: write_tum(p, _traj(np.array([r.t_s for r in tr]), np.array([r.true_pose for r in tr])), comment="true pose"),
+        )
+    t_map = time.perf_counter()
+    gmap = slam.global_map()
+    map_s = time.perf_counter() - t_map
+    _write_map(out, gmap)
+    try:
+        write_fig5(out / "fig5.png", slam, gmap, gps=gps, scene=scene)
+        fig_ok: str | None = None
+    except Exception as exc:  # noqa: BLE001 - a figure must not lose the report
+        fig_ok = f"{type(exc).__name__}: {exc}"
+    n = len(slam.results)
+    run_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    timings = {k: round(v, 4) for k, v in slam.timings_s.items()}
+    timings["global_map"] = round(map_s, 4)
+    per_rev = {k: round(1000 * v / max(n, 1), 3) for k, v in slam.timings_s.items()}
+    report: dict[str, Any] = {
+        "source": source,
+        "complete": error is None,
+        "error": error,
+        "revolutions": n,
+        "run_duration_s": run_s,
+        "landmark_frames": len(slam.frames),
+        "wall_time_s": round(wall_s, 3),
+        "speed_x_real_time": round(run_s / wall_s, 2) if wall_s and wall_s > 0 else None,
+        "timings_s": timings,
+        "timings_ms_per_revolution": per_rev,
+        "counts": dict(sorted(slam.counts.items())),
+        "skipped": _skipped_summary(slam),
+        "events": slam.events[:500],
+        "metrics": metrics(slam),
+        "figure_error": fig_ok,
+        "config": slam.config.to_dict(),
+        "files": sorted(p.name for p in out.iterdir() if not p.name.endswith(".tmp")) + ["report.json"],
+    }
+    if extra:
+        report.update(extra)
+    report["files"] = sorted(set(report["files"]))
+    _atomic(out / "report.json", lambda p: p.write_text(json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n"))
+    return report
+
+
+def _skipped_summary(slam: Any) -> dict[str, Any]:
+    kinds = (
+        "revolution_skipped", "recording_gap", "compass_jump", "odometer_silent", "revolutions_odometer_silent",
+        "match_rejected_psr", "updates_gated", "update_failed", "match_failed", "image_empty",
+        "revolutions_without_overlap", "prediction_failed", "revolution_out_of_order", "odometer_message_dropped",
+    )
+    matched = sum(1 for r in slam.results if any(m["accepted"] for m in r.matches))
+    return {
+        "revolutions_prediction_only": len(slam.results) - matched,
+        **{k: slam.counts.get(k, 0) for k in kinds if slam.counts.get(k, 0)},
+    }
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+def _map_u8(mean_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    finite = np.isfinite(mean_db)
+    if finite.any():
+        lo, hi = np.percentile(mean_db[finite], [5.0, 99.7])
+        if not hi > lo:
+            hi = lo + 1.0
+        v = np.clip((np.nan_to_num(mean_db, nan=lo) - lo) / (hi - lo), 0.0, 1.0)
+    else:
+        v = np.zeros(mean_db.shape)
+    return (255 * v).astype(np.uint8), finite
+
+
+def _write_map(out: Path, gmap: dict[str, Any]) -> None:
+    from PIL import Image
+
+    u8, finite = _map_u8(gmap["mean_db"])
+    _atomic(out / "map.png", lambda p: Image.fromarray(np.where(finite, u8, 0).astype(np.uint8)).save(p, format="PNG"))
+    # ROS map_server: occupancy p = (255 − v)/255 (negate 0); strong echo → dark → occupied.
+    pgm = np.where(finite, 254 - (u8.astype(np.int32) * 254) // 255, 205).astype(np.uint8)
+
+    def write_pgm(p: Path) -> None:
+        h, w = pgm.shape
+        with open(p, "wb") as fh:
+            fh.write(f"P5\n# k2pi radar map\n{w} {h}\n255\n".encode())
+            fh.write(pgm.tobytes())
+
+    _atomic(out / "map.pgm", write_pgm)
+    ox, oy = gmap["origin_xy_m"]
+    yaml = (
+        "image: map.pgm\n"
+        f"resolution: {gmap['cell_m']:.6f}\n"
+        f"origin: [{ox:.4f}, {oy:.4f}, 0.0]\n"
+        "negate: 0\n"
+        "occupied_thresh: 0.65\n"
+        "free_thresh: 0.196\n"
+        "mode: trinary\n"
+    )
+    _atomic(out / "map.yaml", lambda p: p.write_text(yaml))
+
+
+def write_fig5(
+    path: Path, slam: Any, gmap: dict[str, Any], *, gps: np.ndarray | None = None, scene: np.ndarray | None = None
+) -> None:
+    """The paper's Fig. 5: (a) the SLAM radar map with a white cross at the estimated pose
+    every ``output.pose_marker_interval_s``; (b) the GPS fixes and the true track (when known)
+    with the estimate, on the same axes."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    t, est = slam.trajectory()
+    mean_db = gmap["mean_db"]
+    cell = gmap["cell_m"]
+    ox, oy = gmap["origin_xy_m"]
+    h, w = mean_db.shape
+    extent = (ox, ox + w * cell, oy, oy + h * cell)
+    fig, axes = plt.subplots(1, 2, figsize=(15, 7))
+    ax = axes[0]
+    u8, finite = _map_u8(mean_db)
+    shown = np.where(finite, u8, np.nan)
+    ax.imshow(shown, cmap="gray", extent=extent, origin="upper", interpolation="nearest")
+    ax.set_facecolor("black")
+    step = slam.config.output.pose_marker_interval_s
+    if len(t):
+        keep = [0]
+        for i in range(1, len(t)):
+            if t[i] - t[keep[-1]] >= step - 1e-6:
+                keep.append(i)
+        ax.plot(est[keep, 0], est[keep, 1], "+", color="white", ms=4, mew=0.8, label="SLAM pose, every %g s" % step)
+    ax.set_title(f"(a) radar map by Scan-SLAM ({len(slam.frames)} landmark frames)")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_aspect("equal")
+    ax2 = axes[1]
+    if scene is not None and len(scene):
+        ax2.scatter(scene["x_m"], scene["y_m"], s=0.2, c="0.75", label="scene scatterers")
+    tr = [r for r in slam.results if r.true_pose is not None]
+    if tr:
+        tp = np.array([r.true_pose for r in tr])
+        ax2.plot(tp[:, 0], tp[:, 1], "-", color="tab:green", lw=1.5, label="true track")
+    if gps is not None and len(gps):
+        ax2.plot(gps["x_m"], gps["y_m"], "+", color="tab:red", ms=4, label="GPS (1 Hz)")
+    if len(t):
+        ax2.plot(est[:, 0], est[:, 1], "-", color="tab:blue", lw=1.0, label="SLAM estimate")
+        dr = np.array([r.dead_reckoning for r in slam.results])
+        ax2.plot(dr[:, 0], dr[:, 1], ":", color="tab:orange", lw=1.0, label="dead reckoning")
+    ax2.set_xlim(extent[0], extent[1])
+    ax2.set_ylim(extent[2], extent[3])
+    ax2.set_aspect("equal")
+    ax2.set_title("(b) GPS, true track, estimate and dead reckoning")
+    ax2.set_xlabel("east (m)")
+    ax2.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    _atomic(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def print_summary(report: dict[str, Any], out: Path) -> None:
+    print(
+        f"{report['revolutions']} revolutions ({report['run_duration_s']:.0f} s of run) in {report['wall_time_s']:.1f} s"
+        + (f" = {report['speed_x_real_time']:.1f}x real time" if report.get("speed_x_real_time") else "")
+        + f"; {report['landmark_frames']} landmark frames"
+    )
+    m = report.get("metrics")
+    if m:
+        s, d = m["slam"], m["dead_reckoning"]
+        print(
+            f"ATE RMSE  SLAM {s['ate']['rmse_m']:.3f} m   dead reckoning {d['ate']['rmse_m']:.3f} m"
+            f"   ({m['ate_ratio_dead_reckoning_over_slam']:.1f}x lower)"
+        )
+        print(
+            f"end point {m['final_position_error_m']:.3f} m = {m['final_position_error_pct_of_distance']:.3f} % of "
+            f"{m['path_length_m']:.0f} m;  NEES within 95 % bounds on {100 * m['nees']['within_95_3dof']:.1f} % of poses"
+        )
+        k = s["kitti"]
+        if k.get("n_segments"):
+            print(f"KITTI drift {k['translation_pct']:.3f} %  {k['rotation_deg_per_m']:.5f} deg/m")
+    sk = report.get("skipped", {})
+    if sk:
+        print("skipped: " + ", ".join(f"{k} {v}" for k, v in sk.items()))
+    if report.get("error"):
+        print(f"stopped early: {report['error']}")
+    print(f"written to {out}/: " + ", ".join(report["files"]))

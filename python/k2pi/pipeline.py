@@ -1,0 +1,1117 @@
+"""The Scan-SLAM pipeline (paper §4): one revolution at a time, from beat signals to a pose.
+
+Per revolution (:meth:`ScanSlam.step`):
+
+1. **Sensors.** The revolution's odometer and compass messages go to a
+   :class:`k2pi.DeadReckoner` (after a compass *jump* filter, see below). The prediction
+   increment of the EKF is the dead-reckoned motion since the previous revolution.
+2. **Range processing** (:class:`k2pi.RangeProcessor`) of both ramps, combined without
+   Doppler bias with the stationary radial velocity ``−v·cos θ`` of each azimuth (``v`` the
+   odometer speed over the revolution).
+3. **Imaging.** The last ``imaging.integrate_scans`` polar scans are placed, each azimuth with
+   its own dead-reckoned pose, in one *image frame* ``I_k`` attached to the vehicle at the end
+   of the revolution and rotated by the current yaw estimate ``ψ_k`` (so the image is north
+   up, vehicle at the centre): ``I_k_from_vehicle = (0, 0, ψ_k)``. Spatial integration in
+   linear power reduces speckle (:class:`k2pi.SpatialIntegrator`).
+4. **Matching** of that image against the stored image of every landmark frame it overlaps
+   (nearest first, at most ``matching.max_frames``; old frames included, which is how a loop
+   closes). ``matching.method = "rotation"``: a small rotation search around the
+   predicted image rotation (:class:`k2pi.RotationSearch`); ``"fourier_mellin"``: log-polar
+   rotation estimate (:class:`k2pi.FourierMellin`) for a poor heading prior. The match gives
+   ``I_j_from_I_k`` with a 3×3 covariance from the correlation peak, hence the measurement
+   ``frame_from_vehicle = (0, 0, −ψ_j) ∘ I_j_from_I_k ∘ (0, 0, ψ_k)``.
+5. **EKF** (:class:`k2pi.TrajectoryEkf`, eq. 5): gated update with each accepted match.
+6. **Landmark frames.** When the vehicle is ``frames.new_frame_distance_m`` from every frame
+   (estimated positions), the state is augmented with the current pose and the current image
+   is stored as that frame's scan (the map is auxiliary data, not state).
+
+The global map mosaics the landmark-frame images at their final estimated poses
+(:meth:`ScanSlam.global_map`). Anything skipped (a revolution with too few azimuths, a match
+with too low PSR, a gated or numerically failed update, a silent odometer, a compass jump) is
+counted and logged in :attr:`ScanSlam.events`; the filter then keeps going on prediction.
+
+Conventions: world x east, y north; poses ``(x_m, y_m, yaw_rad)`` ``world_from_vehicle``;
+images row 0 at the top, column = image-frame x, rows along −y, frame origin at the image
+centre (``docs/imaging.md``, ``docs/slam.md``). Configuration: :class:`PipelineConfig`
+(TOML tables ``[range]``, ``[imaging]``, ``[matching]``, ``[frames]``, ``[ekf]``,
+``[output]``; ``k2pi dump-config`` prints them).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from k2pi._core import (
+    CartesianPlan,
+    DeadReckoner,
+    FourierMellin,
+    RadarConfig,
+    RangeProcessor,
+    RotationSearch,
+    TrajectoryEkf,
+)
+from k2pi.errors import InvalidInputError, K2piError
+
+try:  # OpenCV's warpAffine is ~10x faster than scipy's affine_transform; both give the same map.
+    import cv2 as _cv2
+except ImportError:  # pragma: no cover - exercised where OpenCV is absent
+    _cv2 = None
+
+# --------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RangeStage:
+    """``[range]``: range processing of both ramps."""
+
+    window: str = "hann"
+    zero_pad_factor: int = 1
+    doppler_correction: bool = True  # combine the ramps with the odometer's ego speed
+
+
+@dataclass(frozen=True)
+class ImagingStage:
+    """``[imaging]``: the integrated, north-up image matched every revolution."""
+
+    width_px: int = 512  # square image, even
+    cell_m: float = 0.4
+    integrate_scans: int = 10  # scans averaged into a landmark frame's stored image (speckle reduction; paper: 10 over ~10 m)
+    match_scans: int = 3  # scans averaged into the image matched each revolution (fewer: less compass error inside it)
+    gate_min_m: float = 4.0  # nearer cells are dropped (leakage, the vehicle itself)
+    target_height_m: float = 1.5  # typical echo height: slant range → ground range with the radar's mount height
+    motion_compensation: bool = True  # each azimuth placed with its own pose
+    highpass_m: float = 4.0  # subtract a Gaussian blur of this σ (m) from the matched image (0 = off)
+    normalise: bool = False  # divide each range ring by its median over azimuth (removes the range law)
+    floor_db: float = 0.0  # matched image = max(integrated dB above the ring median, floor_db)
+    max_azimuth_gap_deg: float = 4.0  # wider holes in a scan stay empty
+    min_azimuth_fraction: float = 0.5  # a revolution with fewer azimuths is not imaged
+
+
+@dataclass(frozen=True)
+class MatchingStage:
+    """``[matching]``: the integrated image against the stored landmark-frame images."""
+
+    method: str = "rotation"  # "rotation" (heading prior + search) or "fourier_mellin"
+    mode: str = "phase"  # correlation surface: "phase" or "cross"
+    window: bool = True  # Hann apodisation of both images before correlating
+    rotation_range_deg: float = 1.0  # search ± this around the predicted rotation
+    rotation_step_deg: float = 0.5
+    refine_steps: int = 2
+    min_psr: float = 25.0
+    covariance_scale: float = 10.0
+    min_translation_std_m: float = 0.08  # floor added to the peak-shape covariance (speckle, moving objects)
+    min_yaw_std_deg: float = 0.5  # floor on rotation (compass noise inside the images); also rotates the shift
+    max_frames: int = 2  # landmark frames matched per revolution (nearest first)
+    overlap_distance_m: float = 40.0  # frames farther than this (estimated) are not matched
+    min_overlap_cells: float = 0.25  # fraction of the image valid in both images
+
+
+@dataclass(frozen=True)
+class FramesStage:
+    """``[frames]``: when a new landmark frame is created."""
+
+    new_frame_distance_m: float = 12.0  # from the nearest existing frame (estimated)
+    require_match: bool = True  # only after a revolution whose match was accepted (or the first)
+
+
+@dataclass(frozen=True)
+class EkfStage:
+    """``[ekf]``: the trajectory EKF (paper eq. 5) and its motion model."""
+
+    gate_mahalanobis2: float = 16.27  # χ²₃ 99.9 %
+    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it
+    odometer_noise_m: float = 0.01
+    lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
+    yaw_increment_std_deg: float = 0.7  # compass-difference yaw increment per revolution
+    initial_position_std_m: float = 0.01
+    initial_yaw_std_deg: float = 2.0  # compass bias + disturbance at the start
+    compass_update: bool = False  # also use the compass as an absolute heading observation
+    compass_std_deg: float = 2.0  # its σ when used (bias + disturbance + noise)
+    compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
+    compass_jump_deg: float = 20.0  # a step between consecutive readings larger than this is a jump
+    odometer_timeout_s: float = 0.5  # no odometer message for this long: "odometer silent"
+    max_speed_mps: float = 4.5  # motion uncertainty while the odometer is silent
+
+
+@dataclass(frozen=True)
+class OutputStage:
+    """``[output]``: the global map and figures."""
+
+    map_cell_m: float = 0.5
+    map_margin_m: float = 20.0
+    pose_marker_interval_s: float = 1.0  # the Fig. 5 crosses
+
+
+_STAGES: dict[str, type] = {
+    "range": RangeStage,
+    "imaging": ImagingStage,
+    "matching": MatchingStage,
+    "frames": FramesStage,
+    "ekf": EkfStage,
+    "output": OutputStage,
+}
+
+_CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
+    ("matching", "method"): ("rotation", "fourier_mellin"),
+    ("matching", "mode"): ("phase", "cross"),
+    ("range", "window"): ("rect", "hann", "hamming", "blackman", "blackman-harris"),
+}
+
+# (lo, hi) inclusive ranges of the numeric keys.
+_RANGES: dict[tuple[str, str], tuple[float, float]] = {
+    ("range", "zero_pad_factor"): (1, 16),
+    ("imaging", "width_px"): (64, 4096),
+    ("imaging", "cell_m"): (0.02, 5.0),
+    ("imaging", "integrate_scans"): (1, 100),
+    ("imaging", "match_scans"): (1, 100),
+    ("imaging", "gate_min_m"): (0.0, 50.0),
+    ("imaging", "max_azimuth_gap_deg"): (0.5, 90.0),
+    ("imaging", "min_azimuth_fraction"): (0.0, 1.0),
+    ("imaging", "floor_db"): (-100.0, 100.0),
+    ("imaging", "highpass_m"): (0.0, 1000.0),
+    ("imaging", "target_height_m"): (-50.0, 50.0),
+    ("matching", "rotation_range_deg"): (0.0, 45.0),
+    ("matching", "rotation_step_deg"): (0.01, 10.0),
+    ("matching", "refine_steps"): (0, 10),
+    ("matching", "min_psr"): (0.0, 1e6),
+    ("matching", "covariance_scale"): (1e-6, 1e6),
+    ("matching", "max_frames"): (1, 64),
+    ("matching", "min_translation_std_m"): (0.0, 100.0),
+    ("matching", "min_yaw_std_deg"): (0.0, 90.0),
+    ("matching", "overlap_distance_m"): (0.0, 1e4),
+    ("matching", "min_overlap_cells"): (0.0, 1.0),
+    ("frames", "new_frame_distance_m"): (0.1, 1e4),
+    ("ekf", "gate_mahalanobis2"): (0.0, 1e9),
+    ("ekf", "odometer_noise_frac"): (0.0, 1.0),
+    ("ekf", "odometer_noise_m"): (0.0, 10.0),
+    ("ekf", "lateral_noise_frac"): (0.0, 1.0),
+    ("ekf", "yaw_increment_std_deg"): (0.0, 90.0),
+    ("ekf", "initial_position_std_m"): (0.0, 1e4),
+    ("ekf", "initial_yaw_std_deg"): (0.0, 180.0),
+    ("ekf", "compass_std_deg"): (1e-3, 180.0),
+    ("ekf", "compass_jump_deg"): (1.0, 180.0),
+    ("ekf", "compass_smoothing"): (0, 50),
+    ("ekf", "odometer_timeout_s"): (0.01, 1e3),
+    ("ekf", "max_speed_mps"): (0.0, 100.0),
+    ("output", "map_cell_m"): (0.05, 10.0),
+    ("output", "map_margin_m"): (0.0, 1e3),
+    ("output", "pose_marker_interval_s"): (0.01, 1e4),
+}
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """All pipeline stages. Build from TOML with :meth:`from_toml` / :meth:`from_dict`
+    (unknown tables and keys are errors that name them), print with :meth:`to_toml`."""
+
+    range: RangeStage = field(default_factory=RangeStage)
+    imaging: ImagingStage = field(default_factory=ImagingStage)
+    matching: MatchingStage = field(default_factory=MatchingStage)
+    frames: FramesStage = field(default_factory=FramesStage)
+    ekf: EkfStage = field(default_factory=EkfStage)
+    output: OutputStage = field(default_factory=OutputStage)
+
+    @staticmethod
+    def tables() -> list[str]:
+        return list(_STAGES)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, ignore: Iterable[str] = ("radar",)) -> PipelineConfig:
+        """Validated configuration from a dict of tables; tables in ``ignore`` belong to other
+        stages (the ``[radar]`` table is the :class:`k2pi.RadarConfig`)."""
+        ignore = set(ignore)
+        kwargs: dict[str, Any] = {}
+        for table, values in data.items():
+            if table in ignore:
+                continue
+            if table not in _STAGES:
+                raise InvalidInputError(
+                    f"unknown configuration table [{table}]; allowed: {', '.join(sorted(set(_STAGES) | ignore))}"
+                )
+            if not isinstance(values, dict):
+                raise InvalidInputError(f"[{table}] must be a table, got {type(values).__name__}")
+            stage_cls = _STAGES[table]
+            allowed = {f.name: f for f in fields(stage_cls)}
+            checked: dict[str, Any] = {}
+            for key, value in values.items():
+                if key not in allowed:
+                    raise InvalidInputError(
+                        f"unknown key {key!r} in [{table}]; allowed keys: {', '.join(allowed)}"
+                    )
+                default = allowed[key].default
+                checked[key] = _check_value(table, key, value, default)
+            kwargs[table] = stage_cls(**checked)
+        cfg = cls(**kwargs)
+        if cfg.imaging.width_px % 2:
+            raise InvalidInputError(f"imaging.width_px = {cfg.imaging.width_px} must be even")
+        return cfg
+
+    @classmethod
+    def from_toml(cls, text: str) -> PipelineConfig:
+        import tomllib
+
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InvalidInputError(f"configuration is not valid TOML: {exc}") from exc
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {t: {f.name: getattr(getattr(self, t), f.name) for f in fields(_STAGES[t])} for t in _STAGES}
+
+    def to_toml(self) -> str:
+        out: list[str] = []
+        for table, cls_ in _STAGES.items():
+            out.append(f"[{table}]")
+            doc = (cls_.__doc__ or "").strip()
+            if doc:
+                out.append(f"# {doc}")
+            stage = getattr(self, table)
+            for f in fields(cls_):
+                out.append(f"{f.name} = {_toml_value(getattr(stage, f.name))}")
+            out.append("")
+        return "\n".join(out)
+
+    def with_overrides(self, **tables: dict[str, Any]) -> PipelineConfig:
+        """A copy with some keys replaced, e.g. ``with_overrides(matching={"method": "fourier_mellin"})``."""
+        d = self.to_dict()
+        for t, vals in tables.items():
+            if t not in d:
+                raise InvalidInputError(f"unknown configuration table [{t}]")
+            d[t].update(vals)
+        return PipelineConfig.from_dict(d)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _check_value(table: str, key: str, value: Any, default: Any) -> Any:
+    name = f"{table}.{key}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InvalidInputError(f"{name} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise InvalidInputError(f"{name} must be a string, got {value!r}")
+        choices = _CHOICES.get((table, key))
+        if choices and value not in choices:
+            raise InvalidInputError(f"{name} = {value!r} is not one of {', '.join(choices)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InvalidInputError(f"{name} must be a number, got {value!r}")
+    if isinstance(default, int):
+        if isinstance(value, float) and not value.is_integer():
+            raise InvalidInputError(f"{name} must be an integer, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    if not math.isfinite(value):
+        raise InvalidInputError(f"{name} must be finite, got {value!r}")
+    lo, hi = _RANGES.get((table, key), (-math.inf, math.inf))
+    if not lo <= value <= hi:
+        raise InvalidInputError(f"{name} = {value} is out of range: must be in [{lo:g}, {hi:g}]")
+    return value
+
+
+# --------------------------------------------------------------------------------------
+# SE(2) helpers (row-wise on (..., 3) arrays)
+# --------------------------------------------------------------------------------------
+
+
+def wrap(a: Any) -> Any:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a ∘ b`` for (..., 3) poses."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    out[..., 1] = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    out[..., 2] = wrap(a[..., 2] + b[..., 2])
+    return out
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    out = np.empty_like(a)
+    out[..., 0] = -c * a[..., 0] - s * a[..., 1]
+    out[..., 1] = s * a[..., 0] - c * a[..., 1]
+    out[..., 2] = wrap(-a[..., 2])
+    return out
+
+
+def _rot3(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------------------
+# The pipeline
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class LandmarkFrame:
+    """A landmark frame: its index in the EKF state, its stored image (image frame ``I_j``,
+    rotated by ``psi_rad`` from the frame: ``I_j_from_frame = (0, 0, psi_rad)``) and when it
+    was made."""
+
+    index: int
+    image: np.ndarray
+    psi_rad: float
+    t_s: float
+    revolution: int
+    valid_fraction: float
+
+
+@dataclass
+class StepResult:
+    """What one revolution produced."""
+
+    revolution: int
+    t_s: float
+    pose: np.ndarray  # EKF world_from_vehicle after the update
+    covariance: np.ndarray  # its 3×3
+    dead_reckoning: np.ndarray  # dead reckoning alone, same time
+    true_pose: np.ndarray | None
+    matches: list[dict[str, Any]]
+    new_frame: int | None
+    skipped: str | None  # why the revolution was not imaged/matched (prediction only)
+
+
+class ScanSlam:
+    """The Scan-SLAM pipeline over a stream of revolutions (simulator ``Revolution`` or
+    :class:`k2pi.recording.RecordedRevolution`). Call :meth:`step` per revolution or
+    :meth:`run` over an iterable; read :attr:`results`, :attr:`events`, :meth:`global_map`."""
+
+    def __init__(
+        self,
+        radar: RadarConfig,
+        config: PipelineConfig | None = None,
+        *,
+        initial_pose: tuple[float, float, float] | None = None,
+    ) -> None:
+        self.radar = radar
+        self.config = config or PipelineConfig()
+        c = self.config
+        self.processor = RangeProcessor(radar, c.range.window, c.range.zero_pad_factor)
+        self.range_m = np.ascontiguousarray(self.processor.range_axis_m, dtype=np.float64)
+        self._initial_pose = initial_pose
+        self.ekf: TrajectoryEkf | None = None
+        self.dr: DeadReckoner | None = None
+        self.frames: list[LandmarkFrame] = []
+        self.results: list[StepResult] = []
+        self.events: list[dict[str, Any]] = []
+        self.counts: dict[str, int] = {}
+        self.timings_s: dict[str, float] = {}
+        self._scans: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=max(c.imaging.integrate_scans, c.imaging.match_scans))
+        n_az = radar.azimuths_per_revolution
+        self._plan = CartesianPlan(
+            self.range_m, np.arange(n_az) * (2 * math.pi / n_az), c.imaging.width_px, c.imaging.cell_m,
+            frame="world", gate_min_m=c.imaging.gate_min_m,
+            max_azimuth_gap_rad=math.radians(c.imaging.max_azimuth_gap_deg),
+        )
+        self._prev_t: float | None = None
+        self._prev_dr: np.ndarray | None = None
+        self._last_odo_t: float | None = None
+        self._last_heading: float | None = None
+        self._compass_offset = 0.0
+        self._compass_hist_t = np.zeros(0)
+        self._compass_hist_h = np.zeros(0)
+        self._searchers: dict[int, Any] = {}
+        self._searcher_order: deque[int] = deque()
+        w = c.imaging.width_px
+        self._mount = np.array([radar.mount_x_m, radar.mount_y_m, 0.0])
+        self._half_extent_m = 0.5 * w * c.imaging.cell_m
+        self._last_match_ok = True
+        self._odo_silent = False
+
+    # ---- bookkeeping ------------------------------------------------------------------
+
+    def _count(self, key: str, n: int = 1) -> None:
+        self.counts[key] = self.counts.get(key, 0) + n
+
+    def _event(self, kind: str, revolution: int, t_s: float, detail: str) -> None:
+        self._count(kind)
+        if len(self.events) < 2000:
+            self.events.append({"kind": kind, "revolution": revolution, "t_s": round(t_s, 3), "detail": detail})
+
+    def _timed(self, stage: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.timings_s[stage] = self.timings_s.get(stage, 0.0) + (t1 - t0)
+        return t1
+
+    # ---- sensors ----------------------------------------------------------------------
+
+    def _start(self, rev: Any, t_first: float) -> None:
+        c = self.config.ekf
+        if self._initial_pose is not None:
+            pose = np.asarray(self._initial_pose, dtype=np.float64)
+        else:
+            pose = None
+            tp = getattr(rev, "true_pose", None)
+            if tp is not None and len(tp) and np.all(np.isfinite(tp[0])):
+                # Simulated/surveyed start: the position is known; the yaw comes from the compass.
+                pose = np.array(tp[0], dtype=np.float64)
+            if pose is None:
+                pose = np.zeros(3)
+            comp = _structured(rev, "compass")
+            if len(comp):
+                pose[2] = wrap(np.pi / 2 - float(comp["heading_rad"][0]))
+        cov = np.diag([c.initial_position_std_m**2, c.initial_position_std_m**2, math.radians(c.initial_yaw_std_deg) ** 2])
+        cov = cov + np.eye(3) * 1e-12
+        self.ekf = TrajectoryEkf(tuple(float(v) for v in pose), cov)
+        self.ekf.gate_mahalanobis2 = c.gate_mahalanobis2
+        self.dr = DeadReckoner(
+            t0_s=float(t_first),
+            initial_pose=(float(pose[0]), float(pose[1]), float(pose[2])),
+            initial_covariance=cov,
+            odometer_noise_frac=c.odometer_noise_frac,
+            odometer_noise_m=c.odometer_noise_m,
+            compass_noise_rad=math.radians(c.yaw_increment_std_deg) / math.sqrt(2.0),
+        )
+        self._prev_t = float(t_first)
+        self._prev_dr = pose.copy()
+        self._last_odo_t = float(t_first)
+
+    def _push_sensors(self, rev: Any, index: int) -> None:
+        assert self.dr is not None
+        odo = _structured(rev, "odometer")
+        comp = _structured(rev, "compass")
+        span0, span1 = self.dr.span_s
+        # Messages must be in time order and after what the reckoner has; drop the rest.
+        if len(odo):
+            t = np.asarray(odo["t_s"], dtype=np.float64)
+            d = np.asarray(odo["distance_m"], dtype=np.float64)
+            ok = np.isfinite(t) & np.isfinite(d) & (t >= span1) & (np.abs(d) < 50.0)
+            if not ok.all():
+                self._event("odometer_message_dropped", index, float(span1), f"{int((~ok).sum())} odometer messages out of order or invalid")
+            t, d = t[ok], d[ok]
+            order = np.argsort(t, kind="stable")
+            t, d = t[order], d[order]
+            keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
+            t, d = t[keep], d[keep]
+        else:
+            t = d = np.zeros(0)
+        if len(comp):
+            tc = np.asarray(comp["t_s"], dtype=np.float64)
+            h = np.asarray(comp["heading_rad"], dtype=np.float64)
+            ok = np.isfinite(tc) & np.isfinite(h) & (tc >= span1)
+            tc, h = tc[ok], h[ok]
+            order = np.argsort(tc, kind="stable")
+            tc, h = tc[order], h[order]
+            keep = np.concatenate([[True], np.diff(tc) > 0]) if len(tc) else np.zeros(0, bool)
+            tc, h = tc[keep], h[keep]
+            h = self._dejump(h, tc, index)
+            h = self._smooth_compass(tc, h)
+        else:
+            tc = h = np.zeros(0)
+        if len(t) or len(tc):
+            self.dr.push_streams(
+                np.ascontiguousarray(t), np.ascontiguousarray(d), np.ascontiguousarray(tc), np.ascontiguousarray(h)
+            )
+        if len(t):
+            self._last_odo_t = float(t[-1])
+
+    def _smooth_compass(self, t: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Local linear fit of the heading over ``ekf.compass_smoothing`` readings on each side
+        (this revolution's and the previous ones; one-sided at the end of the revolution): the
+        white noise of one reading would otherwise rotate the whole image. A straight-line fit
+        has no lag at a constant turn rate."""
+        k = self.config.ekf.compass_smoothing
+        if k <= 0 or len(h) == 0:
+            return h
+        prev_t = self._compass_hist_t
+        prev_h = self._compass_hist_h
+        # Unwrap across the history and this batch.
+        all_t = np.concatenate([prev_t, t])
+        raw = np.concatenate([prev_h, h])
+        u = np.unwrap(raw)
+        out = np.empty(len(h))
+        n0 = len(prev_t)
+        for i in range(len(h)):
+            a = max(0, n0 + i - k)
+            b = min(len(u), n0 + i + k + 1)
+            tt = all_t[a:b] - all_t[n0 + i]
+            uu = u[a:b]
+            if len(tt) >= 3 and np.ptp(tt) > 0:
+                slope, icpt = np.polyfit(tt, uu, 1)
+                out[i] = icpt
+            else:
+                out[i] = u[n0 + i]
+        self._compass_hist_t = all_t[-k:].copy()
+        self._compass_hist_h = raw[-k:].copy()
+        return np.mod(out, 2 * np.pi)
+
+    def _dejump(self, h: np.ndarray, t: np.ndarray, index: int) -> np.ndarray:
+        """Removes compass jumps: a step between consecutive readings above
+        ``ekf.compass_jump_deg`` is taken as a disturbance, not motion, and is subtracted
+        from every later reading (an offset that two opposite jumps cancel)."""
+        thr = math.radians(self.config.ekf.compass_jump_deg)
+        out = np.empty_like(h)
+        for i, hi in enumerate(h):
+            if self._last_heading is not None:
+                step = float(wrap(hi - self._last_heading))
+                if abs(step) > thr:
+                    self._compass_offset = float(wrap(self._compass_offset + step))
+                    self._event(
+                        "compass_jump", index, float(t[i]),
+                        f"heading stepped {math.degrees(step):+.1f} deg between readings; offset now {math.degrees(self._compass_offset):+.1f} deg",
+                    )
+            self._last_heading = float(hi)
+            out[i] = (hi - self._compass_offset) % (2 * np.pi)
+        return out
+
+    def _dr_poses(self, t: np.ndarray) -> np.ndarray:
+        assert self.dr is not None
+        s0, s1 = self.dr.span_s
+        tt = np.clip(np.ascontiguousarray(t, dtype=np.float64), s0, s1)
+        return self.dr.poses_at(np.ascontiguousarray(tt))[0]
+
+    # ---- one revolution ---------------------------------------------------------------
+
+    def step(self, rev: Any) -> StepResult:
+        """Processes one revolution; never raises on bad data inside it (it is skipped and
+        logged), only on a programming error."""
+        c = self.config
+        index = int(getattr(rev, "index", len(self.results)))
+        t_az = np.asarray(getattr(rev, "t_s"), dtype=np.float64)
+        t0 = time.perf_counter()
+        if t_az.size == 0 or not np.all(np.isfinite(t_az)):
+            t_end = (self._prev_t or 0.0) + 1.0 / self.radar.rotation_rate_hz
+        else:
+            t_end = float(t_az[-1])
+        if self.ekf is None:
+            self._start(rev, float(t_az[0]) if t_az.size else 0.0)
+        assert self.ekf is not None and self.dr is not None
+        if self._prev_t is not None and t_end <= self._prev_t:
+            self._event("revolution_out_of_order", index, t_end, f"ends at {t_end:.3f} s, not after {self._prev_t:.3f} s")
+            return self._result(index, self._prev_t, [], None, "out of order")
+        gap = t_end - (self._prev_t or t_end) - 1.0 / self.radar.rotation_rate_hz
+        gap_s = 0.0
+        if self.results and gap > 0.5 / self.radar.rotation_rate_hz:
+            self._event("recording_gap", index, t_end, f"{gap:.2f} s of data missing before this revolution: prediction with inflated covariance")
+            self._scans.clear()
+            gap_s = gap
+
+        # 1. sensors and prediction
+        self._push_sensors(rev, index)
+        silent = t_end - (self._last_odo_t if self._last_odo_t is not None else t_end)
+        odo_silent = silent > c.ekf.odometer_timeout_s
+        if odo_silent and not self._odo_silent:
+            self._event("odometer_silent", index, t_end, f"no odometer message for {silent:.2f} s: prediction with inflated covariance, single-scan images")
+        if odo_silent:
+            self._count("revolutions_odometer_silent")
+        self._odo_silent = odo_silent
+        dr_end = self._dr_poses(np.array([t_end]))[0]
+        assert self._prev_dr is not None
+        u = compose(inverse(self._prev_dr), dr_end)
+        dt = t_end - (self._prev_t or t_end)
+        q = self._motion_covariance(u, dt, odo_silent)
+        if gap_s > 0:
+            # The odometer's increments over the gap are lost with it: any motion up to the
+            # top speed is possible.
+            q = q + np.diag([(c.ekf.max_speed_mps * gap_s) ** 2, (0.3 * c.ekf.max_speed_mps * gap_s) ** 2, math.radians(5.0) ** 2])
+        try:
+            self.ekf.predict(tuple(float(v) for v in u), q)
+        except K2piError as exc:
+            self._event("prediction_failed", index, t_end, str(exc))
+        self._prev_dr = dr_end
+        self._prev_t = t_end
+        if c.ekf.compass_update and len(_structured(rev, "compass")):
+            try:
+                out = self.ekf.update_heading(float(dr_end[2]), math.radians(c.ekf.compass_std_deg) ** 2)
+                self._count("compass_updates" if out.accepted else "compass_updates_gated")
+            except K2piError as exc:
+                self._event("compass_update_failed", index, t_end, str(exc))
+        t0 = self._timed("sensors_predict", t0)
+
+        # 2. range processing
+        skip = self._check_revolution(rev, t_az)
+        if skip is not None:
+            self._event("revolution_skipped", index, t_end, skip)
+            return self._result(index, t_end, [], None, skip, dr_end, rev)
+        power, az, t_used = self._range_process(rev, t_az)
+        t0 = self._timed("range_processing", t0)
+        if self._flat(power):
+            why = "no signal: every range bin of every azimuth has the same power (dead front end?)"
+            self._event("revolution_skipped", index, t_end, why)
+            return self._result(index, t_end, [], None, why, dr_end, rev)
+
+        # 3. imaging
+        if odo_silent:
+            self._scans.clear()  # without odometry the earlier scans cannot be placed
+        self._scans.append(self._scan_image(t_used, az, power))
+        psi_k = float(self.ekf.vehicle_pose[2])
+        image, valid = self._integrated_image(dr_end, psi_k, c.imaging.match_scans)
+        self._last_image, self._last_psi = image, psi_k
+        t0 = self._timed("imaging", t0)
+
+        # 4-5. matching and updates
+        matches = self._match_and_update(image, valid, psi_k, index, t_end)
+        t0 = self._timed("matching_update", t0)
+        accepted = any(m["accepted"] for m in matches)
+        if matches:
+            self._last_match_ok = accepted
+
+        # 6. landmark frames
+        new_frame = None
+        if self._needs_frame() and (not c.frames.require_match or accepted or not self.frames or not matches):
+            try:
+                stored = image
+                if c.imaging.integrate_scans != c.imaging.match_scans:
+                    stored, valid = self._integrated_image(dr_end, psi_k, c.imaging.integrate_scans)
+                j = self.ekf.augment()
+                self.frames.append(LandmarkFrame(j, stored, psi_k, t_end, index, valid))
+                new_frame = j
+            except K2piError as exc:
+                self._event("augment_failed", index, t_end, str(exc))
+        self._timed("frames", t0)
+        return self._result(index, t_end, matches, new_frame, None, dr_end, rev)
+
+    def _result(
+        self, index: int, t_s: float, matches: list[dict[str, Any]], new_frame: int | None,
+        skipped: str | None, dr: np.ndarray | None = None, rev: Any = None,
+    ) -> StepResult:
+        assert self.ekf is not None
+        tp = None
+        if rev is not None:
+            p = getattr(rev, "true_pose", None)
+            if p is not None and len(p) and np.all(np.isfinite(p[-1])):
+                tp = np.array(p[-1], dtype=np.float64)
+        r = StepResult(
+            revolution=index,
+            t_s=t_s,
+            pose=np.array(self.ekf.vehicle_pose),
+            covariance=np.array(self.ekf.vehicle_covariance),
+            dead_reckoning=np.array(dr if dr is not None else self._prev_dr),
+            true_pose=tp,
+            matches=matches,
+            new_frame=new_frame,
+            skipped=skipped,
+        )
+        if skipped is None or skipped != "out of order":
+            self.results.append(r)
+        return r
+
+    def _motion_covariance(self, u: np.ndarray, dt: float, odo_silent: bool) -> np.ndarray:
+        c = self.config.ekf
+        d = float(math.hypot(u[0], u[1]))
+        sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m**2
+        sl2 = (c.lateral_noise_frac * d) ** 2 + (0.1 * c.odometer_noise_m) ** 2
+        if odo_silent:
+            sd2 += (c.max_speed_mps * dt) ** 2
+            sl2 += (0.3 * c.max_speed_mps * dt) ** 2
+        sy2 = math.radians(c.yaw_increment_std_deg) ** 2
+        return np.diag([sd2, sl2, sy2])
+
+    def _check_revolution(self, rev: Any, t_az: np.ndarray) -> str | None:
+        spectra = getattr(rev, "spectra", None)
+        beats = getattr(rev, "beats", None)
+        n_expected = self.radar.azimuths_per_revolution
+        if spectra is not None and len(spectra):
+            n = int(np.asarray(spectra).shape[0])
+        elif beats is not None and np.asarray(beats).ndim == 3 and np.asarray(beats).shape[0] > 0:
+            b = np.asarray(beats)
+            if b.shape[1:] != (2, self.radar.samples_per_ramp):
+                return f"beats have shape {b.shape}, expected (azimuths, 2, {self.radar.samples_per_ramp})"
+            n = b.shape[0]
+            if t_az.shape != (n,):
+                return f"t_s has shape {t_az.shape}, beats {b.shape}"
+        else:
+            return "no beat frames or spectra"
+        if n < self.config.imaging.min_azimuth_fraction * n_expected:
+            return f"only {n} of {n_expected} azimuths"
+        if not np.all(np.isfinite(t_az)) or np.any(np.diff(t_az) < 0):
+            return "azimuth times not finite and increasing"
+        enc = np.asarray(getattr(rev, "encoder_angle_rad", np.zeros(0)), dtype=np.float64)
+        if (spectra is None or not len(spectra)) and (enc.shape != t_az.shape or not np.all(np.isfinite(enc))):
+            return "encoder angles missing or not finite"
+        return None
+
+    def _range_process(self, rev: Any, t_az: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        spectra = getattr(rev, "spectra", None)
+        rax = getattr(rev, "range_axis_m", None)
+        if spectra is not None and len(spectra) and rax is not None and np.array_equal(np.asarray(rax), self.range_m):
+            # The recording holds the range spectra already (the radar's own processing).
+            return (
+                np.ascontiguousarray(spectra, dtype=np.float32),
+                np.ascontiguousarray(rev.spectrum_azimuth_rad, dtype=np.float64),
+                np.ascontiguousarray(rev.spectrum_t_s, dtype=np.float64),
+            )
+        beats = np.ascontiguousarray(rev.beats)
+        az = np.ascontiguousarray(rev.encoder_angle_rad, dtype=np.float64)
+        v_r = None
+        if self.config.range.doppler_correction and not self._odo_silent and len(self.results) > 0:
+            speed = self._speed_mps()
+            v_r = np.ascontiguousarray(-speed * np.cos(az))
+        power = self.processor.process(beats, v_r)
+        return power, az, np.ascontiguousarray(t_az)
+
+    @staticmethod
+    def _flat(power: np.ndarray) -> bool:
+        """A revolution without signal (constant samples: a dead or saturated front end)."""
+        finite = power[np.isfinite(power)]
+        return finite.size == 0 or float(np.std(finite)) < 1e-3
+
+    def _speed_mps(self) -> float:
+        r = self.results[-1] if self.results else None
+        if r is None or self._prev_dr is None:
+            return 0.0
+        dt = (self._prev_t or 0.0) - r.t_s
+        if dt <= 0:
+            return 0.0
+        return float(math.hypot(*(self._prev_dr[:2] - r.dead_reckoning[:2])) / dt)
+
+    def _scan_image(self, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One scan as a Cartesian image in the radar frame at its mid time (x right, y up),
+        motion-compensated: each output azimuth is resampled in polar from where the radar was
+        when it looked that way (dead-reckoned pose of that azimuth). Returns (linear power
+        with 0 where empty, valid mask as float32, world_from_radar at the mid time)."""
+        from scipy.ndimage import map_coordinates
+
+        n_az = self.radar.azimuths_per_revolution
+        step = 2 * math.pi / n_az
+        rows = np.round(np.mod(az, 2 * math.pi) / step).astype(np.int64) % n_az
+        full = np.full((n_az, power.shape[1]), np.nan, dtype=np.float32)
+        full[rows] = power
+        t_full = np.interp(np.arange(n_az), np.sort(rows), t_s[np.argsort(rows)]) if len(rows) > 1 else np.full(n_az, t_s[0])
+        t_mid = 0.5 * (float(t_s[0]) + float(t_s[-1]))
+        wfv = self._dr_poses(np.concatenate([[t_mid], t_full]))
+        wfr = compose(wfv, self._mount[None, :])
+        ref = wfr[0]
+        ref_from_k = compose(inverse(ref)[None, :], wfr[1:])  # (n_az, 3): radar_ref_from_radar_k
+        k_from_ref = inverse(ref_from_k)
+        if not self.config.imaging.motion_compensation:
+            k_from_ref = np.zeros_like(k_from_ref)
+        theta = np.arange(n_az) * step
+        r = self.range_m
+        px = r[None, :] * np.cos(theta)[:, None]
+        py = r[None, :] * np.sin(theta)[:, None]
+        c, s_ = np.cos(k_from_ref[:, 2])[:, None], np.sin(k_from_ref[:, 2])[:, None]
+        qx = k_from_ref[:, 0:1] + c * px - s_ * py
+        qy = k_from_ref[:, 1:2] + s_ * px + c * py
+        rs = np.hypot(qx, qy)
+        ts = np.mod(np.arctan2(qy, qx), 2 * math.pi)
+        dr_m = float(r[1] - r[0]) if len(r) > 1 else 1.0
+        # The radar measures slant range to echoes ~target_height_m high; the image is of the ground plane.
+        dh = self.radar.mount_height_m - self.config.imaging.target_height_m
+        rs = np.sqrt(rs * rs + dh * dh)
+        comp = map_coordinates(full, [ts / step, (rs - r[0]) / dr_m], order=1, mode="grid-wrap", cval=np.nan)
+        # Outside the range axis is empty, not wrapped.
+        comp[(rs < r[0]) | (rs > r[-1])] = np.nan
+        if self.config.imaging.normalise:
+            # The range law and the receiver's high-pass make a pattern centred on the radar,
+            # the same in every image, which would pull every match toward zero shift.
+            with np.errstate(all="ignore"):
+                import warnings
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    med = np.nanmedian(comp, axis=0)
+            comp = comp - np.where(np.isfinite(med), med, 0.0)[None, :]
+        img = self._plan.apply(np.ascontiguousarray(comp, dtype=np.float32))
+        valid = np.isfinite(img)
+        lin = np.where(valid, np.power(10.0, np.where(valid, img, 0.0) / 10.0), 0.0).astype(np.float32)
+        return lin, valid.astype(np.float32), ref
+
+    def _warp(self, img: np.ndarray, b_from_a: np.ndarray) -> np.ndarray:
+        """``img`` drawn in frame A resampled into frame B (both map-view images of this
+        size and cell, frame origin at the centre), bilinear, 0 outside."""
+        ci = self.config.imaging
+        w = ci.width_px
+        a_from_b = inverse(b_from_a)
+        cth, sth = math.cos(a_from_b[2]), math.sin(a_from_b[2])
+        # pix_a = c + D R D (pix_b − c) + D t / cell, D = diag(1, −1), pix = (col, row).
+        a2 = np.array([[cth, sth], [-sth, cth]])
+        cc = np.array([(w - 1) / 2.0, (w - 1) / 2.0])
+        b = cc + np.array([a_from_b[0], -a_from_b[1]]) / ci.cell_m - a2 @ cc
+        m = np.hstack([a2, b[:, None]]).astype(np.float64)
+        if _cv2 is not None:
+            return _cv2.warpAffine(img, m, (w, w), flags=_cv2.INTER_LINEAR | _cv2.WARP_INVERSE_MAP,
+                                   borderMode=_cv2.BORDER_CONSTANT, borderValue=0.0)
+        from scipy.ndimage import affine_transform
+
+        # scipy works in (row, col): swap the axes of the map.
+        p = np.array([[0, 1], [1, 0]])
+        return affine_transform(img, p @ a2 @ p, offset=p @ b, order=1, mode="constant", cval=0.0).astype(np.float32)
+
+    def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
+        """The north-up (by ``psi_k``) integrated image in the image frame ``I_k`` from the
+        last ``n_scans`` scans (each warped from its own frame by dead reckoning), averaged
+        in linear power; returns it (dB, NaN = empty) and its valid-cell fraction."""
+        i_from_world = compose(np.array([0.0, 0.0, psi_k]), inverse(dr_end))
+        acc = None
+        cnt = None
+        for lin, mask, wfr in list(self._scans)[-n_scans:]:
+            b_from_a = compose(i_from_world, wfr)
+            a = self._warp(lin, b_from_a)
+            m = self._warp(mask, b_from_a)
+            acc = a if acc is None else acc + a
+            cnt = m if cnt is None else cnt + m
+        assert acc is not None and cnt is not None
+        ok = cnt > 0.5
+        with np.errstate(divide="ignore", invalid="ignore"):
+            img = np.where(ok, 10.0 * np.log10(np.maximum(acc, 1e-30) / np.maximum(cnt, 1e-6)), np.nan).astype(np.float32)
+        hp = self.config.imaging.highpass_m
+        if hp > 0:
+            sig = hp / self.config.imaging.cell_m
+            filled = np.where(ok, img, 0.0).astype(np.float32)
+            wts = ok.astype(np.float32)
+            if _cv2 is not None:
+                bf = _cv2.GaussianBlur(filled, (0, 0), sig)
+                bw = _cv2.GaussianBlur(wts, (0, 0), sig)
+            else:
+                from scipy.ndimage import gaussian_filter
+
+                bf, bw = gaussian_filter(filled, sig), gaussian_filter(wts, sig)
+            img = np.where(ok, img - bf / np.maximum(bw, 1e-6), np.nan).astype(np.float32)
+        if self.config.imaging.normalise or hp > 0:
+            np.maximum(img, np.float32(self.config.imaging.floor_db), out=img, where=ok)
+        return img, float(ok.mean())
+
+    def _searcher(self, frame: LandmarkFrame) -> Any:
+        s = self._searchers.get(frame.index)
+        if s is not None:
+            return s
+        m = self.config.matching
+        w = self.config.imaging.width_px
+        if m.method == "fourier_mellin":
+            s = FourierMellin(w, min_psr=m.min_psr, covariance_scale=m.covariance_scale)
+        else:
+            s = RotationSearch(w, w, mode=m.mode, window=m.window, min_psr=m.min_psr, covariance_scale=m.covariance_scale, refine_steps=m.refine_steps)
+        s.set_reference(frame.image)
+        self._searchers[frame.index] = s
+        self._searcher_order.append(frame.index)
+        while len(self._searcher_order) > 2 * m.max_frames + 2:
+            old = self._searcher_order.popleft()
+            self._searchers.pop(old, None)
+        return s
+
+    def _candidate_frames(self) -> list[LandmarkFrame]:
+        assert self.ekf is not None
+        m = self.config.matching
+        p = np.array(self.ekf.vehicle_pose)
+        scored = []
+        for f in self.frames:
+            q = self.ekf.frame_pose(f.index)
+            d = math.hypot(q[0] - p[0], q[1] - p[1])
+            if d <= m.overlap_distance_m:
+                scored.append((d, f))
+        scored.sort(key=lambda x: x[0])
+        chosen = [f for _, f in scored[: m.max_frames]]
+        # Always try the newest frame too (continuity), if it overlaps.
+        if self.frames and self.frames[-1] not in chosen and any(f is self.frames[-1] for _, f in scored):
+            chosen[-1:] = [self.frames[-1]]
+        return chosen
+
+    def _match_and_update(self, image: np.ndarray, valid: float, psi_k: float, index: int, t_s: float) -> list[dict[str, Any]]:
+        assert self.ekf is not None
+        m = self.config.matching
+        cell = self.config.imaging.cell_m
+        out: list[dict[str, Any]] = []
+        if valid < 0.05:
+            self._event("image_empty", index, t_s, f"only {100 * valid:.1f} % of the image has data")
+            return out
+        for f in self._candidate_frames():
+            rec: dict[str, Any] = {"frame": f.index, "accepted": False}
+            # Predicted image rotation: rho = psi_j + dtheta - psi_k with dtheta = theta_c - theta_j.
+            zp = np.array(self.ekf.predicted_measurement(f.index))
+            rho_pred = float(wrap(f.psi_rad + zp[2] - psi_k))
+            try:
+                s = self._searcher(f)
+                if m.method == "fourier_mellin":
+                    res = s.match(image, prior_theta_rad=rho_pred)
+                else:
+                    half = math.radians(m.rotation_range_deg)
+                    step = math.radians(m.rotation_step_deg)
+                    n = max(1, int(round(2 * half / step)) + 1)
+                    cand = [rho_pred + (i - (n - 1) / 2) * step for i in range(n)] if n > 1 else [rho_pred]
+                    res = s.match(image, cand)
+                (mx, my, myaw), mcov = res.reference_from_current(cell)
+            except K2piError as exc:
+                self._event("match_failed", index, t_s, f"frame {f.index}: {exc}")
+                rec["reason"] = "match failed"
+                out.append(rec)
+                continue
+            rec["psr"] = float(res.psr)
+            if not res.accepted:
+                self._count("match_rejected_psr")
+                rec["reason"] = f"psr {res.psr:.1f} < {m.min_psr}"
+                out.append(rec)
+                continue
+            # frame_from_vehicle = (0,0,-psi_j) ∘ M ∘ (0,0,psi_k)
+            z = compose(compose(np.array([0.0, 0.0, -f.psi_rad]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
+            j = _rot3(-f.psi_rad)
+            r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
+            # Floors: the peak shape knows nothing of the compass error inside each image; a
+            # rotation error σ_ψ of the image moves the shift τ sideways by |τ|·σ_ψ.
+            sy = math.radians(m.min_yaw_std_deg)
+            zt = z[:2]
+            dist = float(np.hypot(*zt))
+            perp = np.array([-zt[1], zt[0]]) / dist if dist > 1e-9 else np.zeros(2)
+            r[:2, :2] += np.eye(2) * m.min_translation_std_m**2 + (dist * sy) ** 2 * np.outer(perp, perp)
+            r[2, 2] += sy**2
+            r[:2, 2] += dist * sy * sy * perp
+            r[2, :2] += dist * sy * sy * perp
+            r = 0.5 * (r + r.T)
+            rec["z"] = [float(v) for v in z]
+            try:
+                if not np.all(np.isfinite(r)) or np.min(np.linalg.eigvalsh(r)) <= 0:
+                    raise InvalidInputError(f"match covariance not positive definite: eigenvalues {np.linalg.eigvalsh(r) if np.all(np.isfinite(r)) else 'non-finite'}")
+                outcome = self.ekf.update_relative(f.index, tuple(float(v) for v in z), r)
+            except (K2piError, ValueError) as exc:
+                self._event("update_failed", index, t_s, f"frame {f.index}: {exc}")
+                rec["reason"] = "ill-conditioned update"
+                out.append(rec)
+                continue
+            rec["mahalanobis2"] = float(outcome.mahalanobis2)
+            if outcome.accepted:
+                rec["accepted"] = True
+                self._count("updates_accepted")
+                if f.index != self.frames[-1].index and index - f.revolution > 30:
+                    self._count("loop_closures")
+            else:
+                self._count("updates_gated")
+                rec["reason"] = f"gated: d² = {outcome.mahalanobis2:.1f}"
+            out.append(rec)
+        if not out:
+            self._count("revolutions_without_overlap")
+        return out
+
+    def _needs_frame(self) -> bool:
+        assert self.ekf is not None
+        if not self.frames:
+            return True
+        p = self.ekf.vehicle_pose
+        dmin = min(math.hypot(self.ekf.frame_pose(f.index)[0] - p[0], self.ekf.frame_pose(f.index)[1] - p[1]) for f in self.frames)
+        return dmin >= self.config.frames.new_frame_distance_m
+
+    # ---- whole runs -------------------------------------------------------------------
+
+    def run(self, revolutions: Iterable[Any], progress: Any = None) -> list[StepResult]:
+        for rev in revolutions:
+            self.step(rev)
+            if progress is not None:
+                progress(self)
+        return self.results
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_s (n,), poses (n, 3)) of the estimate, one per processed revolution."""
+        if not self.results:
+            return np.zeros(0), np.zeros((0, 3))
+        return np.array([r.t_s for r in self.results]), np.array([r.pose for r in self.results])
+
+    def smoothed_frame_poses(self) -> np.ndarray:
+        assert self.ekf is not None
+        return np.array([self.ekf.frame_pose(f.index) for f in self.frames]) if self.frames else np.zeros((0, 3))
+
+    def global_map(self, cell_m: float | None = None, margin_m: float | None = None) -> dict[str, Any]:
+        """The global map: every landmark frame's stored image mosaicked at the frame's final
+        estimated pose, averaged in linear power. Returns ``mean_db`` (float32, NaN = empty,
+        row 0 = north edge), ``counts``, ``origin_xy_m`` (world x, y of the lower-left corner
+        of the lower-left cell), ``cell_m``."""
+        from scipy.ndimage import map_coordinates
+
+        oc = self.config.output
+        cell = float(cell_m or oc.map_cell_m)
+        margin = float(oc.map_margin_m if margin_m is None else margin_m)
+        _t, poses = self.trajectory()
+        fposes = self.smoothed_frame_poses()
+        pts = np.concatenate([poses[:, :2], fposes[:, :2]]) if len(fposes) else poses[:, :2]
+        if len(pts) == 0:
+            pts = np.zeros((1, 2))
+        ext = self._half_extent_m if self.frames else 0.0
+        x0, y0 = pts.min(axis=0) - ext - margin
+        x1, y1 = pts.max(axis=0) + ext + margin
+        nx = max(2, min(8000, int(math.ceil((x1 - x0) / cell))))
+        ny = max(2, min(8000, int(math.ceil((y1 - y0) / cell))))
+        acc = np.zeros((ny, nx), dtype=np.float64)
+        cnt = np.zeros((ny, nx), dtype=np.uint32)
+        ci = self.config.imaging
+        wimg = ci.width_px
+        for f, fp in zip(self.frames, fposes):
+            # world_from_I_j = world_from_frame ∘ (0, 0, -psi_j)
+            wfi = compose(fp, np.array([0.0, 0.0, -f.psi_rad]))
+            # Map cells covered by this image.
+            cx, cy = wfi[0], wfi[1]
+            r = self._half_extent_m * 1.5
+            i0 = max(0, int((y1 - (cy + r)) / cell)); i1 = min(ny, int((y1 - (cy - r)) / cell) + 1)
+            j0 = max(0, int((cx - r - x0) / cell)); j1 = min(nx, int((cx + r - x0) / cell) + 1)
+            if i1 <= i0 or j1 <= j0:
+                continue
+            jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+            wx = x0 + (jj + 0.5) * cell
+            wy = y1 - (ii + 0.5) * cell
+            ifw = inverse(wfi)
+            c, s = math.cos(ifw[2]), math.sin(ifw[2])
+            lx = ifw[0] + c * wx - s * wy
+            ly = ifw[1] + s * wx + c * wy
+            col = lx / ci.cell_m + (wimg - 1) / 2.0
+            row = (wimg - 1) / 2.0 - ly / ci.cell_m
+            lin = np.power(10.0, f.image.astype(np.float64) / 10.0)
+            vals = map_coordinates(np.nan_to_num(lin, nan=0.0), [row, col], order=1, mode="constant", cval=0.0)
+            ok = map_coordinates(np.isfinite(f.image).astype(np.float64), [row, col], order=1, mode="constant", cval=0.0) > 0.99
+            sub_acc = acc[i0:i1, j0:j1]
+            sub_cnt = cnt[i0:i1, j0:j1]
+            sub_acc[ok] += vals[ok]
+            sub_cnt[ok] += 1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_db = np.where(cnt > 0, 10.0 * np.log10(np.maximum(acc / np.maximum(cnt, 1), 1e-30)), np.nan).astype(np.float32)
+        return {"mean_db": mean_db, "counts": cnt, "origin_xy_m": (float(x0), float(y1 - ny * cell)), "cell_m": cell}
+
+
+def _structured(rev: Any, name: str) -> np.ndarray:
+    a = getattr(rev, name, None)
+    if a is None:
+        return np.zeros(0, dtype=[("t_s", "f8")])
+    return np.asarray(a)
+
+
+def iter_limited(revs: Iterable[Any], duration_s: float | None) -> Iterator[Any]:
+    """Stops a revolution stream after ``duration_s`` seconds of run time."""
+    for rev in revs:
+        if duration_s is not None:
+            t = np.asarray(rev.t_s)
+            if t.size and float(t[0]) >= duration_s:
+                return
+        yield rev
+
+
+__all__ = [
+    "PipelineConfig",
+    "RangeStage",
+    "ImagingStage",
+    "MatchingStage",
+    "FramesStage",
+    "EkfStage",
+    "OutputStage",
+    "ScanSlam",
+    "StepResult",
+    "LandmarkFrame",
+    "compose",
+    "inverse",
+    "wrap",
+    "iter_limited",
+]

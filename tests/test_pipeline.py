@@ -1,0 +1,154 @@
+"""Scan-SLAM pipeline: configuration, geometry of the relative-pose measurement against the
+simulator's truth, and a short end-to-end run (the full park evaluation is in
+test_pipeline_park.py)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import k2pi
+from k2pi.errors import InvalidInputError
+from k2pi.pipeline import PipelineConfig, ScanSlam, compose, inverse, wrap
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---- configuration -----------------------------------------------------------------
+
+
+def test_config_round_trip_and_defaults() -> None:
+    cfg = PipelineConfig()
+    back = PipelineConfig.from_toml(cfg.to_toml())
+    assert back == cfg
+    assert set(cfg.to_dict()) == {"range", "imaging", "matching", "frames", "ekf", "output"}
+    changed = cfg.with_overrides(matching={"method": "fourier_mellin"}, frames={"new_frame_distance_m": 20})
+    assert changed.matching.method == "fourier_mellin"
+    assert changed.frames.new_frame_distance_m == 20.0
+    assert isinstance(changed.frames.new_frame_distance_m, float)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[matching]\nmetod = 'rotation'\n", "unknown key 'metod' in [matching]"),
+        ("[matchin]\nmethod = 'rotation'\n", "unknown configuration table [matchin]"),
+        ("[matching]\nmethod = 'icp'\n", "matching.method = 'icp' is not one of"),
+        ("[imaging]\nwidth_px = 513\n", "must be even"),
+        ("[imaging]\ncell_m = -1.0\n", "imaging.cell_m = -1.0 is out of range"),
+        ("[imaging]\nintegrate_scans = 2.5\n", "must be an integer"),
+        ("[ekf]\ncompass_update = 1\n", "must be true or false"),
+        ("[frames]\nnew_frame_distance_m = 'far'\n", "must be a number"),
+        ("[frames]\nnew_frame_distance_m = nan\n", "must be finite"),
+        ("[frames\n", "not valid TOML"),
+    ],
+)
+def test_config_errors_name_the_problem(text: str, message: str) -> None:
+    with pytest.raises(InvalidInputError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        PipelineConfig.from_toml(text)
+
+
+def test_config_ignores_the_radar_table() -> None:
+    cfg = PipelineConfig.from_toml("[radar]\nbeamwidth_3db_deg = 4.0\n[ekf]\ncompass_update = true\n")
+    assert cfg.ekf.compass_update is True
+
+
+# ---- SE(2) helpers -----------------------------------------------------------------
+
+
+def _mat(p: np.ndarray) -> np.ndarray:
+    c, s = math.cos(p[2]), math.sin(p[2])
+    return np.array([[c, -s, p[0]], [s, c, p[1]], [0, 0, 1.0]])
+
+
+def test_compose_inverse_match_homogeneous_matrices() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a = rng.normal(size=3) * [10, 10, 3]
+        b = rng.normal(size=3) * [10, 10, 3]
+        ab = compose(a, b)
+        m = _mat(a) @ _mat(b)
+        assert np.allclose(ab[:2], m[:2, 2])
+        assert math.isclose(math.cos(ab[2]), m[0, 0], abs_tol=1e-12)
+        assert math.isclose(math.sin(ab[2]), m[1, 0], abs_tol=1e-12)
+        assert np.allclose(compose(a, inverse(a)), 0, atol=1e-12)
+
+
+# ---- measurement geometry against the simulator's truth ------------------------------
+
+PERFECT_SENSORS = {
+    "scale_error = 0.01 ": "scale_error = 0.0 ",
+    "noise_m_per_sqrt_m = 0.01": "noise_m_per_sqrt_m = 0.0",
+    "tick_m = 0.005": "tick_m = 0.0001",
+    "bias_deg = 1.5": "bias_deg = 0.0",
+    "noise_std_deg = 0.5": "noise_std_deg = 0.0",
+    "disturbance_std_deg = 2.0": "disturbance_std_deg = 0.0",
+}
+
+
+def perfect_park(tmp_path: Path, duration_s: float) -> Path:
+    """The park scenario with ideal odometer and compass (so that any error left in a
+    relative-pose measurement comes from the radar chain and the matcher)."""
+    text = (ROOT / "crates/k2pi-core/scenarios/park.toml").read_text()
+    for a, b in PERFECT_SENSORS.items():
+        assert a in text, a
+        text = text.replace(a, b)
+    text = text.replace("[scenario]\n", f"[scenario]\nduration_s = {duration_s}\n", 1)
+    p = tmp_path / "park_perfect.toml"
+    p.write_text(text)
+    return p
+
+
+def test_relative_pose_measurements_match_the_true_relative_pose(tmp_path: Path) -> None:
+    """Each accepted measurement frame_from_vehicle agrees with the truth (simulated scene,
+    known poses); its sign and frame conventions are what the EKF expects."""
+    sim = k2pi.Simulator(perfect_park(tmp_path, 26.0), seed=5)
+    slam = ScanSlam(sim.config)
+    frame_truth: dict[int, np.ndarray] = {}
+    errs = []
+    for rev in sim:
+        r = slam.step(rev)
+        assert r.true_pose is not None
+        if r.new_frame is not None:
+            frame_truth[r.new_frame] = r.true_pose
+        for m in r.matches:
+            if m["accepted"]:
+                zt = compose(inverse(frame_truth[m["frame"]]), r.true_pose)
+                e = np.array(m["z"]) - zt
+                e[2] = wrap(e[2])
+                errs.append(e)
+                # The measured translation is not trivially zero.
+                assert np.hypot(*zt[:2]) < 1.0 or np.hypot(*m["z"][:2]) > 0.5
+    errs_a = np.array(errs)
+    assert len(errs_a) >= 20
+    assert np.sqrt(np.mean(errs_a[:, 0] ** 2 + errs_a[:, 1] ** 2)) < 0.08
+    assert np.degrees(np.sqrt(np.mean(errs_a[:, 2] ** 2))) < 0.4
+    assert len(slam.frames) >= 3
+
+
+# ---- a short run end to end ----------------------------------------------------------
+
+
+def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
+    from k2pi.cli.process import metrics
+
+    sim = k2pi.Simulator("park", seed=23)
+    slam = ScanSlam(sim.config)
+    for rev in sim:
+        if rev.t_s[0] >= 45.0:
+            break
+        slam.step(rev)
+    m = metrics(slam)
+    assert m is not None
+    assert m["slam"]["ate"]["rmse_m"] < 0.5
+    assert slam.counts.get("updates_accepted", 0) >= 40
+    # The covariance is neither wildly over- nor under-confident on this short run.
+    assert 0.3 < m["nees"]["mean_3dof"] < 20.0
+    # One pose per revolution, the EKF covariance stays SPD.
+    assert len(slam.results) == 45
+    assert slam.ekf is not None and slam.ekf.is_positive_definite()
+    gm = slam.global_map()
+    assert np.isfinite(gm["mean_db"]).mean() > 0.2
