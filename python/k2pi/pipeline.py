@@ -495,7 +495,7 @@ class ScanSlam:
         self._prev_dr = pose.copy()
         self._last_odo_t = float(t_first)
 
-    def _push_sensors(self, rev: Any, index: int) -> None:
+    def _push_sensors(self, rev: Any, index: int, t_end: float) -> None:
         assert self.dr is not None
         odo = _structured(rev, "odometer")
         comp = _structured(rev, "compass")
@@ -527,11 +527,20 @@ class ScanSlam:
             h = self._smooth_compass(tc, h)
         else:
             tc = h = np.zeros(0)
+        coasting = False
+        if len(t) == 0 and self._last_odo_t is not None and t_end - self._last_odo_t > self.config.ekf.odometer_timeout_s:
+            # Odometer silent: coast at the radar-estimated speed so that the images can still
+            # be placed; the matches correct the speed, the next revolution coasts at that.
+            v = min(self._radar_speed_mps(), self.config.ekf.max_speed_mps)
+            t_from = max(self._last_odo_t, span1)
+            t = np.arange(t_from + 0.02, t_end + 1e-9, 0.02)
+            d = np.full(len(t), v * 0.02)
+            coasting = True
         if len(t) or len(tc):
             self.dr.push_streams(
                 np.ascontiguousarray(t), np.ascontiguousarray(d), np.ascontiguousarray(tc), np.ascontiguousarray(h)
             )
-        if len(t):
+        if len(t) and not coasting:
             self._last_odo_t = float(t[-1])
 
     def _smooth_compass(self, t: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -616,11 +625,15 @@ class ScanSlam:
             gap_s = gap
 
         # 1. sensors and prediction
-        self._push_sensors(rev, index)
+        self._push_sensors(rev, index, t_end)
         silent = t_end - (self._last_odo_t if self._last_odo_t is not None else t_end)
         odo_silent = silent > c.ekf.odometer_timeout_s
         if odo_silent and not self._odo_silent:
-            self._event("odometer_silent", index, t_end, f"no odometer message for {silent:.2f} s: prediction with inflated covariance, single-scan images")
+            self._event(
+                "odometer_silent", index, t_end,
+                f"no odometer message for {silent:.2f} s: coasting at the radar-estimated speed "
+                f"{self._radar_speed_mps():.2f} m/s with inflated covariance",
+            )
         if odo_silent:
             self._count("revolutions_odometer_silent")
         self._odo_silent = odo_silent
@@ -660,8 +673,6 @@ class ScanSlam:
             return self._result(index, t_end, [], None, why, dr_end, rev)
 
         # 3. imaging
-        if odo_silent:
-            self._scans.clear()  # without odometry the earlier scans cannot be placed
         self._scans.append(self._scan_image(t_used, az, power))
         psi_k = float(self.ekf.vehicle_pose[2])
         image, valid = self._integrated_image(dr_end, psi_k, c.imaging.match_scans)
@@ -715,14 +726,23 @@ class ScanSlam:
             self.results.append(r)
         return r
 
+    def _radar_speed_mps(self) -> float:
+        """Speed of the EKF estimate over the last revolution (radar-corrected)."""
+        if len(self.results) < 2:
+            return 0.0
+        a, b = self.results[-2], self.results[-1]
+        dt = b.t_s - a.t_s
+        return float(math.hypot(*(b.pose[:2] - a.pose[:2])) / dt) if dt > 0 else 0.0
+
     def _motion_covariance(self, u: np.ndarray, dt: float, odo_silent: bool) -> np.ndarray:
         c = self.config.ekf
         d = float(math.hypot(u[0], u[1]))
         sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m**2
         sl2 = (c.lateral_noise_frac * d) ** 2 + (0.1 * c.odometer_noise_m) ** 2
         if odo_silent:
-            sd2 += (c.max_speed_mps * dt) ** 2
-            sl2 += (0.3 * c.max_speed_mps * dt) ** 2
+            # Coasting: the speed may have changed by up to ~1 m/s² since it was measured.
+            sd2 += (0.3 * d + 1.0 * dt) ** 2
+            sl2 += (0.1 * d + 0.3 * dt) ** 2
         sy2 = math.radians(c.yaw_increment_std_deg) ** 2
         return np.diag([sd2, sl2, sy2])
 
@@ -763,7 +783,7 @@ class ScanSlam:
         beats = np.ascontiguousarray(rev.beats)
         az = np.ascontiguousarray(rev.encoder_angle_rad, dtype=np.float64)
         v_r = None
-        if self.config.range.doppler_correction and not self._odo_silent and len(self.results) > 0:
+        if self.config.range.doppler_correction and len(self.results) > 0:
             speed = self._speed_mps()
             v_r = np.ascontiguousarray(-speed * np.cos(az))
         power = self.processor.process(beats, v_r)

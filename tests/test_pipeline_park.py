@@ -1,0 +1,45 @@
+"""The full ``park`` evaluation (issue 4 §4) on a seed the pipeline was not tuned on
+(tuning used seed 0; this is seed 2). Slow: one ≈1 km, ≈330 s drive simulated and processed.
+
+What is asserted is what the pipeline achieves today (the loop closes; SLAM beats dead
+reckoning; outputs valid). The issue's stricter targets that are NOT met yet are kept as a
+strict xfail, so that meeting them is noticed (docs/pipeline.md has the measured table)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from k2pi.cli import main
+
+from test_pipeline_bad_input import check_outputs
+
+SEED = 2
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def park_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out: Path = tmp_path_factory.mktemp("park") / "demo"
+    assert main(["demo", "--out", str(out), "--seed", str(SEED), "--quiet"]) == 0
+    return check_outputs(out)
+
+
+def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) -> None:
+    m = park_report["metrics"]
+    assert m["path_length_m"] > 900
+    assert m["final_position_error_started_together_pct"] <= 0.3
+    assert m["slam"]["ate"]["rmse_m"] < m["dead_reckoning"]["ate"]["rmse_m"]
+    assert park_report["counts"]["loop_closures"] >= 1
+    assert park_report["landmark_frames"] >= 40
+
+
+@pytest.mark.xfail(strict=True, reason="issue 4 §4 targets not met yet (see docs/pipeline.md)")
+def test_park_issue_targets(park_report: dict[str, Any]) -> None:
+    m = park_report["metrics"]
+    assert m["slam"]["ate"]["rmse_m"] <= 0.5
+    assert m["ate_ratio_dead_reckoning_over_slam"] >= 5.0
+    assert m["nees"]["within_95_3dof"] >= 0.9
