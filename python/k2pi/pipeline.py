@@ -82,8 +82,8 @@ class RangeStage:
 class ImagingStage:
     """``[imaging]``: the integrated, north-up image matched every revolution."""
 
-    width_px: int = 512  # square image, even
-    cell_m: float = 0.4
+    width_px: int = 256  # square image, even
+    cell_m: float = 0.8
     integrate_scans: int = 10  # scans averaged into a landmark frame's stored image (speckle reduction; paper: 10 over ~10 m)
     match_scans: int = 3  # scans averaged into the image matched each revolution (fewer: less compass error inside it)
     gate_min_m: float = 4.0  # nearer cells are dropped (leakage, the vehicle itself)
@@ -110,8 +110,8 @@ class MatchingStage:
     covariance_scale: float = 10.0
     min_translation_std_m: float = 0.08  # floor added to the peak-shape covariance (speckle, moving objects)
     min_yaw_std_deg: float = 0.5  # floor on rotation (compass noise inside the images); also rotates the shift
-    max_frames: int = 2  # landmark frames matched per revolution (nearest first)
-    overlap_distance_m: float = 40.0  # frames farther than this (estimated) are not matched
+    max_frames: int = 3  # landmark frames matched per revolution (nearest first)
+    overlap_distance_m: float = 60.0  # frames farther than this (estimated) are not matched
     min_overlap_cells: float = 0.25  # fraction of the image valid in both images
 
 
@@ -133,9 +133,9 @@ class EkfStage:
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
     yaw_increment_std_deg: float = 0.7  # compass-difference yaw increment per revolution
     initial_position_std_m: float = 0.01
-    initial_yaw_std_deg: float = 2.0  # compass bias + disturbance at the start
-    compass_update: bool = False  # also use the compass as an absolute heading observation
-    compass_std_deg: float = 2.0  # its σ when used (bias + disturbance + noise)
+    initial_yaw_std_deg: float = 4.0  # compass bias + disturbance at the start (seen: 4.7° on park seed 0)
+    compass_update: bool = True  # also use the compass as an absolute heading observation
+    compass_std_deg: float = 7.0  # its σ when used, per revolution (bias + disturbance + noise, inflated for their correlation over ~25 m)
     compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
     compass_jump_deg: float = 20.0  # a step between consecutive readings larger than this is a jump
     odometer_timeout_s: float = 0.5  # no odometer message for this long: "odometer silent"
