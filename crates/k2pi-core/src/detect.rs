@@ -402,7 +402,7 @@ impl Detector {
         peaks_out: &mut Vec<Peak>,
     ) -> Result<()> {
         let (lo, hi) = band;
-        rp.ramp_power(x, 0.0, lo, hi, rs)?;
+        rp.ramp_power(x, lo, hi, rs)?;
         let power = &rs.band[..hi - lo];
         self.cfar.detect(power, &mut ds.work, &mut ds.hits);
         let m = rp.fft_len() as f64;
@@ -475,15 +475,23 @@ impl Detector {
             let mut down = std::mem::take(&mut ds.down);
             up.clear();
             down.clear();
-            let r_up = self.ramp_peaks(rp, beats_slice(&beats, 2 * a * n, n), (lo, hi), rs, ds, &mut up);
-            let r_dn = self.ramp_peaks(rp, beats_slice(&beats, (2 * a + 1) * n, n), (lo, hi), rs, ds, &mut down);
-            if let Err(e) = r_up.and(r_dn) {
+            let shift_err = |e: K2piError, ramp: usize| match e {
+                K2piError::NonFinite { index, what } => K2piError::NonFinite { what, index: (2 * a + ramp) * n + index },
+                other => other,
+            };
+            let r_up = self
+                .ramp_peaks(rp, beats_slice(&beats, 2 * a * n, n), (lo, hi), rs, ds, &mut up)
+                .map_err(|e| shift_err(e, 0));
+            let r_dn = match r_up {
+                Ok(()) => self
+                    .ramp_peaks(rp, beats_slice(&beats, (2 * a + 1) * n, n), (lo, hi), rs, ds, &mut down)
+                    .map_err(|e| shift_err(e, 1)),
+                Err(e) => Err(e),
+            };
+            if let Err(e) = r_dn {
                 ds.up = up;
                 ds.down = down;
-                return Err(match e {
-                    K2piError::NonFinite { index, what } => K2piError::NonFinite { what, index: 2 * a * n + index },
-                    other => other,
-                });
+                return Err(e);
             }
             let fd_s = stationary_radial_velocity_mps.map_or(0.0, |v| v[a] * hz_per_mps);
             ds.pairs.clear();
