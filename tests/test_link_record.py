@@ -3,16 +3,13 @@ recording; a recorder killed with SIGKILL loses at most the last second and the 
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
-import pytest
 
 from k2pi.link.onboard import Onboard, RadarRow, SensorLine, colossus_configuration
 from k2pi.link.recorder import LinkRecorder
@@ -22,7 +19,6 @@ from k2pi.recording import Recording
 
 AZ, BINS = 36, 30
 CFG = colossus_configuration(3.0 + 0.5 * np.arange(BINS), AZ, 1.0)
-REPO = Path(__file__).resolve().parents[1]
 
 
 def events(n_rev, t0):
@@ -88,9 +84,9 @@ def test_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path):
     path = tmp_path / "killed.mcap"
     with ColossusServer(CFG, port=0, keepalive_interval_s=0.2) as radar:
         host, port = radar.address
-        env = dict(os.environ, PYTHONPATH=str(REPO / "python"))
+        # The subprocess imports the installed k2pi (the source tree has no built extension).
         proc = subprocess.Popen([sys.executable, "-m", "k2pi.cli", "record", str(path),
-                                 "--radar", f"{host}:{port}"], env=env,
+                                 "--radar", f"{host}:{port}"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             assert wait_for(lambda: radar.n_clients == 1, 20.0)

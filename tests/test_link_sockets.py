@@ -11,7 +11,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from k2pi.link.client import ColossusClient
 from k2pi.link.colossus import (

@@ -8,22 +8,28 @@ filtering; this package adds configuration, recordings, the radar link, figures 
 from __future__ import annotations
 
 from k2pi.errors import InvalidInputError, K2piError, NumericalError, RecordingError
-from k2pi._core import RadarConfig, Revolution, Simulator, __version__
-from k2pi.recording import Recording, RecordingWriter
-from k2pi._core import CartesianPlan, DeadReckoner, SpatialIntegrator
-from k2pi.imaging import PolarScan, integrate_scans, scan_from_revolution
-from k2pi._core import RadarConfig, __version__
 from k2pi._core import (
+    CartesianPlan,
     Correlator,
+    DeadReckoner,
     FourierMellin,
+    RadarConfig,
+    RangeProcessor,
+    Revolution,
     RigidMatch,
     RotationSearch,
+    Simulator,
+    SpatialIntegrator,
     TrajectoryEkf,
     TranslationMatch,
     UpdateOutcome,
+    Window,
+    __version__,
     rotate_image,
+    window_info,
 )
-from k2pi._core import RangeProcessor, Window, window_info
+from k2pi.imaging import PolarScan, integrate_scans, scan_from_revolution
+from k2pi.recording import Recording, RecordingWriter
 
 __all__ = [
     "__version__",

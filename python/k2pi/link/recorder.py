@@ -23,7 +23,6 @@ import time
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import numpy as np
 
 from k2pi.link import nmea, odometer
 from k2pi.link.client import ColossusClient
