@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "eval": "eval",
     "process": "process",
     "demo": "demo",
+    "live": "live",
 }
 
 

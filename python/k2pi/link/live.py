@@ -133,7 +133,7 @@ class LiveLink:
                 with self._cond:
                     self.stats.received += 1
                     if len(self._backlog) >= self.max_backlog:
-                        old = self._backlog.popleft()
+                        old, _ = self._backlog.popleft()  # (revolution, time received)
                         self.stats.skipped += 1
                         self.stats.skipped_indices.append(old.index)
                         self._skipped_since += 1

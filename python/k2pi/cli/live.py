@@ -1,0 +1,157 @@
+"""``k2pi live --radar HOST:PORT --sensors HOST:PORT --out DIR``: Scan-SLAM on live streams.
+
+Each radar revolution goes through the SLAM pipeline as soon as it completes
+(:class:`k2pi.link.live_slam.LiveSlam`): ``DIR/trajectory.tum`` gets one pose per revolution,
+appended and flushed; the map (``map.png``, ``map.pgm`` + ``map.yaml``) is rewritten every
+``--map-interval`` seconds; one line per revolution on stderr gives its latency (last azimuth
+received → pose written) and processing time. At the end: the outputs of ``k2pi process``
+(trajectory files, map, Fig. 5, ``report.json`` with a ``live`` section) and a summary —
+revolutions received / processed / skipped and why, latency p50 / p99 / max.
+
+``--record RUN.mcap`` also records every message (its own connections and thread: it gets
+everything even when the pipeline falls behind). ``--once`` stops when the radar closes the
+connection (the end of a ``k2pi serve`` replay) instead of reconnecting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+
+def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help="Scan-SLAM on a live radar + vehicle sensor stream",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--radar", default="127.0.0.1:6317", metavar="HOST:PORT",
+                   help="Colossus radar (or k2pi onboard / serve)")
+    p.add_argument("--sensors", default=None, metavar="HOST:PORT",
+                   help="sensor line stream (TCP; with --sensors-udp, a local UDP port)")
+    p.add_argument("--sensors-udp", action="store_true")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--record", default=None, metavar="RUN.mcap",
+                   help="also record every message received to this file")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--once", action="store_true",
+                   help="stop when the radar closes the connection (end of a replay)")
+    p.add_argument("--config", default=None, metavar="PIPELINE.toml",
+                   help="pipeline tables ([range], [imaging], [matching], [frames], [ekf], [output])")
+    p.add_argument("--radar-config", default=None, metavar="RADAR.toml",
+                   help="radar configuration (default: the k2pi profile)")
+    p.add_argument("--max-backlog", type=int, default=4, metavar="N",
+                   help="completed revolutions allowed to wait; beyond, the oldest is skipped")
+    p.add_argument("--map-interval", type=float, default=5.0, metavar="S",
+                   help="rewrite the map every S seconds of wall clock")
+    p.add_argument("--db-per-count", type=float, default=None,
+                   help="link power scaling, dB per count (default 0.5 for 8-bit, 1/256 for 16-bit)")
+    p.add_argument("--floor-db", type=float, default=-40.0, help="power of count 0, dB")
+    p.add_argument("--quiet", action="store_true", help="no per-revolution lines")
+    return p
+
+
+def _line(log) -> str:
+    extra = ""
+    if log.skipped_before:
+        extra += f"  [{log.skipped_before} skipped before]"
+    if log.pipeline_skipped:
+        extra += f"  [prediction only: {log.pipeline_skipped}]"
+    return (f"rev {log.index:5d}  t {log.t_s:9.2f} s  x {log.pose[0]:8.2f}  y {log.pose[1]:8.2f}  "
+            f"yaw {log.pose[2]:+.3f}  latency {1e3 * log.latency_s:7.1f} ms  "
+            f"process {1e3 * log.process_s:7.1f} ms  backlog {log.backlog}{extra}")
+
+
+def print_live_summary(rep: dict, file=None) -> None:
+    file = file if file is not None else sys.stderr
+    lat, proc = rep["latency"], rep["processing"]
+    print(f"k2pi live: {rep['revolutions_received']} revolutions received, "
+          f"{rep['revolutions_processed']} processed, {rep['revolutions_skipped']} skipped"
+          f" ({rep['stop_reason']}; {rep['wall_time_s']:.1f} s)", file=file)
+    if rep["revolutions_skipped"]:
+        idx = rep["skipped_indices"]
+        print(f"  skipped: {rep['skipped_reason']}; revolutions {idx[:50]}"
+              + (" ..." if len(idx) > 50 else ""), file=file)
+    if rep["pipeline_prediction_only"]:
+        print("  prediction only: " + ", ".join(
+            f"{k} ({v})" for k, v in rep["pipeline_prediction_only"].items()), file=file)
+    if lat["p50_ms"] is not None:
+        print(f"  latency p50 {lat['p50_ms']:.1f} ms  p99 {lat['p99_ms']:.1f} ms  "
+              f"max {lat['max_ms']:.1f} ms;  processing p50 {proc['p50_ms']:.1f} ms  "
+              f"p99 {proc['p99_ms']:.1f} ms  max {proc['max_ms']:.1f} ms", file=file)
+    print(f"  link: {rep['partial_revolutions']} partial revolutions dropped, "
+          f"{rep['lost_packets']} lost packets, {rep['sensor_messages']} sensor messages "
+          f"({rep['sensor_dropped']} dropped)", file=file)
+    if "recording" in rep:
+        r = rep["recording"]
+        print(f"  recorded to {r['path']}: {r['spectra']} spectra, {r['odometer']} odometer, "
+              f"{r['compass']} compass, {r['gps']} gps, {r['write_errors']} write errors",
+              file=file)
+    if rep.get("error"):
+        print(f"  error: {rep['error']}", file=file)
+
+
+def run(args: argparse.Namespace) -> int:
+    from k2pi import RadarConfig
+    from k2pi.cli.onboard import _hostport
+    from k2pi.cli.process import load_pipeline_config
+    from k2pi.config import load_radar_config
+    from k2pi.errors import InvalidInputError
+    from k2pi.link.live import LiveLink
+    from k2pi.link.live_slam import LiveSlam
+    from k2pi.link.server import PowerQuantiser
+    from k2pi.pipeline import ScanSlam
+
+    if args.max_backlog < 1:
+        raise InvalidInputError(f"--max-backlog must be ≥ 1, got {args.max_backlog}")
+    if args.map_interval <= 0:
+        raise InvalidInputError(f"--map-interval must be > 0, got {args.map_interval}")
+    rh, rp = _hostport(args.radar)
+    sh = sp = None
+    if args.sensors:
+        sh, sp = _hostport(args.sensors)
+    radar = load_radar_config(args.radar_config) if args.radar_config else RadarConfig()
+    slam = ScanSlam(radar, load_pipeline_config(args.config))
+    quantiser = None
+    if args.db_per_count is not None:
+        # to_db does not depend on the bit depth once db_per_count is given.
+        quantiser = PowerQuantiser(8, args.floor_db, args.db_per_count)
+    elif args.floor_db != -40.0:
+        quantiser = _DepthScaling(args.floor_db, PowerQuantiser)
+    link = LiveLink(rh, rp, sensor_host=sh, sensor_port=sp, sensor_udp=args.sensors_udp,
+                    quantiser=quantiser, max_backlog=args.max_backlog)
+    recorder = None
+    if args.record:
+        from k2pi.link.recorder import LinkRecorder
+
+        recorder = LinkRecorder(args.record, rh, rp, sensor_host=sh, sensor_port=sp,
+                                sensor_udp=args.sensors_udp, radar_config=radar,
+                                db_per_count=args.db_per_count, floor_db=args.floor_db)
+    live = LiveSlam(link, slam, args.out, recorder=recorder, map_interval_s=args.map_interval,
+                    on_revolution=None if args.quiet else
+                    (lambda log: print(_line(log), file=sys.stderr, flush=True)))
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, lambda *_: live.stop("SIGTERM"))
+    print(f"k2pi live: radar {args.radar}" + (f", sensors {args.sensors}" if args.sensors else "")
+          + f" -> {args.out}" + (f", recording {args.record}" if args.record else ""),
+          file=sys.stderr, flush=True)
+    try:
+        rep = live.run(duration_s=args.duration, stop_when_radar_closes=args.once)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    print_live_summary(rep)
+    return 0 if rep.get("error") is None else 1
+
+
+class _DepthScaling:
+    """Default dB per count of the data's bit depth, from a given floor."""
+
+    def __init__(self, floor_db: float, quantiser_cls) -> None:
+        self._q = {8: quantiser_cls(8, floor_db), 16: quantiser_cls(16, floor_db)}
+
+    def to_db(self, counts):
+        import numpy as np
+
+        return self._q[8 if np.asarray(counts).dtype == np.uint8 else 16].to_db(counts)

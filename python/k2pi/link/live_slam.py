@@ -1,0 +1,313 @@
+"""Live SLAM: the Scan-SLAM pipeline on live radar + vehicle streams, one revolution at a time.
+
+:class:`LiveSlam` takes the bundles of a :class:`~k2pi.link.live.LiveLink` (one per radar
+revolution, with the odometer / compass / GNSS messages of its span) and runs
+:meth:`k2pi.pipeline.ScanSlam.step` on each as soon as it completes. As it goes it
+
+- appends the estimated pose to ``OUT/trajectory.tum`` (one line per processed revolution,
+  flushed at once, so a reader or a crash sees every pose computed so far);
+- rewrites the map (``map.png``, ``map.pgm`` + ``map.yaml``, each written whole then renamed)
+  every ``map_interval_s`` seconds of wall clock;
+- measures each revolution's **latency**: from the moment its last azimuth was parsed off the
+  socket to the moment its pose is on disk (waiting in the backlog + processing), and the
+  processing time alone.
+
+Falling behind: the link keeps at most ``max_backlog`` completed revolutions waiting; when the
+pipeline is slower than the radar, the **oldest** waiting revolution is skipped, counted and
+listed (its sensor messages go to the next bundle, so no odometer distance is lost; the EKF
+predicts across the gap). A recorder (``record_path``) has its own connections to the radar
+and the sensor stream and its own thread, so it receives every message whatever the pipeline
+does. Memory: the backlog, the sensor queue and the latency log are bounded; what grows is the
+pipeline's own state (one pose per revolution, one landmark-frame image per
+``frames.new_frame_distance_m`` of new ground, see ``docs/pipeline.md``).
+
+The spectra arrive with the radar's range axis (the Colossus configuration, float32-exact);
+when it is the pipeline's axis they are used as they are, otherwise they are resampled onto it
+(linear, NaN outside) — a real Navtech radar has its own bin spacing.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from k2pi.errors import InvalidInputError
+
+
+@dataclass
+class SpectraRevolution:
+    """A live revolution in the form :meth:`ScanSlam.step` takes for recorded spectra."""
+
+    index: int
+    t_s: np.ndarray
+    encoder_angle_rad: np.ndarray
+    spectra: np.ndarray            # float32 (az, bins) power dB on the pipeline's range axis
+    range_axis_m: np.ndarray       # the pipeline's own axis (identical array)
+    spectrum_t_s: np.ndarray
+    spectrum_azimuth_rad: np.ndarray
+    odometer: np.ndarray
+    compass: np.ndarray
+    gps: np.ndarray
+
+
+def to_range_axis(power_db: np.ndarray, axis_in_m: np.ndarray, axis_out_m: np.ndarray
+                  ) -> np.ndarray:
+    """``power_db`` (az, bins on ``axis_in_m``) on ``axis_out_m``: the same array when the axes
+    agree to 1 % of a bin, else linear interpolation in dB along range, NaN outside."""
+    p = np.asarray(power_db, dtype=np.float32)
+    a = np.asarray(axis_in_m, dtype=np.float64)
+    b = np.asarray(axis_out_m, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != a.size:
+        raise InvalidInputError(
+            f"spectra have shape {p.shape}, the range axis has {a.size} bins")
+    if a.size < 2 or not np.all(np.diff(a) > 0):
+        raise InvalidInputError("the radar's range axis must have ≥ 2 increasing bins")
+    if a.size == b.size:
+        tol = 0.01 * float(np.min(np.diff(b))) if b.size > 1 else 1e-6
+        if float(np.max(np.abs(a - b))) <= tol:
+            return np.ascontiguousarray(p)
+    pos = (b - a[0]) / (a[-1] - a[0]) * (a.size - 1)  # fractional input bin (uniform axis)
+    if not np.allclose(np.diff(a), a[1] - a[0], rtol=1e-4, atol=0.0):
+        pos = np.interp(b, a, np.arange(a.size), left=-1.0, right=a.size)
+    i0 = np.clip(np.floor(pos).astype(np.int64), 0, a.size - 2)
+    f = (pos - i0).astype(np.float32)
+    out = p[:, i0] * (1.0 - f) + p[:, i0 + 1] * f
+    out[:, (pos < -1e-6) | (pos > a.size - 1 + 1e-6)] = np.nan
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+@dataclass
+class RevolutionLog:
+    """One processed revolution."""
+
+    index: int
+    t_s: float
+    pose: tuple[float, float, float]
+    latency_s: float               # last azimuth parsed → pose written
+    process_s: float               # ScanSlam.step alone
+    backlog: int                   # revolutions waiting when it was done
+    skipped_before: int            # revolutions the link skipped just before it
+    pipeline_skipped: str | None   # why the pipeline did not image/match it (prediction only)
+
+
+def _percentiles_ms(values: Any) -> dict[str, float | None]:
+    a = np.asarray(list(values), dtype=np.float64)
+    if a.size == 0:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "mean_ms": None}
+    return {"p50_ms": round(float(np.percentile(a, 50)) * 1e3, 2),
+            "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 2),
+            "max_ms": round(float(a.max()) * 1e3, 2),
+            "mean_ms": round(float(a.mean()) * 1e3, 2)}
+
+
+class LiveSlam:
+    """Run a :class:`~k2pi.pipeline.ScanSlam` on a :class:`~k2pi.link.live.LiveLink` (module doc).
+
+    ``recorder``: an optional :class:`~k2pi.link.recorder.LinkRecorder` run in its own thread
+    for the whole session. ``on_revolution(log)`` is called after each processed revolution
+    (the CLI prints it).
+    """
+
+    def __init__(self, link: Any, slam: Any, out_dir: str | Path, *, recorder: Any = None,
+                 map_interval_s: float = 5.0,
+                 on_revolution: Callable[[RevolutionLog], None] | None = None,
+                 log_size: int = 100_000) -> None:
+        self.link = link
+        self.slam = slam
+        self.out = Path(out_dir)
+        self.recorder = recorder
+        self.map_interval_s = float(map_interval_s)
+        self.on_revolution = on_revolution
+        self.logs: collections.deque[RevolutionLog] = collections.deque(maxlen=log_size)
+        self.processed = 0
+        self.pipeline_skips: dict[str, int] = {}
+        self.maps_written = 0
+        self.map_s = 0.0
+        self.error: str | None = None
+        self.stop_reason: str | None = None
+        self.wall_s = 0.0
+        self._stop = threading.Event()
+        self._rec_thread: threading.Thread | None = None
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop from any thread (signal handler, timer): the link ends, what is waiting in the
+        backlog is still processed, the outputs are written."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self._stop.set()
+        self.link.stop()
+
+    # -- the loop
+    def run(self, *, duration_s: float | None = None, stop_when_radar_closes: bool = False,
+            max_revolutions: int | None = None) -> dict[str, Any]:
+        """Process revolutions until :meth:`stop`, ``duration_s`` of wall clock, the radar
+        closing its connection (``stop_when_radar_closes``: a replay that ended) or
+        ``max_revolutions``; then writes the final outputs and returns the live report."""
+        from k2pi.trajectory_io import TrajectoryWriter
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        t_start = time.monotonic()
+        if self.recorder is not None:
+            self._rec_thread = threading.Thread(target=self._record, daemon=True,
+                                                name="k2pi-live-recorder")
+            self._rec_thread.start()
+        watch = threading.Thread(target=self._watch, args=(t_start, duration_s,
+                                                            stop_when_radar_closes),
+                                 daemon=True, name="k2pi-live-watch")
+        watch.start()
+        traj = TrajectoryWriter(self.out / "trajectory.tum", "tum",
+                                comment="k2pi live Scan-SLAM estimate, appended per revolution")
+        next_map = time.monotonic() + self.map_interval_s
+        try:
+            for bundle in self.link.revolutions(max_revolutions=max_revolutions):
+                self._process(bundle, traj)
+                if time.monotonic() >= next_map:
+                    self._write_map()
+                    next_map = time.monotonic() + self.map_interval_s
+        except KeyboardInterrupt:
+            self.stop("interrupted")
+        except Exception as exc:  # noqa: BLE001 - the outputs and the recording must survive
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.stop("error")
+        finally:
+            traj.close()
+            self._stop.set()
+            self.link.stop()
+            watch.join(1.0)
+            self._finish_recorder(stop_when_radar_closes)
+        if self.stop_reason is None:
+            self.stop_reason = ("max_revolutions" if max_revolutions is not None
+                                and self.processed >= max_revolutions else "radar link ended")
+        self.wall_s = time.monotonic() - t_start
+        return self._final_outputs()
+
+    def _process(self, bundle: Any, traj: Any) -> None:
+        from k2pi.trajectory_io import TRAJECTORY_DTYPE
+
+        rev = SpectraRevolution(
+            index=int(bundle.index), t_s=bundle.t_s, encoder_angle_rad=bundle.encoder_angle_rad,
+            spectra=to_range_axis(bundle.power_db, bundle.range_axis_m, self.slam.range_m),
+            range_axis_m=self.slam.range_m, spectrum_t_s=bundle.t_s,
+            spectrum_azimuth_rad=bundle.encoder_angle_rad, odometer=bundle.odometer,
+            compass=bundle.compass, gps=bundle.gps)
+        t0 = time.monotonic()
+        res = self.slam.step(rev)
+        t1 = time.monotonic()
+        row = np.zeros(1, dtype=TRAJECTORY_DTYPE)
+        row["t_s"], row["x_m"], row["y_m"], row["yaw_rad"] = res.t_s, *res.pose[:3]
+        traj.write(row)
+        done = time.monotonic()
+        self.processed += 1
+        if res.skipped:
+            self.pipeline_skips[res.skipped] = self.pipeline_skips.get(res.skipped, 0) + 1
+        log = RevolutionLog(
+            index=int(bundle.index), t_s=float(res.t_s),
+            pose=(float(res.pose[0]), float(res.pose[1]), float(res.pose[2])),
+            latency_s=done - bundle.received_monotonic_s, process_s=t1 - t0,
+            backlog=self.link.pending, skipped_before=int(bundle.skipped_before),
+            pipeline_skipped=res.skipped)
+        self.logs.append(log)
+        if self.on_revolution is not None:
+            self.on_revolution(log)
+
+    def _write_map(self) -> None:
+        from k2pi.cli.process import _write_map
+
+        t0 = time.monotonic()
+        try:
+            _write_map(self.out, self.slam.global_map())
+            self.maps_written += 1
+        except Exception as exc:  # noqa: BLE001 - a map is not worth losing the run
+            self.error = self.error or f"map: {type(exc).__name__}: {exc}"
+        self.map_s += time.monotonic() - t0
+
+    def _watch(self, t_start: float, duration_s: float | None, on_close: bool) -> None:
+        st = self.link.client.stats
+        while not self._stop.wait(0.05):
+            if duration_s is not None and time.monotonic() - t_start >= duration_s:
+                self.stop("duration")
+                return
+            if on_close and st.sessions >= 1 and (st.disconnects + st.idle_timeouts) >= 1:
+                # Every revolution of the session is in the backlog by now (the client
+                # counts the disconnect after handing out its last message).
+                self.stop("radar closed the connection")
+                return
+
+    # -- the recorder
+    def _record(self) -> None:
+        try:
+            self.recorder.run()
+        except Exception as exc:  # noqa: BLE001
+            self.error = self.error or f"recorder: {type(exc).__name__}: {exc}"
+
+    def _finish_recorder(self, drain: bool) -> None:
+        if self.recorder is None or self._rec_thread is None:
+            return
+        if drain:
+            # Let the recorder read its connection to the end (it may be behind).
+            st = self.recorder.client.stats
+            deadline = time.monotonic() + 10.0
+            while (st.disconnects + st.idle_timeouts) < 1 and time.monotonic() < deadline and (
+                    self._rec_thread.is_alive()):
+                time.sleep(0.05)
+            time.sleep(0.3)  # the last sensor lines
+        self.recorder.stop()
+        self._rec_thread.join(10.0)
+
+    # -- the end
+    def report(self) -> dict[str, Any]:
+        ls = self.link.stats
+        logs = list(self.logs)
+        run_s = (logs[-1].t_s - logs[0].t_s) if len(logs) > 1 else 0.0
+        cs = self.link.client.stats
+        rep: dict[str, Any] = {
+            "stop_reason": self.stop_reason,
+            "error": self.error,
+            "wall_time_s": round(self.wall_s, 3),
+            "revolutions_received": ls.received,
+            "revolutions_processed": self.processed,
+            "revolutions_skipped": ls.skipped,
+            "skipped_indices": list(ls.skipped_indices),
+            "skipped_reason": (f"processing fell behind: the backlog of {self.link.max_backlog} "
+                               "revolutions was full, the oldest waiting one was dropped"
+                               if ls.skipped else None),
+            "waiting_at_end": self.link.pending,
+            "pipeline_prediction_only": dict(sorted(self.pipeline_skips.items())),
+            "partial_revolutions": cs.partial_revolutions,
+            "lost_packets": int(cs.assembler.lost_packets),
+            "link": cs.as_dict(),
+            "sensor_messages": ls.sensor_messages,
+            "sensor_dropped": ls.sensor_dropped,
+            "latency": _percentiles_ms(l.latency_s for l in logs),
+            "processing": _percentiles_ms(l.process_s for l in logs),
+            "run_time_covered_s": round(run_s, 3),
+            "maps_written": self.maps_written,
+            "map_time_s": round(self.map_s, 3),
+            "t0_unix_s": self.link.t0_unix_s,
+        }
+        if self.recorder is not None:
+            rep["recording"] = {"path": str(self.recorder.writer.path),
+                                **self.recorder.stats.as_dict(),
+                                "link": self.recorder.client.stats.as_dict()}
+        return rep
+
+    def _final_outputs(self) -> dict[str, Any]:
+        from k2pi.cli.process import write_outputs
+
+        live = self.report()
+        try:
+            write_outputs(self.slam, self.out, source="live", wall_s=self.wall_s,
+                          error=self.error, extra={"live": live})
+        except Exception as exc:  # noqa: BLE001 - the appended trajectory is still there
+            live["error"] = live["error"] or f"outputs: {type(exc).__name__}: {exc}"
+        return live
+
+
+__all__ = ["LiveSlam", "RevolutionLog", "SpectraRevolution", "to_range_axis"]
