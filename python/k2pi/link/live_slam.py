@@ -107,6 +107,15 @@ def _percentiles_ms(values: Any) -> dict[str, float | None]:
             "mean_ms": round(float(a.mean()) * 1e3, 2)}
 
 
+def _warm_up() -> None:
+    """Imports the pipeline and the map writer do lazily (scipy.ndimage alone takes ~0.6 s),
+    done before the first revolution arrives so that it does not pay for them."""
+    import scipy.ndimage  # noqa: F401
+    from PIL import Image  # noqa: F401
+
+    import k2pi.cli.process  # noqa: F401
+
+
 class LiveSlam:
     """Run a :class:`~k2pi.pipeline.ScanSlam` on a :class:`~k2pi.link.live.LiveLink` (module doc).
 
@@ -153,6 +162,7 @@ class LiveSlam:
         from k2pi.trajectory_io import TrajectoryWriter
 
         self.out.mkdir(parents=True, exist_ok=True)
+        _warm_up()
         t_start = time.monotonic()
         if self.recorder is not None:
             self._rec_thread = threading.Thread(target=self._record, daemon=True,
