@@ -210,13 +210,17 @@ class LiveSlam:
         t0 = time.monotonic()
         res = self.slam.step(rev)
         t1 = time.monotonic()
-        row = np.zeros(1, dtype=TRAJECTORY_DTYPE)
-        row["t_s"], row["x_m"], row["y_m"], row["yaw_rad"] = res.t_s, *res.pose[:3]
-        traj.write(row)
+        if self.slam.results and self.slam.results[-1] is res:
+            # (A revolution out of time order gets no pose: the pipeline says so in its events.)
+            row = np.zeros(1, dtype=TRAJECTORY_DTYPE)
+            row["t_s"], row["x_m"], row["y_m"], row["yaw_rad"] = res.t_s, *res.pose[:3]
+            traj.write(row)
         done = time.monotonic()
         self.processed += 1
         if res.skipped:
-            self.pipeline_skips[res.skipped] = self.pipeline_skips.get(res.skipped, 0) + 1
+            key = res.skipped if (res.skipped in self.pipeline_skips
+                                  or len(self.pipeline_skips) < 50) else "other"
+            self.pipeline_skips[key] = self.pipeline_skips.get(key, 0) + 1
         log = RevolutionLog(
             index=int(bundle.index), t_s=float(res.t_s),
             pose=(float(res.pose[0]), float(res.pose[1]), float(res.pose[2])),
