@@ -83,11 +83,9 @@ impl SpatialIntegrator {
                 if self.scratch.len() != power.len() {
                     self.scratch.resize(power.len(), 0.0);
                 }
-                // 10^(v·k/10) = exp(v · k·ln10/10)
+                // 10^(v·k/10) = exp(v · k·ln10/10), once per polar bin (not per cell).
                 let k = (db_per_unit * std::f64::consts::LN_10 / 10.0) as f32;
-                for (s, &v) in self.scratch.iter_mut().zip(power) {
-                    *s = (v * k).exp();
-                }
+                exp_scaled_into(&mut self.scratch, power, k);
                 plan.accumulate(&self.scratch, &mut self.sum, &mut self.counts)?;
             }
         }
@@ -114,9 +112,7 @@ impl SpatialIntegrator {
     /// Mean power per cell in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
         self.mean_linear_into(out)?;
-        for o in out.iter_mut() {
-            *o = 10.0 * o.max(1e-30).log10();
-        }
+        db_of_linear_in_place(out);
         // NaN survives max() as the non-NaN operand, so restore emptiness explicitly.
         for (o, &c) in out.iter_mut().zip(&self.counts) {
             if c == 0 {
@@ -124,6 +120,80 @@ impl SpatialIntegrator {
             }
         }
         Ok(())
+    }
+}
+
+/// Elements per block of the vectorised conversions below: each block takes the polynomial
+/// path when all its inputs are in range, and the exact libm path otherwise.
+const BLOCK: usize = 64;
+
+/// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
+/// |t| ≤ 125, degree-7 Taylor of 2^f on |f| ≤ ½: relative error ≈ 2e-7, the rounding of f32)
+/// so the loop vectorises; blocks with any |t| > 125 or NaN use `f32::exp` exactly.
+fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
+    let k2 = k * std::f32::consts::LOG2_E;
+    const L: f32 = std::f32::consts::LN_2;
+    const C: [f32; 8] = [
+        1.0,
+        L,
+        L * L / 2.0,
+        L * L * L / 6.0,
+        L * L * L * L / 24.0,
+        L * L * L * L * L / 120.0,
+        L * L * L * L * L * L / 720.0,
+        L * L * L * L * L * L * L / 5040.0,
+    ];
+    for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
+        let mut ok = true;
+        for (d, &v) in d.iter_mut().zip(s) {
+            let t = v * k2;
+            ok &= t.abs() <= 125.0;
+            let t = t.clamp(-125.0, 125.0);
+            // Round to nearest by the 1.5·2^23 trick (vectorises without SSE4.1 `round`).
+            let n = (t + 12_582_912.0) - 12_582_912.0;
+            let f = t - n;
+            let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
+            let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+            *d = p * scale;
+        }
+        if !ok {
+            for (d, &v) in d.iter_mut().zip(s) {
+                *d = (v * k).exp();
+            }
+        }
+    }
+}
+
+/// `x ← 10·log10(max(x, 1e-30))` in place. Polynomial ln on the mantissa (atanh series in
+/// z = (m−1)/(m+1), |z| ≤ 0.2, truncation < 4e-9) for normal finite inputs so the loop
+/// vectorises; blocks holding anything else (∞, NaN) use `f32::log10` exactly.
+fn db_of_linear_in_place(xs: &mut [f32]) {
+    const DB_PER_LN: f32 = 10.0 * std::f32::consts::LOG10_E;
+    for blk in xs.chunks_mut(BLOCK) {
+        let mut ok = true;
+        for x in blk.iter() {
+            let v = x.max(1e-30);
+            ok &= v < f32::MAX;
+        }
+        if !ok {
+            for x in blk.iter_mut() {
+                *x = 10.0 * x.max(1e-30).log10();
+            }
+            continue;
+        }
+        for x in blk.iter_mut() {
+            let v = x.max(1e-30);
+            let bits = v.to_bits();
+            let mut e = ((bits >> 23) & 0xff) as i32 - 127;
+            let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
+            let big = m > std::f32::consts::SQRT_2;
+            m = if big { m * 0.5 } else { m };
+            e += big as i32;
+            let z = (m - 1.0) / (m + 1.0);
+            let z2 = z * z;
+            let ln_m = 2.0 * z * (1.0 + z2 * (1.0 / 3.0 + z2 * (1.0 / 5.0 + z2 * (1.0 / 7.0 + z2 * (1.0 / 9.0)))));
+            *x = DB_PER_LN * (e as f32 * std::f32::consts::LN_2 + ln_m);
+        }
     }
 }
 

@@ -378,8 +378,11 @@ impl CartesianPlan {
             let (Some(s), Some(c), Some(e)) = (sum.get_mut(a..b), counts.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
                 break; // unreachable: runs and lut are built together
             };
-            for ((s, c), &[k, w]) in s.iter_mut().zip(c.iter_mut()).zip(e) {
+            for (s, &[k, w]) in s.iter_mut().zip(e) {
                 *s += self.sample(power, k, w);
+            }
+            // A separate pass so it vectorises.
+            for c in c.iter_mut() {
                 *c += 1;
             }
             off += len as usize;
