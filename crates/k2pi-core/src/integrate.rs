@@ -256,6 +256,43 @@ mod tests {
     }
 
     #[test]
+    fn fast_conversions_match_libm() {
+        // dB → linear over the whole useful range plus out-of-range and NaN blocks.
+        let mut src: Vec<f32> = (0..20_000).map(|i| -200.0 + i as f32 * 0.02).collect();
+        src.extend([f32::NAN, 500.0, -2000.0, f32::INFINITY, f32::NEG_INFINITY]);
+        let k = (std::f64::consts::LN_10 / 10.0) as f32;
+        let mut dst = vec![0.0; src.len()];
+        exp_scaled_into(&mut dst, &src, k);
+        for (&v, &d) in src.iter().zip(&dst) {
+            let want = (v * k).exp();
+            if want.is_nan() {
+                assert!(d.is_nan(), "{v}");
+            } else if want.is_infinite() || want == 0.0 {
+                assert_eq!(d, want, "{v}");
+            } else {
+                // Against the f64 truth: the f32 argument's own rounding (|t| ≤ 125) bounds
+                // both this and libm to a few 1e-6 relative.
+                let truth = 10f64.powf(v as f64 / 10.0);
+                assert!(((d as f64 - truth) / truth).abs() < 5e-6, "{v}: {d} vs {truth}");
+                assert!(((want as f64 - truth) / truth).abs() < 5e-6, "{v}: libm {want}");
+            }
+        }
+        // linear → dB, including 0 (floored at 1e-30), ∞ and NaN.
+        let mut xs: Vec<f32> = (0..20_000).map(|i| 10f32.powf(-25.0 + i as f32 * 0.0025)).collect();
+        xs.extend([0.0, f32::INFINITY, f32::NAN, 1.0, 55.0]);
+        let mut db = xs.clone();
+        db_of_linear_in_place(&mut db);
+        for (&x, &d) in xs.iter().zip(&db) {
+            let want = 10.0 * x.max(1e-30).log10();
+            if want.is_finite() {
+                assert!((d - want).abs() < 2e-5 * want.abs().max(1.0), "{x}: {d} vs {want}");
+            } else {
+                assert_eq!(d, want, "{x}");
+            }
+        }
+    }
+
+    #[test]
     fn enl_of_exponential_is_one() {
         let mut rng = Rng::new(5);
         let v: Vec<f32> = (0..200_000).map(|_| -(1.0 - rng.uniform()).ln() as f32).collect();
