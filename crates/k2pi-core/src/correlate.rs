@@ -382,22 +382,7 @@ impl Correlator {
         if image.len() != h * w {
             return Err(K2piError::shape(what, format!("{h}×{w} = {} values", h * w), image.len().to_string()));
         }
-        let mut sum = 0.0f64;
-        let mut valid = 0usize;
-        for (i, &v) in image.iter().enumerate() {
-            if v.is_nan() {
-                continue;
-            }
-            if v.is_infinite() {
-                return Err(K2piError::NonFinite { what: what.to_string(), index: i });
-            }
-            sum += v as f64;
-            valid += 1;
-        }
-        if valid == 0 {
-            return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
-        }
-        let mean = (sum / valid as f64) as f32;
+        let (mean, valid) = valid_mean(image, what)?;
         let mut energy = 0.0f64;
         for r in 0..h {
             let wr = self.win_rows[r];
@@ -1031,6 +1016,28 @@ impl RotationSearch {
             ],
         })
     }
+}
+
+/// Mean of the valid (non-NaN) cells of an image and their number. NaN marks an empty
+/// cell; an infinity is an error naming its index, and an image with no valid cell is
+/// `Empty`. Shared by the correlator and the Fourier–Mellin estimator.
+pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
+    let mut sum = 0.0f64;
+    let mut valid = 0usize;
+    for (i, &v) in image.iter().enumerate() {
+        if v.is_nan() {
+            continue;
+        }
+        if v.is_infinite() {
+            return Err(K2piError::NonFinite { what: what.to_string(), index: i });
+        }
+        sum += v as f64;
+        valid += 1;
+    }
+    if valid == 0 {
+        return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
+    }
+    Ok(((sum / valid as f64) as f32, valid))
 }
 
 #[cfg(test)]

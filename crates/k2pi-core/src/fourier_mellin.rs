@@ -140,22 +140,7 @@ impl FourierMellin {
         if image.len() != n * n {
             return Err(K2piError::shape(what, format!("{n}×{n} = {} values", n * n), image.len().to_string()));
         }
-        let mut sum = 0.0f64;
-        let mut cnt = 0usize;
-        for (i, &v) in image.iter().enumerate() {
-            if v.is_nan() {
-                continue;
-            }
-            if v.is_infinite() {
-                return Err(K2piError::NonFinite { what: what.to_string(), index: i });
-            }
-            sum += v as f64;
-            cnt += 1;
-        }
-        if cnt == 0 {
-            return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
-        }
-        let mean = (sum / cnt as f64) as f32;
+        let (mean, _valid) = crate::correlate::valid_mean(image, what)?;
         for ((o, &v), &w) in self.img_buf.iter_mut().zip(image).zip(&self.window) {
             *o = if v.is_nan() { 0.0 } else { (v - mean) * w };
         }
