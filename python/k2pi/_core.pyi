@@ -1,5 +1,6 @@
 # Type stubs of the Rust extension k2pi._core (hand-written; one section per binding file).
 from os import PathLike
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -393,3 +394,50 @@ class RangeProcessor:
         os_rank: float = 0.75,
         max_radial_velocity_mps: float = 20.0,
     ) -> npt.NDArray[np.void]: ...
+
+# ---- image_stage: the pipeline's scan image and integrated image (docs/pipeline.md) ----
+
+class ScanImage:
+    @property
+    def width(self) -> int: ...
+    @property
+    def world_from_radar(self) -> tuple[float, float, float]: ...
+    @property
+    def valid_cells(self) -> int: ...
+    def linear_power(self) -> npt.NDArray[np.float32]: ...
+
+class ImageStage:
+    def __init__(
+        self,
+        range_m: npt.NDArray[np.float64],
+        azimuths: int,
+        width: int,
+        cell_m: float,
+        *,
+        gate_min_m: float = 4.0,
+        max_azimuth_gap_rad: float = ...,
+        height_difference_m: float = 0.0,
+        motion_compensation: bool = True,
+        normalise: bool = False,
+        highpass_sigma_m: float = 0.0,
+        floor_db: float = 0.0,
+    ) -> None: ...
+    @property
+    def shape(self) -> tuple[int, int]: ...
+    def row_times(
+        self, t_s: npt.NDArray[np.float64], azimuth_rad: npt.NDArray[np.float64]
+    ) -> tuple[float, npt.NDArray[np.float64]]: ...
+    def scan_image(
+        self,
+        azimuth_rad: npt.NDArray[np.float64],
+        power: npt.NDArray[np.float32],
+        world_from_radar_mid: Sequence[float] | npt.NDArray[np.float64],
+        world_from_radar_rows: npt.NDArray[np.float64],
+    ) -> ScanImage: ...
+    def integrate(
+        self, scans: Sequence[ScanImage], image_from_world: Sequence[float] | npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float32], float]: ...
+
+def warp_rigid(
+    src: npt.NDArray[np.float32], cell_m: float, b_from_a: Sequence[float] | npt.NDArray[np.float64]
+) -> npt.NDArray[np.float32]: ...

@@ -52,17 +52,15 @@ from k2pi._core import (
     CartesianPlan,
     DeadReckoner,
     FourierMellin,
+    ImageStage,
     RadarConfig,
     RangeProcessor,
     RotationSearch,
+    ScanImage,
     TrajectoryEkf,
+    warp_rigid,
 )
 from k2pi.errors import InvalidInputError, K2piError
-
-try:  # OpenCV's warpAffine is ~10x faster than scipy's affine_transform; both give the same map.
-    import cv2 as _cv2
-except ImportError:  # pragma: no cover - exercised where OpenCV is absent
-    _cv2 = None
 
 # --------------------------------------------------------------------------------------
 # Configuration
@@ -425,7 +423,7 @@ class ScanSlam:
         self.events: list[dict[str, Any]] = []
         self.counts: dict[str, int] = {}
         self.timings_s: dict[str, float] = {}
-        self._scans: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=max(c.imaging.integrate_scans, c.imaging.match_scans))
+        self._scans: deque[ScanImage] = deque(maxlen=max(c.imaging.integrate_scans, c.imaging.match_scans))
         n_az = radar.azimuths_per_revolution
         self._plan = CartesianPlan(
             self.range_m, np.arange(n_az) * (2 * math.pi / n_az), c.imaging.width_px, c.imaging.cell_m,
@@ -804,112 +802,49 @@ class ScanSlam:
             return 0.0
         return float(math.hypot(*(self._prev_dr[:2] - r.dead_reckoning[:2])) / dt)
 
-    def _scan_image(self, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _image_stage_plan(self) -> ImageStage:
+        """The Rust image stage (``k2pi._core.ImageStage``), planned on first use."""
+        stage = getattr(self, "_image_stage", None)
+        if stage is None:
+            ci = self.config.imaging
+            stage = ImageStage(
+                self.range_m, self.radar.azimuths_per_revolution, ci.width_px, ci.cell_m,
+                gate_min_m=ci.gate_min_m, max_azimuth_gap_rad=math.radians(ci.max_azimuth_gap_deg),
+                # The radar measures slant range to echoes ~target_height_m high; the image is of the ground plane.
+                height_difference_m=self.radar.mount_height_m - ci.target_height_m,
+                motion_compensation=ci.motion_compensation, normalise=ci.normalise,
+                highpass_sigma_m=ci.highpass_m, floor_db=ci.floor_db,
+            )
+            self._image_stage = stage
+        return stage
+
+    def _scan_image(self, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> ScanImage:
         """One scan as a Cartesian image in the radar frame at its mid time (x right, y up),
         motion-compensated: each output azimuth is resampled in polar from where the radar was
-        when it looked that way (dead-reckoned pose of that azimuth). Returns (linear power
-        with 0 where empty, valid mask as float32, world_from_radar at the mid time)."""
-        from scipy.ndimage import map_coordinates
-
-        n_az = self.radar.azimuths_per_revolution
-        step = 2 * math.pi / n_az
-        rows = np.round(np.mod(az, 2 * math.pi) / step).astype(np.int64) % n_az
-        full = np.full((n_az, power.shape[1]), np.nan, dtype=np.float32)
-        full[rows] = power
-        t_full = np.interp(np.arange(n_az), np.sort(rows), t_s[np.argsort(rows)]) if len(rows) > 1 else np.full(n_az, t_s[0])
-        t_mid = 0.5 * (float(t_s[0]) + float(t_s[-1]))
-        wfv = self._dr_poses(np.concatenate([[t_mid], t_full]))
+        when it looked that way (dead-reckoned pose of that azimuth's time), slant → ground
+        range, optional ring normalisation, one fixed Cartesian plan (Rust,
+        ``k2pi._core.ImageStage``). Returns a ``ScanImage`` (linear power, 0 = empty, and
+        ``world_from_radar`` at the mid time)."""
+        stage = self._image_stage_plan()
+        az = np.ascontiguousarray(az, dtype=np.float64)
+        t_mid, t_rows = stage.row_times(np.ascontiguousarray(t_s, dtype=np.float64), az)
+        wfv = self._dr_poses(np.concatenate([[t_mid], t_rows]))
         wfr = compose(wfv, self._mount[None, :])
-        ref = wfr[0]
-        ref_from_k = compose(inverse(ref)[None, :], wfr[1:])  # (n_az, 3): radar_ref_from_radar_k
-        k_from_ref = inverse(ref_from_k)
-        if not self.config.imaging.motion_compensation:
-            k_from_ref = np.zeros_like(k_from_ref)
-        theta = np.arange(n_az) * step
-        r = self.range_m
-        px = r[None, :] * np.cos(theta)[:, None]
-        py = r[None, :] * np.sin(theta)[:, None]
-        c, s_ = np.cos(k_from_ref[:, 2])[:, None], np.sin(k_from_ref[:, 2])[:, None]
-        qx = k_from_ref[:, 0:1] + c * px - s_ * py
-        qy = k_from_ref[:, 1:2] + s_ * px + c * py
-        rs = np.hypot(qx, qy)
-        ts = np.mod(np.arctan2(qy, qx), 2 * math.pi)
-        dr_m = float(r[1] - r[0]) if len(r) > 1 else 1.0
-        # The radar measures slant range to echoes ~target_height_m high; the image is of the ground plane.
-        dh = self.radar.mount_height_m - self.config.imaging.target_height_m
-        rs = np.sqrt(rs * rs + dh * dh)
-        comp = map_coordinates(full, [ts / step, (rs - r[0]) / dr_m], order=1, mode="grid-wrap", cval=np.nan)
-        # Outside the range axis is empty, not wrapped.
-        comp[(rs < r[0]) | (rs > r[-1])] = np.nan
-        if self.config.imaging.normalise:
-            # The range law and the receiver's high-pass make a pattern centred on the radar,
-            # the same in every image, which would pull every match toward zero shift.
-            with np.errstate(all="ignore"):
-                import warnings
-
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    med = np.nanmedian(comp, axis=0)
-            comp = comp - np.where(np.isfinite(med), med, 0.0)[None, :]
-        img = self._plan.apply(np.ascontiguousarray(comp, dtype=np.float32))
-        valid = np.isfinite(img)
-        lin = np.where(valid, np.power(10.0, np.where(valid, img, 0.0) / 10.0), 0.0).astype(np.float32)
-        return lin, valid.astype(np.float32), ref
+        return stage.scan_image(az, np.ascontiguousarray(power, dtype=np.float32), wfr[0], np.ascontiguousarray(wfr[1:]))
 
     def _warp(self, img: np.ndarray, b_from_a: np.ndarray) -> np.ndarray:
         """``img`` drawn in frame A resampled into frame B (both map-view images of this
-        size and cell, frame origin at the centre), bilinear, 0 outside."""
-        ci = self.config.imaging
-        w = ci.width_px
-        a_from_b = inverse(b_from_a)
-        cth, sth = math.cos(a_from_b[2]), math.sin(a_from_b[2])
-        # pix_a = c + D R D (pix_b − c) + D t / cell, D = diag(1, −1), pix = (col, row).
-        a2 = np.array([[cth, sth], [-sth, cth]])
-        cc = np.array([(w - 1) / 2.0, (w - 1) / 2.0])
-        b = cc + np.array([a_from_b[0], -a_from_b[1]]) / ci.cell_m - a2 @ cc
-        m = np.hstack([a2, b[:, None]]).astype(np.float64)
-        if _cv2 is not None:
-            return _cv2.warpAffine(img, m, (w, w), flags=_cv2.INTER_LINEAR | _cv2.WARP_INVERSE_MAP,
-                                   borderMode=_cv2.BORDER_CONSTANT, borderValue=0.0)
-        from scipy.ndimage import affine_transform
-
-        # scipy works in (row, col): swap the axes of the map.
-        p = np.array([[0, 1], [1, 0]])
-        return affine_transform(img, p @ a2 @ p, offset=p @ b, order=1, mode="constant", cval=0.0).astype(np.float32)
+        size and cell, frame origin at the centre), bilinear, 0 outside (blending with that 0
+        at the border, as OpenCV's ``BORDER_CONSTANT``)."""
+        return warp_rigid(np.ascontiguousarray(img, dtype=np.float32), self.config.imaging.cell_m, np.asarray(b_from_a, dtype=np.float64))
 
     def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
         """The north-up (by ``psi_k``) integrated image in the image frame ``I_k`` from the
         last ``n_scans`` scans (each warped from its own frame by dead reckoning), averaged
-        in linear power; returns it (dB, NaN = empty) and its valid-cell fraction."""
+        in linear power, high-passed and floored (Rust, ``ImageStage.integrate``); returns it
+        (dB, NaN = empty) and its valid-cell fraction."""
         i_from_world = compose(np.array([0.0, 0.0, psi_k]), inverse(dr_end))
-        acc = None
-        cnt = None
-        for lin, mask, wfr in list(self._scans)[-n_scans:]:
-            b_from_a = compose(i_from_world, wfr)
-            a = self._warp(lin, b_from_a)
-            m = self._warp(mask, b_from_a)
-            acc = a if acc is None else acc + a
-            cnt = m if cnt is None else cnt + m
-        assert acc is not None and cnt is not None
-        ok = cnt > 0.5
-        with np.errstate(divide="ignore", invalid="ignore"):
-            img = np.where(ok, 10.0 * np.log10(np.maximum(acc, 1e-30) / np.maximum(cnt, 1e-6)), np.nan).astype(np.float32)
-        hp = self.config.imaging.highpass_m
-        if hp > 0:
-            sig = hp / self.config.imaging.cell_m
-            filled = np.where(ok, img, 0.0).astype(np.float32)
-            wts = ok.astype(np.float32)
-            if _cv2 is not None:
-                bf = _cv2.GaussianBlur(filled, (0, 0), sig)
-                bw = _cv2.GaussianBlur(wts, (0, 0), sig)
-            else:
-                from scipy.ndimage import gaussian_filter
-
-                bf, bw = gaussian_filter(filled, sig), gaussian_filter(wts, sig)
-            img = np.where(ok, img - bf / np.maximum(bw, 1e-6), np.nan).astype(np.float32)
-        if self.config.imaging.normalise or hp > 0:
-            np.maximum(img, np.float32(self.config.imaging.floor_db), out=img, where=ok)
-        return img, float(ok.mean())
+        return self._image_stage_plan().integrate(list(self._scans)[-n_scans:], i_from_world)
 
     def _searcher(self, frame: LandmarkFrame) -> Any:
         s = self._searchers.get(frame.index)

@@ -23,6 +23,7 @@ pub mod dead_reckoning;
 pub mod integrate;
 pub mod polar2cart;
 pub mod scan;
+pub mod image_stage;
 
 pub mod correlate;
 pub mod ekf;

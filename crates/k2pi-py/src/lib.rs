@@ -10,6 +10,7 @@ mod sim;
 mod imaging;
 mod slam;
 mod range;
+mod image_stage;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -19,5 +20,6 @@ fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     imaging::register(m)?;
     slam::register(m)?;
     range::register(m)?;
+    image_stage::register(m)?;
     Ok(())
 }

@@ -1,0 +1,1061 @@
+//! The Scan-SLAM pipeline's image stage: one revolution's polar spectra → a
+//! motion-compensated Cartesian *scan image*, and the last few scan images → the north-up,
+//! high-passed *integrated image* that is matched against the landmark frames.
+//!
+//! Planned once ([`ImageStage::new`]: range axis, azimuth grid, one [`CartesianPlan`], blur
+//! kernels, scratch buffers); [`ImageStage::scan_image_into`] and
+//! [`ImageStage::integrate_into`] then allocate nothing (the scan images are caller-owned
+//! [`ScanImage`]s, reused).
+//!
+//! # Scan image (one revolution)
+//! - Row `a` of the revolution's polar grid is the output azimuth `θ_a = a·2π/n` (CCW from the
+//!   radar x axis). A measured azimuth goes to row `round(mod(azimuth, 2π)/step) mod n`; rows
+//!   that no azimuth reached are empty (NaN). [`row_times`] gives the time of each row
+//!   (linear in the row index between measured rows, clamped at the ends).
+//! - Motion compensation: the caller gives `world_from_radar` at the scan's mid time
+//!   (the reference) and at each row's time. The output point at range `r` along `θ_a` in the
+//!   reference radar frame is looked up in the polar data at the range and azimuth at which the
+//!   radar *of row a* saw it (`radar_a_from_ref`), bilinear in (azimuth, range) with 360° wrap.
+//!   NaN (an empty row, or outside the range axis) propagates: a sample that touches an empty
+//!   row is empty.
+//! - Slant → ground range: the image is of the ground plane; an echo at ground range `ρ`
+//!   is at slant range `sqrt(ρ² + Δh²)` (`Δh` = mount height − typical target height).
+//! - Optional per-range-ring normalisation: subtract the median over azimuth of each range
+//!   column (finite values; an empty column is left alone).
+//! - Then one fixed [`CartesianPlan`] (north-up world layout with the radar at the centre and
+//!   identity pose, i.e. image x = reference radar x, image up = radar y): row 0 is the top,
+//!   cell `(i, j)` is at `x = (j − (W−1)/2)·c`, `y = ((W−1)/2 − i)·c`.
+//! - Stored in linear power, `10^(dB/10)`, with 0 marking an empty cell (a valid cell's
+//!   power is clamped to ≥ `f32::MIN_POSITIVE`, so `> 0` *is* the valid mask).
+//!
+//! # Integrated image (the last N scans)
+//! - Each scan image, drawn in its own frame A (= its reference radar frame), is warped
+//!   rigidly into the image frame B (`image_from_world ∘ world_from_radar`), bilinear with
+//!   0 outside the source image (OpenCV's `warpAffine(..., WARP_INVERSE_MAP,
+//!   BORDER_CONSTANT, 0)`), and both its linear power and its valid mask are summed.
+//! - A cell whose summed mask exceeds 0.5 holds `10·log10(sum power / sum mask)` dB;
+//!   other cells are empty (NaN).
+//! - High-pass (`highpass_sigma_m` > 0): subtract the normalised Gaussian blur of the
+//!   valid cells (`blur(image·valid) / blur(valid)`, σ in cells = σ_m / cell, kernel
+//!   truncated at 4σ, mirror-reflected border as scipy's `mode="reflect"`). Up to σ = 8 cells
+//!   the blur is the exact separable FIR; above, it is computed on a k×k box-decimated grid
+//!   (k the largest divisor of W with k ≤ σ/4) with the σ reduced by the variance the box and
+//!   the bilinear upsampling add — within ≈1 % of the exact blur's range (tested).
+//! - Then (high-pass or normalisation on) `max(value, floor_db)` on the valid cells.
+
+use crate::error::{K2piError, Result, check_finite_f64};
+use crate::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
+use crate::pose::Pose2;
+use crate::range::fast_db;
+use crate::scan::RangeAxis;
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+/// Configuration of an [`ImageStage`]. Distances in m, angles in rad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageStageConfig {
+    /// Rows of the revolution's polar grid (azimuths per revolution), ≥ 2.
+    pub azimuths: usize,
+    /// Square image width = height in cells (even).
+    pub width: usize,
+    /// Cell size (m).
+    pub cell_m: f64,
+    /// Nearer cells are empty (m).
+    pub gate_min_m: f64,
+    /// Wider azimuth holes stay empty (rad); the polar grid itself is uniform, so this only
+    /// matters when it is below one step.
+    pub max_azimuth_gap_rad: f64,
+    /// Mount height minus the typical target height (m), for slant → ground range.
+    pub height_difference_m: f64,
+    /// Each row resampled from its own pose (`false`: every row at the reference pose).
+    pub motion_compensation: bool,
+    /// Subtract each range ring's median over azimuth.
+    pub normalise: bool,
+    /// σ of the high-pass's Gaussian (m); 0 = off.
+    pub highpass_sigma_m: f64,
+    /// Floor (dB) of the high-passed / normalised image.
+    pub floor_db: f32,
+}
+
+impl ImageStageConfig {
+    /// Defaults of the pipeline (`[imaging]`) for a given number of azimuths.
+    pub fn new(azimuths: usize) -> Self {
+        Self {
+            azimuths,
+            width: 256,
+            cell_m: 0.8,
+            gate_min_m: 4.0,
+            max_azimuth_gap_rad: 4f64.to_radians(),
+            height_difference_m: 0.0,
+            motion_compensation: true,
+            normalise: false,
+            highpass_sigma_m: 4.0,
+            floor_db: 0.0,
+        }
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        if !(2..=100_000).contains(&self.azimuths) {
+            return Err(K2piError::out_of_range("azimuths", self.azimuths, "2..=100000"));
+        }
+        if self.width < 4 || self.width > 8192 || self.width % 2 != 0 {
+            return Err(K2piError::out_of_range("width", self.width, "an even number in 4..=8192"));
+        }
+        if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
+            return Err(K2piError::out_of_range("cell_m", self.cell_m, "> 0 and finite"));
+        }
+        if !(self.gate_min_m.is_finite() && self.gate_min_m >= 0.0) {
+            return Err(K2piError::out_of_range("gate_min_m", self.gate_min_m, ">= 0 and finite"));
+        }
+        if !(self.max_azimuth_gap_rad.is_finite() && self.max_azimuth_gap_rad > 0.0) {
+            return Err(K2piError::out_of_range("max_azimuth_gap_rad", self.max_azimuth_gap_rad, "> 0 and finite"));
+        }
+        if !self.height_difference_m.is_finite() {
+            return Err(K2piError::out_of_range("height_difference_m", self.height_difference_m, "finite"));
+        }
+        if !(self.highpass_sigma_m.is_finite() && self.highpass_sigma_m >= 0.0) {
+            return Err(K2piError::out_of_range("highpass_sigma_m", self.highpass_sigma_m, ">= 0 and finite (0 = off)"));
+        }
+        if !self.floor_db.is_finite() {
+            return Err(K2piError::out_of_range("floor_db", self.floor_db, "finite"));
+        }
+        Ok(())
+    }
+}
+
+/// One scan image (see the module docs): linear power, 0 = empty, row-major (W, W), and the
+/// pose of its frame (`world_from_radar` at the scan's mid time). Caller-owned and reused.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanImage {
+    width: usize,
+    linear: Vec<f32>,
+    world_from_radar: Pose2,
+    valid_cells: usize,
+}
+
+impl ScanImage {
+    /// An empty (all-invalid) image of `width`².
+    pub fn new(width: usize) -> Self {
+        Self {
+            width,
+            linear: vec![0.0; width * width],
+            world_from_radar: Pose2::identity(),
+            valid_cells: 0,
+        }
+    }
+
+    /// Width = height in cells.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Linear power, 0 where empty, row-major (W, W).
+    pub fn linear_power(&self) -> &[f32] {
+        &self.linear
+    }
+
+    /// The image frame's pose in the world (`world_from_radar` at the scan's mid time).
+    pub fn world_from_radar(&self) -> Pose2 {
+        self.world_from_radar
+    }
+
+    /// Number of cells holding data.
+    pub fn valid_cells(&self) -> usize {
+        self.valid_cells
+    }
+}
+
+/// Time of each row of the revolution's polar grid (see the module docs) into `out`
+/// (`azimuths` values), and returns the scan's mid time `(t_first + t_last) / 2`.
+pub fn row_times(t_s: &[f64], azimuth_rad: &[f64], out: &mut [f64]) -> Result<f64> {
+    let n = out.len();
+    if t_s.is_empty() {
+        return Err(K2piError::Empty { what: "t_s".into() });
+    }
+    if t_s.len() != azimuth_rad.len() {
+        return Err(K2piError::shape("azimuth_rad", format!("({},) like t_s", t_s.len()), format!("({},)", azimuth_rad.len())));
+    }
+    if n < 2 {
+        return Err(K2piError::shape("out", "at least 2 rows", format!("{n}")));
+    }
+    check_finite_f64("t_s", t_s)?;
+    check_finite_f64("azimuth_rad", azimuth_rad)?;
+    let step = TAU / n as f64;
+    // Scatter each measured azimuth's time into its row (a later azimuth wins), then
+    // interpolate linearly in the row index between measured rows, clamping at the ends.
+    out.fill(f64::NAN);
+    for (&t, &a) in t_s.iter().zip(azimuth_rad) {
+        let row = row_of(a, step, n);
+        if let Some(o) = out.get_mut(row) {
+            *o = t;
+        }
+    }
+    let first = out.iter().position(|v| !v.is_nan()).unwrap_or(0);
+    let last = out.iter().rposition(|v| !v.is_nan()).unwrap_or(0);
+    let (t_first_row, t_last_row) = (out[first], out[last]);
+    out[..first].fill(t_first_row);
+    out[last + 1..].fill(t_last_row);
+    let mut prev = first;
+    for k in first + 1..=last {
+        if !out[k].is_nan() {
+            let (t0, t1) = (out[prev], out[k]);
+            let span = (k - prev) as f64;
+            for (m, o) in out[prev + 1..k].iter_mut().enumerate() {
+                *o = t0 + (t1 - t0) * (m + 1) as f64 / span;
+            }
+            prev = k;
+        }
+    }
+    Ok(0.5 * (t_s[0] + t_s[t_s.len() - 1]))
+}
+
+/// The row of the polar grid an azimuth goes to.
+fn row_of(azimuth_rad: f64, step: f64, n: usize) -> usize {
+    ((azimuth_rad.rem_euclid(TAU) / step).round() as usize) % n
+}
+
+/// The planned image stage. See the module docs.
+#[derive(Debug, Clone)]
+pub struct ImageStage {
+    cfg: ImageStageConfig,
+    range: RangeAxis,
+    range_m: Vec<f64>,
+    plan: CartesianPlan,
+    /// (cos θ_a, sin θ_a) of the output rows.
+    row_dir: Vec<(f64, f64)>,
+    full: Vec<f32>,
+    comp: Vec<f32>,
+    column: Vec<f32>,
+    image: Vec<f32>,
+    acc: Vec<f32>,
+    cnt: Vec<f32>,
+    blur: Option<Blur>,
+}
+
+impl ImageStage {
+    /// Plans the stage for spectra on `range_m` (uniform, increasing).
+    pub fn new(range_m: &[f64], cfg: ImageStageConfig) -> Result<Self> {
+        cfg.validate()?;
+        let range = RangeAxis::from_samples(range_m)?;
+        let n = cfg.azimuths;
+        let step = TAU / n as f64;
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
+        let mut geo = PolarGeometry::new(range_m, &az)?;
+        geo.gate_min_m = Some(cfg.gate_min_m);
+        geo.max_azimuth_gap_rad = Some(cfg.max_azimuth_gap_rad);
+        let grid = CartesianGrid::square(cfg.width, cfg.cell_m, ImageFrame::World);
+        let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()])?.with_fill(f32::NAN);
+        let cells = grid.cells();
+        let sigma_cells = cfg.highpass_sigma_m / cfg.cell_m;
+        let blur = if cfg.highpass_sigma_m > 0.0 { Some(Blur::new(cfg.width, sigma_cells)?) } else { None };
+        Ok(Self {
+            cfg,
+            range,
+            range_m: range_m.to_vec(),
+            plan,
+            row_dir: az.iter().map(|a| (a.cos(), a.sin())).collect(),
+            full: vec![f32::NAN; n * range.bins],
+            comp: vec![f32::NAN; n * range.bins],
+            column: Vec::with_capacity(n),
+            image: vec![0.0; cells],
+            acc: vec![0.0; cells],
+            cnt: vec![0.0; cells],
+            blur,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ImageStageConfig {
+        &self.cfg
+    }
+
+    /// The range axis of the spectra (m).
+    pub fn range_m(&self) -> &[f64] {
+        &self.range_m
+    }
+
+    /// Cells of the scan image's plan that can hold data (range gate).
+    pub fn plan_valid_cells(&self) -> usize {
+        self.plan.valid_cells()
+    }
+
+    /// One revolution → `out`. `azimuth_rad` (m,) and `power` (m, bins) row-major dB are the
+    /// measured azimuths; `world_from_radar_mid` is the reference pose and
+    /// `world_from_radar_rows` (`azimuths` poses) the pose at each row's time
+    /// ([`row_times`]). Allocates nothing when `out` already has this width.
+    pub fn scan_image_into(
+        &mut self,
+        azimuth_rad: &[f64],
+        power: &[f32],
+        world_from_radar_mid: Pose2,
+        world_from_radar_rows: &[Pose2],
+        out: &mut ScanImage,
+    ) -> Result<()> {
+        let n = self.cfg.azimuths;
+        let bins = self.range.bins;
+        let m = azimuth_rad.len();
+        if m == 0 {
+            return Err(K2piError::Empty { what: "azimuth_rad".into() });
+        }
+        if power.len() != m * bins {
+            return Err(K2piError::shape("power", format!("({m}, {bins}) = (len(azimuth_rad), range bins)"), format!("{} values", power.len())));
+        }
+        if world_from_radar_rows.len() != n {
+            return Err(K2piError::shape("world_from_radar_rows", format!("({n}, 3): one pose per row"), format!("{} poses", world_from_radar_rows.len())));
+        }
+        check_finite_f64("azimuth_rad", azimuth_rad)?;
+        check_finite_f64("world_from_radar_mid", &world_from_radar_mid.to_array())?;
+        for (k, p) in world_from_radar_rows.iter().enumerate() {
+            if !(p.x_m.is_finite() && p.y_m.is_finite() && p.yaw_rad.is_finite()) {
+                return Err(K2piError::NonFinite { what: "world_from_radar_rows".into(), index: k });
+            }
+        }
+        let step = TAU / n as f64;
+        // Scatter the measured azimuths into the full grid.
+        self.full.fill(f32::NAN);
+        for (k, &a) in azimuth_rad.iter().enumerate() {
+            let row = row_of(a, step, n);
+            if let (Some(dst), Some(src)) = (self.full.get_mut(row * bins..(row + 1) * bins), power.get(k * bins..(k + 1) * bins)) {
+                dst.copy_from_slice(src);
+            }
+        }
+        // Motion-compensated polar resampling.
+        let ref_inv = world_from_radar_mid.inverse();
+        let r0 = self.range.first_m;
+        let inv_dr = 1.0 / self.range.step_m;
+        let g_max = (bins - 1) as f64;
+        let dh2 = self.cfg.height_difference_m * self.cfg.height_difference_m;
+        let inv_step = 1.0 / step;
+        let r_last = self.range.range_m(bins - 1);
+        for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
+            // radar_a_from_ref = (ref⁻¹ ∘ world_from_radar_a)⁻¹
+            let k_from_ref = if self.cfg.motion_compensation {
+                ref_inv.compose(&world_from_radar_rows[a]).inverse()
+            } else {
+                Pose2::identity()
+            };
+            let (s, c) = k_from_ref.yaw_rad.sin_cos();
+            // Direction of row a seen from radar a, and its origin.
+            let (ux, uy) = (c * ca - s * sa, s * ca + c * sa);
+            let (tx, ty) = (k_from_ref.x_m, k_from_ref.y_m);
+            let Some(row_out) = self.comp.get_mut(a * bins..(a + 1) * bins) else { break };
+            for (g, o) in row_out.iter_mut().enumerate() {
+                let r = r0 + g as f64 * self.range.step_m;
+                let qx = tx + r * ux;
+                let qy = ty + r * uy;
+                let rs = (qx * qx + qy * qy + dh2).sqrt();
+                let mut az = fast_atan2(qy, qx);
+                if az < 0.0 {
+                    az += TAU;
+                }
+                let af = az * inv_step;
+                let gf = (rs - r0) * inv_dr;
+                *o = if rs < r0 || rs > r_last {
+                    f32::NAN
+                } else {
+                    sample_polar(&self.full, n, bins, af, gf.clamp(0.0, g_max))
+                };
+            }
+        }
+        if self.cfg.normalise {
+            subtract_ring_median(&mut self.comp, n, bins, &mut self.column);
+        }
+        self.plan.apply(&self.comp, &mut self.image)?;
+        if out.width != self.cfg.width || out.linear.len() != self.image.len() {
+            *out = ScanImage::new(self.cfg.width);
+        }
+        let k = (std::f64::consts::LN_10 / 10.0) as f32;
+        exp_scaled_into(&mut out.linear, &self.image, k);
+        let mut valid = 0usize;
+        for (o, &v) in out.linear.iter_mut().zip(&self.image) {
+            let ok = v.is_finite();
+            valid += ok as usize;
+            *o = if ok { o.max(f32::MIN_POSITIVE) } else { 0.0 };
+        }
+        out.valid_cells = valid;
+        out.world_from_radar = world_from_radar_mid;
+        Ok(())
+    }
+
+    /// The integrated image (dB, NaN = empty; see the module docs) of `scans` in the image
+    /// frame `image_from_world` into `out` (W², row-major). Returns the valid-cell fraction.
+    /// Allocates nothing.
+    pub fn integrate_into(&mut self, scans: &[&ScanImage], image_from_world: Pose2, out: &mut [f32]) -> Result<f64> {
+        let w = self.cfg.width;
+        if out.len() != w * w {
+            return Err(K2piError::shape("out", format!("({w}, {w})"), format!("{} values", out.len())));
+        }
+        if scans.is_empty() {
+            return Err(K2piError::Empty { what: "scans".into() });
+        }
+        check_finite_f64("image_from_world", &image_from_world.to_array())?;
+        for (k, s) in scans.iter().enumerate() {
+            if s.width != w || s.linear.len() != w * w {
+                return Err(K2piError::shape(format!("scans[{k}]"), format!("a {w}x{w} scan image"), format!("{}x{}", s.width, s.width)));
+            }
+        }
+        self.acc.fill(0.0);
+        self.cnt.fill(0.0);
+        for s in scans {
+            let b_from_a = image_from_world.compose(&s.world_from_radar);
+            let m = AffineMap::new(w, self.cfg.cell_m, &b_from_a);
+            warp_accumulate(&s.linear, w, &m, &mut self.acc, &mut self.cnt);
+        }
+        let mut valid = 0usize;
+        for ((o, &a), &c) in out.iter_mut().zip(&self.acc).zip(&self.cnt) {
+            let ok = c > 0.5;
+            valid += ok as usize;
+            let db = fast_db(a.max(1e-30) / c.max(1e-6));
+            *o = if ok { db } else { f32::NAN };
+        }
+        let floor = self.cfg.floor_db;
+        if let Some(blur) = self.blur.as_mut() {
+            // Normalised convolution of the valid cells: acc ← image·valid, cnt ← valid.
+            for ((f, wt), &v) in self.acc.iter_mut().zip(self.cnt.iter_mut()).zip(out.iter()) {
+                let ok = !v.is_nan();
+                *f = if ok { v } else { 0.0 };
+                *wt = if ok { 1.0 } else { 0.0 };
+            }
+            blur.apply(&mut self.acc, &mut self.cnt);
+            for ((o, &bf), &bw) in out.iter_mut().zip(&self.acc).zip(&self.cnt) {
+                if !o.is_nan() {
+                    *o = (*o - bf / bw.max(1e-6)).max(floor);
+                }
+            }
+        } else if self.cfg.normalise {
+            for o in out.iter_mut() {
+                if !o.is_nan() {
+                    *o = o.max(floor);
+                }
+            }
+        }
+        Ok(valid as f64 / (w * w) as f64)
+    }
+}
+
+/// `src` (W², drawn in frame A, map layout, frame origin at the image centre) resampled
+/// into frame B (`b_from_a`), bilinear, 0 outside the source, into `out`. Cells of `cell_m`.
+pub fn warp_rigid(src: &[f32], width: usize, cell_m: f64, b_from_a: Pose2, out: &mut [f32]) -> Result<()> {
+    if width == 0 || src.len() != width * width {
+        return Err(K2piError::shape("src", format!("({width}, {width})"), format!("{} values", src.len())));
+    }
+    if out.len() != src.len() {
+        return Err(K2piError::shape("out", format!("({width}, {width})"), format!("{} values", out.len())));
+    }
+    if !(cell_m.is_finite() && cell_m > 0.0) {
+        return Err(K2piError::out_of_range("cell_m", cell_m, "> 0 and finite"));
+    }
+    check_finite_f64("b_from_a", &b_from_a.to_array())?;
+    let m = AffineMap::new(width, cell_m, &b_from_a);
+    out.fill(0.0);
+    for i in 0..width {
+        let row = &mut out[i * width..(i + 1) * width];
+        for (j, o) in row.iter_mut().enumerate() {
+            let (x, y) = m.at(i, j);
+            *o = bilinear_zero(src, width, x, y).0;
+        }
+    }
+    Ok(())
+}
+
+/// Inverse map of a rigid warp in pixels: source (col, row) = A·(col, row) + b.
+#[derive(Debug, Clone, Copy)]
+struct AffineMap {
+    a00: f64,
+    a01: f64,
+    a10: f64,
+    a11: f64,
+    b0: f64,
+    b1: f64,
+}
+
+impl AffineMap {
+    /// pix_a = c + D R D (pix_b − c) + D t / cell, D = diag(1, −1), from `a_from_b`.
+    fn new(width: usize, cell_m: f64, b_from_a: &Pose2) -> Self {
+        let a_from_b = b_from_a.inverse();
+        let (s, c) = a_from_b.yaw_rad.sin_cos();
+        let cc = (width as f64 - 1.0) / 2.0;
+        let (a00, a01, a10, a11) = (c, s, -s, c);
+        Self {
+            a00,
+            a01,
+            a10,
+            a11,
+            b0: cc + a_from_b.x_m / cell_m - (a00 * cc + a01 * cc),
+            b1: cc - a_from_b.y_m / cell_m - (a10 * cc + a11 * cc),
+        }
+    }
+
+    #[inline(always)]
+    fn at(&self, i: usize, j: usize) -> (f64, f64) {
+        let (col, row) = (j as f64, i as f64);
+        (self.a00 * col + self.a01 * row + self.b0, self.a10 * col + self.a11 * row + self.b1)
+    }
+}
+
+/// Bilinear at (x = col, y = row) with zeros outside; returns (value, weight of the valid
+/// taps) where a tap is valid when its value is > 0.
+#[inline(always)]
+fn bilinear_zero(src: &[f32], w: usize, x: f64, y: f64) -> (f32, f32) {
+    let (xf, yf) = (x.floor(), y.floor());
+    if !(xf >= -1.0 && yf >= -1.0 && xf < w as f64 && yf < w as f64) {
+        return (0.0, 0.0);
+    }
+    let (fx, fy) = ((x - xf) as f32, (y - yf) as f32);
+    let (x0, y0) = (xf as i64, yf as i64);
+    let tap = |yy: i64, xx: i64| -> f32 {
+        if xx < 0 || yy < 0 || xx >= w as i64 || yy >= w as i64 {
+            0.0
+        } else {
+            src.get(yy as usize * w + xx as usize).copied().unwrap_or(0.0)
+        }
+    };
+    let (p00, p01, p10, p11) = (tap(y0, x0), tap(y0, x0 + 1), tap(y0 + 1, x0), tap(y0 + 1, x0 + 1));
+    let m = |p: f32| if p > 0.0 { 1.0f32 } else { 0.0 };
+    let (w00, w01, w10, w11) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
+    (
+        w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11,
+        w00 * m(p00) + w01 * m(p01) + w10 * m(p10) + w11 * m(p11),
+    )
+}
+
+/// Adds the warped `src` (linear power, 0 = empty) into `acc` and its warped valid mask into
+/// `cnt`. Each output row's interior span (all four taps inside) runs without border checks.
+fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &mut [f32]) {
+    let hi = (w - 1) as f64;
+    let len = src.len();
+    for i in 0..w {
+        let (Some(acc_row), Some(cnt_row)) = (acc.get_mut(i * w..(i + 1) * w), cnt.get_mut(i * w..(i + 1) * w)) else {
+            return;
+        };
+        let (x0, y0) = m.at(i, 0);
+        // Columns where 0 <= x < w−1 and 0 <= y < w−1, shrunk by one cell each side for safety.
+        let (mut lo, mut up) = (0.0f64, w as f64 - 1.0);
+        for (start, slope) in [(x0, m.a00), (y0, m.a10)] {
+            if slope.abs() < 1e-12 {
+                if !(start >= 0.0 && start < hi) {
+                    lo = 1.0;
+                    up = 0.0;
+                }
+            } else {
+                let (ja, jb) = ((0.0 - start) / slope, (hi - start) / slope);
+                let (ja, jb) = if ja < jb { (ja, jb) } else { (jb, ja) };
+                lo = lo.max(ja);
+                up = up.min(jb);
+            }
+        }
+        let j_lo = if lo > up { w } else { (lo.ceil() as usize + 1).min(w) };
+        let j_hi = if lo > up { w } else { ((up.floor().max(0.0) as usize).saturating_sub(1)).min(w - 1) + 1 };
+        let (j_lo, j_hi) = if j_lo >= j_hi { (w, w) } else { (j_lo, j_hi) };
+        for j in (0..j_lo.min(w)).chain(j_hi.max(j_lo).min(w)..w) {
+            let (x, y) = m.at(i, j);
+            let (v, c) = bilinear_zero(src, w, x, y);
+            acc_row[j] += v;
+            cnt_row[j] += c;
+        }
+        for j in j_lo..j_hi {
+            let (x, y) = m.at(i, j);
+            // Interior: 0 <= x, y < w−1, so truncation is the floor and all taps exist; the
+            // min() clamps are no-ops that let the compiler drop the bounds checks.
+            let (xi, yi) = (x as usize, y as usize);
+            let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+            let k = (yi * w + xi).min(len - w - 2);
+            let (p00, p01, p10, p11) = (src[k], src[k + 1], src[k + w], src[k + w + 1]);
+            let top = p00 + fx * (p01 - p00);
+            let bot = p10 + fx * (p11 - p10);
+            let m00 = (p00 > 0.0) as u32 as f32;
+            let m01 = (p01 > 0.0) as u32 as f32;
+            let m10 = (p10 > 0.0) as u32 as f32;
+            let m11 = (p11 > 0.0) as u32 as f32;
+            let mt = m00 + fx * (m01 - m00);
+            let mb = m10 + fx * (m11 - m10);
+            acc_row[j] += top + fy * (bot - top);
+            cnt_row[j] += mt + fy * (mb - mt);
+        }
+    }
+}
+
+/// Bilinear sample of the (n, bins) polar grid at fractional (row, bin), rows wrapping
+/// (row n ≡ row 0), `gf` in [0, bins−1]. NaN neighbours propagate.
+#[inline(always)]
+fn sample_polar(full: &[f32], n: usize, bins: usize, af: f64, gf: f64) -> f32 {
+    let a0f = af.floor();
+    let wa = (af - a0f) as f32;
+    let a0 = (a0f as usize) % n;
+    let a1 = (a0 + 1) % n;
+    let g0 = (gf as usize).min(bins - 2);
+    let wr = (gf - g0 as f64) as f32;
+    let v = |a: usize, g: usize| full.get(a * bins + g).copied().unwrap_or(f32::NAN);
+    let lo = v(a0, g0) * (1.0 - wr) + v(a0, g0 + 1) * wr;
+    let hi = v(a1, g0) * (1.0 - wr) + v(a1, g0 + 1) * wr;
+    lo * (1.0 - wa) + hi * wa
+}
+
+/// atan2 to ~1e-8 rad without libm: octant reduction, one argument halving
+/// (atan z = 2·atan(z / (1 + √(1+z²))), |z| ≤ tan π/8) and an odd Taylor series to z¹⁵.
+#[inline(always)]
+fn fast_atan2(y: f64, x: f64) -> f64 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let mx = ax.max(ay);
+    let z = if mx > 0.0 { ax.min(ay) / mx } else { 0.0 };
+    let h = z / (1.0 + (1.0 + z * z).sqrt());
+    let h2 = h * h;
+    let p = 1.0
+        + h2 * (-1.0 / 3.0
+            + h2 * (1.0 / 5.0 + h2 * (-1.0 / 7.0 + h2 * (1.0 / 9.0 + h2 * (-1.0 / 11.0 + h2 * (1.0 / 13.0 + h2 * (-1.0 / 15.0)))))));
+    let mut r = 2.0 * h * p;
+    if ay > ax {
+        r = FRAC_PI_2 - r;
+    }
+    if x < 0.0 {
+        r = PI - r;
+    }
+    if y < 0.0 { -r } else { r }
+}
+
+/// Subtracts from each column (range ring) of the (n, bins) grid its median over the finite
+/// rows (numpy's `nanmedian`: the mean of the two middle values for an even count).
+fn subtract_ring_median(comp: &mut [f32], n: usize, bins: usize, column: &mut Vec<f32>) {
+    for g in 0..bins {
+        column.clear();
+        column.extend((0..n).filter_map(|a| comp.get(a * bins + g).copied()).filter(|v| v.is_finite()));
+        let k = column.len();
+        if k == 0 {
+            continue;
+        }
+        let mid = k / 2;
+        let (_, &mut upper, _) = column.select_nth_unstable_by(mid, f32::total_cmp);
+        let med = if k % 2 == 1 {
+            upper
+        } else {
+            let lower = column[..mid].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            0.5 * (lower + upper)
+        };
+        for a in 0..n {
+            if let Some(v) = comp.get_mut(a * bins + g) {
+                *v -= med;
+            }
+        }
+    }
+}
+
+/// `dst[i] = exp(src[i]·k)` with a polynomial 2^t (|t| ≤ 125, relative error ≈ 2e-7) so the
+/// loop vectorises; blocks holding anything out of range (or NaN) use `f32::exp` exactly.
+fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
+    const BLOCK: usize = 64;
+    const L: f32 = std::f32::consts::LN_2;
+    const C: [f32; 8] = [
+        1.0,
+        L,
+        L * L / 2.0,
+        L * L * L / 6.0,
+        L * L * L * L / 24.0,
+        L * L * L * L * L / 120.0,
+        L * L * L * L * L * L / 720.0,
+        L * L * L * L * L * L * L / 5040.0,
+    ];
+    let k2 = k * std::f32::consts::LOG2_E;
+    for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
+        let mut ok = true;
+        for (d, &v) in d.iter_mut().zip(s) {
+            let t = v * k2;
+            ok &= t.abs() <= 125.0;
+            let t = t.clamp(-125.0, 125.0);
+            let n = (t + 12_582_912.0) - 12_582_912.0; // round to nearest
+            let f = t - n;
+            let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
+            *d = p * f32::from_bits((((n as i32) + 127) as u32) << 23);
+        }
+        if !ok {
+            for (d, &v) in d.iter_mut().zip(s) {
+                *d = (v * k).exp();
+            }
+        }
+    }
+}
+
+/// The high-pass's Gaussian blur of two images at once (see the module docs).
+#[derive(Debug, Clone)]
+struct Blur {
+    width: usize,
+    /// Decimation factor (1 = exact FIR on the full grid).
+    k: usize,
+    /// Normalised kernel taps (2r+1).
+    taps: Vec<f32>,
+    /// Coarse images (k > 1) and the FIR scratch.
+    coarse_a: Vec<f32>,
+    coarse_b: Vec<f32>,
+    tmp_a: Vec<f32>,
+    tmp_b: Vec<f32>,
+    pad: Vec<f32>,
+}
+
+/// Above this σ (cells) the blur runs on a decimated grid.
+const EXACT_SIGMA_MAX: f64 = 8.0;
+
+impl Blur {
+    fn new(width: usize, sigma_cells: f64) -> Result<Self> {
+        if !(sigma_cells.is_finite() && sigma_cells > 0.0) {
+            return Err(K2piError::out_of_range("highpass sigma (cells)", sigma_cells, "> 0"));
+        }
+        let mut k = 1;
+        if sigma_cells > EXACT_SIGMA_MAX {
+            let kmax = (sigma_cells / 4.0).floor() as usize;
+            k = (1..=kmax.max(1)).rev().find(|d| width % d == 0).unwrap_or(1);
+        }
+        // Variance the box (k²−1)/12 and the bilinear upsampling k²/6 add (fine cells²).
+        let sigma_c = if k > 1 {
+            let kk = (k * k) as f64;
+            ((sigma_cells * sigma_cells - (kk - 1.0) / 12.0 - kk / 6.0).max(0.25) / kk).sqrt()
+        } else {
+            sigma_cells
+        };
+        let wc = width / k;
+        let r = ((4.0 * sigma_c + 0.5) as usize).min(4 * wc).max(1);
+        let mut taps: Vec<f32> = (0..=2 * r)
+            .map(|t| {
+                let x = t as f64 - r as f64;
+                (-0.5 * x * x / (sigma_c * sigma_c)).exp() as f32
+            })
+            .collect();
+        let sum: f32 = taps.iter().sum();
+        taps.iter_mut().for_each(|t| *t /= sum);
+        let cells_c = wc * wc;
+        Ok(Self {
+            width,
+            k,
+            taps,
+            coarse_a: vec![0.0; if k > 1 { cells_c } else { 0 }],
+            coarse_b: vec![0.0; if k > 1 { cells_c } else { 0 }],
+            tmp_a: vec![0.0; cells_c],
+            tmp_b: vec![0.0; cells_c],
+            pad: vec![0.0; wc + 2 * r],
+        })
+    }
+
+    /// Blurs `a` and `b` (W², row-major) in place.
+    fn apply(&mut self, a: &mut [f32], b: &mut [f32]) {
+        let (w, k) = (self.width, self.k);
+        if k == 1 {
+            fir2(a, &mut self.tmp_a, w, &self.taps, &mut self.pad);
+            fir2(b, &mut self.tmp_b, w, &self.taps, &mut self.pad);
+            return;
+        }
+        let wc = w / k;
+        decimate(a, w, k, &mut self.coarse_a);
+        decimate(b, w, k, &mut self.coarse_b);
+        fir2(&mut self.coarse_a, &mut self.tmp_a, wc, &self.taps, &mut self.pad);
+        fir2(&mut self.coarse_b, &mut self.tmp_b, wc, &self.taps, &mut self.pad);
+        upsample(&self.coarse_a, wc, k, a);
+        upsample(&self.coarse_b, wc, k, b);
+    }
+}
+
+/// Mirror index (scipy `reflect`: … 1 0 | 0 1 … n−1 | n−1 n−2 …).
+#[inline(always)]
+fn reflect(i: isize, n: usize) -> usize {
+    let n = n as isize;
+    let p = 2 * n;
+    let m = i.rem_euclid(p);
+    (if m < n { m } else { p - 1 - m }) as usize
+}
+
+/// Separable FIR of the (w, w) image `img` in place (`tmp`: w² scratch, `pad`: ≥ w + 2r).
+fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32]) {
+    let r = taps.len() / 2;
+    // Vertical: tmp row i = Σ_t taps[t]·img row reflect(i + t − r).
+    for i in 0..w {
+        let Some(out) = tmp.get_mut(i * w..(i + 1) * w) else { return };
+        out.fill(0.0);
+        for (t, &c) in taps.iter().enumerate() {
+            let src = reflect(i as isize + t as isize - r as isize, w);
+            let Some(row) = img.get(src * w..(src + 1) * w) else { return };
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o += c * v;
+            }
+        }
+    }
+    // Horizontal, each row through a reflected, padded copy.
+    let Some(pad) = pad.get_mut(..w + 2 * r) else { return };
+    for i in 0..w {
+        let (Some(row), Some(out)) = (tmp.get(i * w..(i + 1) * w), img.get_mut(i * w..(i + 1) * w)) else { return };
+        for (p, v) in pad.iter_mut().enumerate() {
+            *v = row[reflect(p as isize - r as isize, w)];
+        }
+        out.fill(0.0);
+        for (t, &c) in taps.iter().enumerate() {
+            for (o, &v) in out.iter_mut().zip(&pad[t..t + w]) {
+                *o += c * v;
+            }
+        }
+    }
+}
+
+/// k×k block means of the (w, w) image into the (w/k, w/k) `out`.
+fn decimate(img: &[f32], w: usize, k: usize, out: &mut [f32]) {
+    let wc = w / k;
+    out.fill(0.0);
+    for i in 0..wc * k {
+        let Some(row) = img.get(i * w..i * w + wc * k) else { return };
+        let Some(o) = out.get_mut((i / k) * wc..(i / k + 1) * wc) else { return };
+        for (o, blk) in o.iter_mut().zip(row.chunks_exact(k)) {
+            *o += blk.iter().sum::<f32>();
+        }
+    }
+    let s = 1.0 / (k * k) as f32;
+    out.iter_mut().for_each(|v| *v *= s);
+}
+
+/// Bilinear upsampling of the (wc, wc) block-centre grid back to (wc·k)², clamped at the
+/// border (coarse sample I sits at fine coordinate I·k + (k−1)/2).
+fn upsample(coarse: &[f32], wc: usize, k: usize, out: &mut [f32]) {
+    let w = wc * k;
+    let off = (k as f64 - 1.0) / 2.0;
+    let coord = |i: usize| -> (usize, usize, f32) {
+        let u = ((i as f64 - off) / k as f64).clamp(0.0, (wc - 1) as f64);
+        let u0 = (u as usize).min(wc.saturating_sub(2));
+        let u1 = (u0 + 1).min(wc - 1);
+        (u0, u1, (u - u0 as f64) as f32)
+    };
+    for i in 0..w {
+        let (r0, r1, fy) = coord(i);
+        let Some(out_row) = out.get_mut(i * w..(i + 1) * w) else { return };
+        let (Some(c0), Some(c1)) = (coarse.get(r0 * wc..(r0 + 1) * wc), coarse.get(r1 * wc..(r1 + 1) * wc)) else { return };
+        for (j, o) in out_row.iter_mut().enumerate() {
+            let (q0, q1, fx) = coord(j);
+            let top = c0[q0] + fx * (c0[q1] - c0[q0]);
+            let bot = c1[q0] + fx * (c1[q1] - c1[q0]);
+            *o = top + fy * (bot - top);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn fast_atan2_matches_libm() {
+        let mut rng = Rng::new(11);
+        for _ in 0..200_000 {
+            let x = rng.normal() * 10f64.powf(rng.uniform() * 6.0 - 3.0);
+            let y = rng.normal() * 10f64.powf(rng.uniform() * 6.0 - 3.0);
+            assert!((fast_atan2(y, x) - y.atan2(x)).abs() < 5e-8, "{y} {x}");
+        }
+        for (y, x) in [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0), (1.0, 1.0), (-1.0, -1.0), (0.0, 0.0)] {
+            assert!((fast_atan2(y, x) - f64::atan2(y, x)).abs() < 5e-8, "{y} {x}");
+        }
+    }
+
+    #[test]
+    fn row_times_interpolate_missing_rows() {
+        let n = 8;
+        let step = TAU / n as f64;
+        // Rows 1, 2, 5, 6 measured (row 5 at −3 steps ≡ 5).
+        let t = [1.0, 2.0, 5.0, 6.0];
+        let az = [step, 2.0 * step, -3.0 * step, 6.0 * step + 0.3 * step];
+        let mut out = vec![0.0; n];
+        let mid = row_times(&t, &az, &mut out).unwrap();
+        assert_eq!(mid, 3.5);
+        let want = [1.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 6.0];
+        for (o, w) in out.iter().zip(want) {
+            assert!((o - w).abs() < 1e-12, "{out:?}");
+        }
+        assert!(row_times(&[], &[], &mut out).is_err());
+        assert!(row_times(&[1.0], &[0.0, 1.0], &mut out).is_err());
+        assert!(row_times(&[f64::NAN], &[0.0], &mut out).is_err());
+    }
+
+    /// Naive reference of `warp_rigid`: every pixel by the explicit pose algebra.
+    #[test]
+    fn warp_matches_pose_algebra() {
+        let w = 48;
+        let cell = 0.5;
+        let mut rng = Rng::new(3);
+        let src: Vec<f32> = (0..w * w).map(|_| rng.uniform() as f32 + 0.1).collect();
+        let b_from_a = Pose2::new(1.3, -2.2, 0.21);
+        let mut out = vec![0.0; w * w];
+        warp_rigid(&src, w, cell, b_from_a, &mut out).unwrap();
+        let c = (w as f64 - 1.0) / 2.0;
+        let a_from_b = b_from_a.inverse();
+        for i in 0..w {
+            for j in 0..w {
+                // Cell (i, j) of B in metres, into A, back to (col, row).
+                let (xb, yb) = ((j as f64 - c) * cell, (c - i as f64) * cell);
+                let (xa, ya) = a_from_b.transform_point(xb, yb);
+                let (col, row) = (xa / cell + c, c - ya / cell);
+                let mut want = 0.0f64;
+                let (c0, r0) = (col.floor(), row.floor());
+                for (dr, dc) in [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)] {
+                    let (rr, cc) = (r0 + dr, c0 + dc);
+                    if rr >= 0.0 && cc >= 0.0 && rr < w as f64 && cc < w as f64 {
+                        let wgt = (1.0 - (row - rr).abs()) * (1.0 - (col - cc).abs());
+                        want += wgt * src[rr as usize * w + cc as usize] as f64;
+                    }
+                }
+                let got = out[i * w + j] as f64;
+                assert!((got - want).abs() < 1e-4, "{i},{j}: {got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn fused_accumulate_equals_warp_of_values_and_masks() {
+        let w = 64;
+        let mut rng = Rng::new(5);
+        let src: Vec<f32> = (0..w * w).map(|_| if rng.uniform() < 0.2 { 0.0 } else { rng.uniform() as f32 + 0.01 }).collect();
+        let mask: Vec<f32> = src.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
+        for pose in [Pose2::new(3.1, -1.7, 0.4), Pose2::new(0.0, 0.0, 0.0), Pose2::new(-20.0, 5.0, -2.9), Pose2::new(0.2, 0.1, std::f64::consts::FRAC_PI_2)] {
+            let m = AffineMap::new(w, 0.7, &pose);
+            let mut acc = vec![0.0; w * w];
+            let mut cnt = vec![0.0; w * w];
+            warp_accumulate(&src, w, &m, &mut acc, &mut cnt);
+            let mut a = vec![0.0; w * w];
+            let mut c = vec![0.0; w * w];
+            warp_rigid(&src, w, 0.7, pose, &mut a).unwrap();
+            warp_rigid(&mask, w, 0.7, pose, &mut c).unwrap();
+            for k in 0..w * w {
+                assert!((acc[k] - a[k]).abs() < 1e-5 && (cnt[k] - c[k]).abs() < 1e-5, "{pose:?} cell {k}: {} {} vs {} {}", acc[k], cnt[k], a[k], c[k]);
+            }
+        }
+    }
+
+    /// Naive f64 2-D Gaussian with mirror border, truncated at 4σ.
+    fn naive_blur(img: &[f32], w: usize, sigma: f64) -> Vec<f64> {
+        let r = (4.0 * sigma + 0.5) as isize;
+        let g: Vec<f64> = (-r..=r).map(|x| (-0.5 * (x * x) as f64 / (sigma * sigma)).exp()).collect();
+        let s: f64 = g.iter().sum();
+        let mut out = vec![0.0; w * w];
+        for i in 0..w {
+            for j in 0..w {
+                let mut acc = 0.0;
+                for (di, gi) in (-r..=r).zip(&g) {
+                    for (dj, gj) in (-r..=r).zip(&g) {
+                        let (ii, jj) = (reflect(i as isize + di, w), reflect(j as isize + dj, w));
+                        acc += gi * gj * img[ii * w + jj] as f64;
+                    }
+                }
+                out[i * w + j] = acc / (s * s);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn blur_exact_and_decimated_against_naive() {
+        let w = 64;
+        let mut rng = Rng::new(9);
+        // A smooth background plus speckle-like noise, like the dB images.
+        let img: Vec<f32> = (0..w * w)
+            .map(|k| {
+                let (i, j) = ((k / w) as f64, (k % w) as f64);
+                (20.0 + 10.0 * ((i - 30.0).hypot(j - 20.0) / 15.0).cos() + 5.0 * rng.normal()) as f32
+            })
+            .collect();
+        for (sigma, tol) in [(2.5, 1e-4), (6.0, 1e-4), (9.0, 0.01), (12.0, 0.01)] {
+            let want = naive_blur(&img, w, sigma);
+            let mut blur = Blur::new(w, sigma).unwrap();
+            assert_eq!(blur.k > 1, sigma > EXACT_SIGMA_MAX);
+            let (mut a, mut b) = (img.clone(), img.clone());
+            blur.apply(&mut a, &mut b);
+            let span = want.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - want.iter().cloned().fold(f64::INFINITY, f64::min);
+            let amax = img.iter().map(|v| v.abs() as f64).fold(0.0, f64::max);
+            for k in 0..w * w {
+                let err = (a[k] as f64 - want[k]).abs();
+                assert!(err <= tol * amax.max(span) + 1e-4, "σ={sigma} cell {k}: {} vs {} (span {span})", a[k], want[k]);
+                assert_eq!(a[k], b[k]);
+            }
+        }
+    }
+
+    fn stage_for_tests(width: usize, cell: f64) -> (ImageStage, Vec<f64>) {
+        let r: Vec<f64> = (0..200).map(|g| 3.0 + g as f64 * 0.25).collect();
+        let mut cfg = ImageStageConfig::new(360);
+        cfg.width = width;
+        cfg.cell_m = cell;
+        cfg.gate_min_m = 3.0;
+        cfg.highpass_sigma_m = 0.0;
+        (ImageStage::new(&r, cfg).unwrap(), r)
+    }
+
+    /// A point target seen by a moving radar lands where it is, in the mid-time radar frame.
+    #[test]
+    fn motion_compensation_places_a_point_target() {
+        let (mut stage, r) = stage_for_tests(128, 0.5);
+        let n = 360;
+        let step = TAU / n as f64;
+        // The radar drives +x at 4 m/s over 1 s; yaw turns 0.1 rad; rows in time order.
+        let pose = |a: usize| Pose2::new(-2.0 + 4.0 * a as f64 / n as f64, 0.0, -0.05 + 0.1 * a as f64 / n as f64);
+        let target = (12.0, 18.0); // world
+        let mut power = vec![0.0f32; n * r.len()];
+        let rows: Vec<Pose2> = (0..n).map(pose).collect();
+        for a in 0..n {
+            let (qx, qy) = rows[a].inverse().transform_point(target.0, target.1);
+            let (rng_m, az) = (qx.hypot(qy), qy.atan2(qx).rem_euclid(TAU));
+            let da = wrap_angle_f(az - a as f64 * step).abs() / step;
+            for (g, &rg) in r.iter().enumerate() {
+                let dg = (rg - rng_m).abs() / 0.25;
+                power[a * r.len() + g] = (40.0 * (-(da * da + dg * dg) / 2.0).exp()) as f32;
+            }
+        }
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
+        let mid = Pose2::new(0.0, 0.0, 0.0);
+        let mut img = ScanImage::new(128);
+        stage.scan_image_into(&az, &power, mid, &rows, &mut img).unwrap();
+        let peak = (0..128 * 128).max_by(|&a, &b| img.linear[a].total_cmp(&img.linear[b])).unwrap();
+        let (i, j) = (peak / 128, peak % 128);
+        let x = (j as f64 - 63.5) * 0.5;
+        let y = (63.5 - i as f64) * 0.5;
+        assert!((x - target.0).abs() <= 0.6 && (y - target.1).abs() <= 0.6, "peak at ({x}, {y})");
+        // Without compensation the target smears/moves: the rows near 56° (where it is
+        // seen) were taken ≈0.16 s before mid time at x ≈ −0.6 m and yaw −0.034.
+        let mut stage2 = ImageStage::new(&r, ImageStageConfig { motion_compensation: false, ..*stage.config() }).unwrap();
+        let mut img2 = ScanImage::new(128);
+        stage2.scan_image_into(&az, &power, mid, &rows, &mut img2).unwrap();
+        let peak2 = (0..128 * 128).max_by(|&a, &b| img2.linear[a].total_cmp(&img2.linear[b])).unwrap();
+        assert_ne!(peak, peak2);
+    }
+
+    fn wrap_angle_f(a: f64) -> f64 {
+        crate::pose::wrap_angle(a)
+    }
+
+    #[test]
+    fn integrated_image_of_identical_scans_is_the_scan() {
+        let (mut stage, r) = stage_for_tests(96, 0.6);
+        let n = 360;
+        let mut rng = Rng::new(2);
+        let power: Vec<f32> = (0..n * r.len()).map(|_| (10.0 + 5.0 * rng.uniform()) as f32).collect();
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+        let pose = Pose2::new(10.0, -4.0, 0.7);
+        let rows = vec![pose; n];
+        let mut a = ScanImage::new(96);
+        let mut b = ScanImage::new(96);
+        stage.scan_image_into(&az, &power, pose, &rows, &mut a).unwrap();
+        stage.scan_image_into(&az, &power, pose, &rows, &mut b).unwrap();
+        let mut out = vec![0.0; 96 * 96];
+        // image frame = the scan's own frame: identity warp.
+        let frac = stage.integrate_into(&[&a, &b], pose.inverse(), &mut out).unwrap();
+        assert!(frac > 0.3);
+        let mut checked = 0;
+        for (o, &l) in out.iter().zip(&a.linear) {
+            if l > 0.0 {
+                assert!((o - 10.0 * l.log10()).abs() < 1e-3, "{o} vs {}", 10.0 * l.log10());
+                checked += 1;
+            } else {
+                assert!(o.is_nan());
+            }
+        }
+        assert_eq!(checked as f64 / (96.0 * 96.0), frac);
+        // Bad input is an error, not a panic.
+        assert!(stage.integrate_into(&[], pose, &mut out).is_err());
+        assert!(stage.integrate_into(&[&a], pose, &mut out[..10]).is_err());
+        assert!(stage.scan_image_into(&az, &power[..10], pose, &rows, &mut a).is_err());
+        assert!(stage.scan_image_into(&az, &power, pose, &rows[..3], &mut a).is_err());
+        assert!(stage.scan_image_into(&az, &power, Pose2::new(f64::NAN, 0.0, 0.0), &rows, &mut a).is_err());
+        let small = ScanImage::new(8);
+        assert!(stage.integrate_into(&[&small], pose, &mut out).is_err());
+        assert!(ImageStage::new(&r, ImageStageConfig { width: 7, ..*stage.config() }).is_err());
+    }
+}

@@ -1,0 +1,221 @@
+//! Bindings of `k2pi_core::image_stage` (the pipeline's scan image and integrated image):
+//! argument conversion, GIL release around the core call, error mapping. No algorithm here.
+
+use k2pi_core::Pose2;
+use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage, row_times, warp_rigid};
+use numpy::ndarray::{Array1, Array2};
+use numpy::{Element, IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+use crate::errors::IntoPyResult;
+
+/// A C-contiguous numpy array of exactly dtype `T` and `ndim` dimensions, or a
+/// TypeError/ValueError naming the argument.
+fn array_arg<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, dtype: &str, ndim: usize) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
+    let Ok(arr) = obj.cast::<PyArrayDyn<T>>() else {
+        let got = match obj.getattr("dtype") {
+            Ok(d) => format!("dtype {}", d.str().map(|s| s.to_string()).unwrap_or_default()),
+            Err(_) => obj.get_type().name().map(|s| s.to_string()).unwrap_or_default(),
+        };
+        return Err(PyTypeError::new_err(format!("{name} must be a numpy array of dtype {dtype}, got {got}")));
+    };
+    let ro = arr.readonly();
+    if ro.ndim() != ndim {
+        return Err(PyValueError::new_err(format!("{name} must have {ndim} dimension(s), got shape {:?}", ro.shape())));
+    }
+    if !ro.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!("{name} must be C-contiguous (use numpy.ascontiguousarray)")));
+    }
+    Ok(ro)
+}
+
+fn slice<'a, T: Element>(arr: &'a PyReadonlyArrayDyn<'_, T>, name: &str) -> PyResult<&'a [T]> {
+    arr.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous")))
+}
+
+/// One pose `(x_m, y_m, yaw_rad)` from any sequence of 3 floats (kept as given; the core
+/// checks finiteness).
+fn pose_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose2> {
+    let v: Vec<f64> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a sequence of 3 floats (x_m, y_m, yaw_rad)")))?;
+    if v.len() != 3 {
+        return Err(PyValueError::new_err(format!("{name} must have 3 values (x_m, y_m, yaw_rad), got {}", v.len())));
+    }
+    Ok(Pose2 { x_m: v[0], y_m: v[1], yaw_rad: v[2] })
+}
+
+/// The pipeline's image stage, planned once (see `docs/pipeline.md`, steps 3–4).
+#[pyclass(name = "ImageStage", module = "k2pi._core")]
+#[derive(Debug)]
+pub struct PyImageStage {
+    inner: ImageStage,
+}
+
+#[pymethods]
+impl PyImageStage {
+    #[new]
+    #[pyo3(signature = (range_m, azimuths, width, cell_m, *, gate_min_m = 4.0, max_azimuth_gap_rad = 4f64.to_radians(),
+        height_difference_m = 0.0, motion_compensation = true, normalise = false, highpass_sigma_m = 0.0, floor_db = 0.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        range_m: &Bound<'_, PyAny>,
+        azimuths: usize,
+        width: usize,
+        cell_m: f64,
+        gate_min_m: f64,
+        max_azimuth_gap_rad: f64,
+        height_difference_m: f64,
+        motion_compensation: bool,
+        normalise: bool,
+        highpass_sigma_m: f64,
+        floor_db: f32,
+    ) -> PyResult<Self> {
+        let r = array_arg::<f64>(range_m, "range_m", "float64", 1)?;
+        let rs = slice(&r, "range_m")?;
+        let cfg = ImageStageConfig {
+            azimuths,
+            width,
+            cell_m,
+            gate_min_m,
+            max_azimuth_gap_rad,
+            height_difference_m,
+            motion_compensation,
+            normalise,
+            highpass_sigma_m,
+            floor_db,
+        };
+        let inner = py.detach(|| ImageStage::new(rs, cfg)).py()?;
+        Ok(Self { inner })
+    }
+
+    /// (azimuths per revolution, width) of the plan.
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        let c = self.inner.config();
+        (c.azimuths, c.width)
+    }
+
+    /// `(t_mid_s, t_rows_s)`: the scan's mid time and the time of each row of the polar grid.
+    fn row_times<'py>(&self, py: Python<'py>, t_s: &Bound<'py, PyAny>, azimuth_rad: &Bound<'py, PyAny>) -> PyResult<(f64, Bound<'py, PyArray1<f64>>)> {
+        let t = array_arg::<f64>(t_s, "t_s", "float64", 1)?;
+        let a = array_arg::<f64>(azimuth_rad, "azimuth_rad", "float64", 1)?;
+        let mut out = vec![0.0; self.inner.config().azimuths];
+        let mid = row_times(slice(&t, "t_s")?, slice(&a, "azimuth_rad")?, &mut out).py()?;
+        Ok((mid, Array1::from_vec(out).into_pyarray(py)))
+    }
+
+    /// One revolution → a new `ScanImage`. `azimuth_rad` float64 (m,), `power` float32
+    /// (m, bins) dB, `world_from_radar_mid` (3,), `world_from_radar_rows` float64 (azimuths, 3).
+    fn scan_image(
+        &mut self,
+        py: Python<'_>,
+        azimuth_rad: &Bound<'_, PyAny>,
+        power: &Bound<'_, PyAny>,
+        world_from_radar_mid: &Bound<'_, PyAny>,
+        world_from_radar_rows: &Bound<'_, PyAny>,
+    ) -> PyResult<PyScanImage> {
+        let a = array_arg::<f64>(azimuth_rad, "azimuth_rad", "float64", 1)?;
+        let p = array_arg::<f32>(power, "power", "float32", 2)?;
+        let bins = self.inner.range_m().len();
+        if p.shape() != [a.len(), bins] {
+            return Err(PyValueError::new_err(format!(
+                "power must have shape ({}, {bins}) = (len(azimuth_rad), range bins), got {:?}",
+                a.len(),
+                p.shape()
+            )));
+        }
+        let mid = pose_arg(world_from_radar_mid, "world_from_radar_mid")?;
+        let rows_arr = array_arg::<f64>(world_from_radar_rows, "world_from_radar_rows", "float64", 2)?;
+        let n = self.inner.config().azimuths;
+        if rows_arr.shape() != [n, 3] {
+            return Err(PyValueError::new_err(format!("world_from_radar_rows must have shape ({n}, 3), got {:?}", rows_arr.shape())));
+        }
+        let rows: Vec<Pose2> = slice(&rows_arr, "world_from_radar_rows")?
+            .chunks_exact(3)
+            .map(|v| Pose2 { x_m: v[0], y_m: v[1], yaw_rad: v[2] })
+            .collect();
+        let (asl, psl) = (slice(&a, "azimuth_rad")?, slice(&p, "power")?);
+        let mut out = ScanImage::new(self.inner.config().width);
+        let inner = &mut self.inner;
+        py.detach(|| inner.scan_image_into(asl, psl, mid, &rows, &mut out)).py()?;
+        Ok(PyScanImage { inner: out })
+    }
+
+    /// `(image, valid_fraction)`: the integrated image (float32 (W, W) dB, NaN = empty) of
+    /// `scans` (a sequence of `ScanImage`) in the image frame `image_from_world` (3,).
+    fn integrate<'py>(&mut self, py: Python<'py>, scans: Vec<Bound<'py, PyScanImage>>, image_from_world: &Bound<'py, PyAny>) -> PyResult<(Bound<'py, PyArray2<f32>>, f64)> {
+        let pose = pose_arg(image_from_world, "image_from_world")?;
+        let refs: Vec<&ScanImage> = scans.iter().map(|s| &s.get().inner).collect();
+        let w = self.inner.config().width;
+        let mut out = vec![0.0f32; w * w];
+        let inner = &mut self.inner;
+        let frac = py.detach(|| inner.integrate_into(&refs, pose, &mut out)).py()?;
+        let arr = Array2::from_shape_vec((w, w), out).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok((arr.into_pyarray(py), frac))
+    }
+}
+
+/// One scan image: linear power (0 = empty) in its own frame, and that frame's pose.
+#[pyclass(name = "ScanImage", module = "k2pi._core", frozen)]
+#[derive(Debug)]
+pub struct PyScanImage {
+    inner: ScanImage,
+}
+
+#[pymethods]
+impl PyScanImage {
+    /// Width = height in cells.
+    #[getter]
+    fn width(&self) -> usize {
+        self.inner.width()
+    }
+    /// `world_from_radar` at the scan's mid time, (x_m, y_m, yaw_rad).
+    #[getter]
+    fn world_from_radar(&self) -> (f64, f64, f64) {
+        let p = self.inner.world_from_radar();
+        (p.x_m, p.y_m, p.yaw_rad)
+    }
+    /// Number of cells holding data.
+    #[getter]
+    fn valid_cells(&self) -> usize {
+        self.inner.valid_cells()
+    }
+    /// A copy of the linear power, float32 (W, W), 0 where empty.
+    fn linear_power<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let w = self.inner.width();
+        let arr = Array2::from_shape_vec((w, w), self.inner.linear_power().to_vec()).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py))
+    }
+    fn __repr__(&self) -> String {
+        let p = self.inner.world_from_radar();
+        format!("ScanImage(width={}, valid_cells={}, world_from_radar=({:.3}, {:.3}, {:.4}))", self.inner.width(), self.inner.valid_cells(), p.x_m, p.y_m, p.yaw_rad)
+    }
+}
+
+/// `src` float32 (W, W) drawn in frame A (map layout, origin at the centre, cells of
+/// `cell_m`) resampled into frame B (`b_from_a`), bilinear, 0 outside.
+#[pyfunction]
+#[pyo3(name = "warp_rigid")]
+fn warp_rigid_py<'py>(py: Python<'py>, src: &Bound<'py, PyAny>, cell_m: f64, b_from_a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let a = array_arg::<f32>(src, "src", "float32", 2)?;
+    let (h, w) = (a.shape()[0], a.shape()[1]);
+    if h != w {
+        return Err(PyValueError::new_err(format!("src must be square, got shape ({h}, {w})")));
+    }
+    let pose = pose_arg(b_from_a, "b_from_a")?;
+    let s = slice(&a, "src")?;
+    let mut out = vec![0.0f32; w * w];
+    py.detach(|| warp_rigid(s, w, cell_m, pose, &mut out)).py()?;
+    let arr = Array2::from_shape_vec((w, w), out).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyImageStage>()?;
+    m.add_class::<PyScanImage>()?;
+    m.add_function(wrap_pyfunction!(warp_rigid_py, m)?)?;
+    Ok(())
+}
