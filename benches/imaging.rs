@@ -16,6 +16,28 @@ use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeome
 use k2pi_core::rng::Rng;
 use std::f64::consts::{FRAC_PI_2, TAU};
 use std::hint::black_box;
+use std::time::Duration;
+
+/// CPU time of the calling thread (ns), from `/proc/thread-self/schedstat` (Linux): on this
+/// shared machine wall time mostly measures the other jobs, CPU time the work done. `None`
+/// where the file does not exist (then the benches fall back to wall time).
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// Times `iters` calls of `f` in thread CPU time (wall time if unavailable).
+fn cpu_iter<F: FnMut()>(iters: u64, mut f: F) -> Duration {
+    let wall = std::time::Instant::now();
+    let t0 = thread_cpu_ns();
+    for _ in 0..iters {
+        f();
+    }
+    match (t0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => Duration::from_nanos(b.saturating_sub(a)),
+        _ => wall.elapsed(),
+    }
+}
 
 /// WORKLOADS geometry: row a is azimuth a·1° clockwise from north, i.e. CCW-from-east angle
 /// π/2 − a·1° in a north-up world grid; column g is range 3 + 0.25·g m.
@@ -38,7 +60,12 @@ fn polar2cart(c: &mut Criterion) {
         let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).expect("plan");
         let mut out = vec![0.0f32; w * w];
         c.bench_function(&format!("polar2cart/W={w},c={cell}"), |b| {
-            b.iter(|| plan.apply(black_box(&power), black_box(&mut out)))
+            b.iter_custom(|it| cpu_iter(it, || { black_box(plan.apply(black_box(&power), black_box(&mut out))).ok(); }))
+        });
+        let general = CartesianPlan::new_general(&geo, &grid, &[Pose2::identity()]).expect("plan");
+        assert!(plan.is_symmetric() && !general.is_symmetric());
+        c.bench_function(&format!("polar2cart/general_table/W={w},c={cell}"), |b| {
+            b.iter_custom(|it| cpu_iter(it, || { black_box(general.apply(black_box(&power), black_box(&mut out))).ok(); }))
         });
     }
     let grid = CartesianGrid::square(512, 0.4, ImageFrame::World);
@@ -57,7 +84,7 @@ fn oxford(c: &mut Criterion) {
     let power = polar_values(400 * 3768, 2);
     let mut out = vec![0.0f32; 1024 * 1024];
     c.bench_function("polar2cart/oxford_400x3768_to_1024,c=0.3", |b| {
-        b.iter(|| plan.apply(black_box(&power), black_box(&mut out)))
+        b.iter_custom(|it| cpu_iter(it, || { black_box(plan.apply(black_box(&power), black_box(&mut out))).ok(); }))
     });
 }
 

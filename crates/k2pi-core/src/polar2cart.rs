@@ -143,18 +143,94 @@ pub struct CartesianPlan {
     grid: CartesianGrid,
     azimuths: usize,
     bins: usize,
-    /// Per valid cell, in output order: `[i0, w]` with `i0` the flat index of (row a0, bin g0)
-    /// in the polar array and `w` the azimuth weight toward row a0+1 (high 16 bits) and the
-    /// range weight toward g0+1 (low 16 bits), both in units of 1/65535.
-    lut: Vec<[u32; 2]>,
-    /// Runs of consecutive valid cells: (first output cell, length); their entries follow
-    /// one another in `lut`. Every other cell is empty.
-    runs: Vec<(u32, u32)>,
+    table: Table,
     valid_cells: usize,
     fill: f32,
 }
 
+/// How a plan stores its cells.
+#[derive(Debug, Clone)]
+enum Table {
+    /// One entry per valid cell, in output order: `[i0, w]` with `i0` the flat index of
+    /// (row a0, bin g0) in the polar array and `w` the azimuth weight toward row a0+1 (high
+    /// 16 bits) and the range weight toward g0+1 (low 16 bits), both in units of 1/65535.
+    /// `runs` are the runs of consecutive valid cells (first output cell, length); their
+    /// entries follow one another in `lut`. Every other cell is empty.
+    General { lut: Vec<[u32; 2]>, runs: Vec<(u32, u32)> },
+    /// A mirror-symmetric geometry (see [`Quadrant`]): one entry per valid cell of the
+    /// top-right quadrant, applied to the four mirror images.
+    Quadrant(Quadrant),
+}
+
+/// The table of a geometry symmetric under x → −x and y → −y of the image: the radar at the
+/// grid centre (no motion), an even width and height, and `N` uniformly spaced rows (`N`
+/// even) whose angles are symmetric about the image axes (twice the first row's image angle
+/// is a whole number of row steps — true for rows on whole degrees with a yaw on a half
+/// degree, as in the WORKLOADS geometry). A cell of the top-right quadrant at fractional row
+/// `f = a0 + wa` then has its mirrors at rows `C − f` (left-right and up-down mirrors, with
+/// their own constant `C`) and `f + N/2` (point mirror), with the same range bin and weights,
+/// so one entry serves four cells and the table is a quarter of the general one.
+#[derive(Debug)]
+struct Quadrant {
+    /// Per top-half image row `i` (0..height/2): the valid columns `p_lo..p_hi` of the
+    /// right half (column `width/2 + p`), and where their entries start in `lut`. The range
+    /// grows with `p` along a row, so the valid cells of a quadrant row are one interval.
+    rows: Vec<(u32, u32, u32)>,
+    /// Per valid top-right cell, in row order: `[l << 16 | g0, wa << 16 | wr]` with `l` the
+    /// row `a0` counted from `first_row` (the top-right quadrant sees only about N/4 + 1
+    /// rows), weights in units of 1/65535 as in the general table.
+    lut: Vec<[u32; 2]>,
+    /// The polar row of `l = 0`.
+    first_row: usize,
+    /// Per local row `l` (`local_rows` + 1 of them): the flat offsets (row × bins) of the two
+    /// rows to blend, A then B (value = A + wa·(B − A)), for the four mirrors: top-right
+    /// (a0, a0+1), top-left (C1−a0, C1−a0−1), bottom-right (C2−a0, C2−a0−1), bottom-left
+    /// (a0+N/2, a0+N/2+1), all mod N. Note B of row `l` is A of row `l + 1` for every mirror.
+    row_offsets: Vec<[u32; 8]>,
+    /// Bins per polar row.
+    bins: usize,
+    /// Scratch: `mirrored`, `(local_rows + 1) × bins`, the polar values of the four mirrors' A rows
+    /// interleaved, `mirrored[l·bins + g] = [P(A0(l), g), P(A1(l), g), P(A2(l), g),
+    /// P(A3(l), g)]`, filled at each apply (and one row of results), so that one cell's four mirrors are four lanes of
+    /// contiguous loads. Locked for the duration of an apply; a concurrent apply on the same
+    /// plan takes the slower path that reads the polar rows directly.
+    scratch: std::sync::Mutex<QuadScratch>,
+}
+
+/// The per-apply buffers of a [`Quadrant`] table.
+#[derive(Debug)]
+struct QuadScratch {
+    /// `(local rows + 1) × bins` interleaved mirror rows (see `Quadrant::scratch`).
+    mirrored: Vec<[f32; 4]>,
+    /// One quadrant row of results, four mirrors per cell.
+    row: Vec<[f32; 4]>,
+}
+
+impl QuadScratch {
+    fn new(rows: usize, bins: usize, half_width: usize) -> Self {
+        Self {
+            mirrored: vec![[0.0; 4]; rows * bins],
+            row: vec![[0.0; 4]; half_width],
+        }
+    }
+}
+
+impl Clone for Quadrant {
+    fn clone(&self) -> Self {
+        let row_len = self.rows.iter().map(|r| (r.1 - r.0) as usize).max().unwrap_or(0);
+        Self {
+            rows: self.rows.clone(),
+            lut: self.lut.clone(),
+            first_row: self.first_row,
+            row_offsets: self.row_offsets.clone(),
+            bins: self.bins,
+            scratch: std::sync::Mutex::new(QuadScratch::new(self.row_offsets.len(), self.bins, row_len)),
+        }
+    }
+}
+
 /// Where one cell falls in polar coordinates.
+#[derive(Debug, Clone, Copy)]
 struct PolarHit {
     row: usize,
     w_az: f64,
@@ -163,11 +239,25 @@ struct PolarHit {
     gap_ok: bool,
 }
 
-impl CartesianPlan {
-    /// Builds the plan. `frame_from_radar` is the pose of the radar in the grid's frame:
-    /// one pose (a scan at rest) or one per azimuth row (motion compensation: each row is
-    /// placed with its own pose, interpolated between rows for the cells between them).
-    pub fn new(geometry: &PolarGeometry, grid: &CartesianGrid, frame_from_radar: &[Pose2]) -> Result<Self> {
+/// The validated inputs of a plan build, shared by both table layouts.
+struct Setup<'a> {
+    grid: CartesianGrid,
+    n: usize,
+    bins: usize,
+    theta0: f64,
+    dir: f64,
+    unwrapped: Vec<f64>,
+    median_step: f64,
+    r_first: f64,
+    step: f64,
+    gate_min: f64,
+    gate_max: f64,
+    max_gap: f64,
+    poses: &'a [Pose2],
+}
+
+impl<'a> Setup<'a> {
+    fn new(geometry: &PolarGeometry, grid: &CartesianGrid, frame_from_radar: &'a [Pose2]) -> Result<Self> {
         grid.validate()?;
         let n = geometry.azimuth_rad.len();
         let layout = AzimuthLayout::new(&geometry.azimuth_rad)?;
@@ -203,83 +293,292 @@ impl CartesianPlan {
         if !(max_gap.is_finite() && max_gap > 0.0) {
             return Err(K2piError::out_of_range("max_azimuth_gap_rad", max_gap, "> 0"));
         }
-        let theta0 = geometry.azimuth_rad[0];
-        let u = &layout.unwrapped_rad;
-        let dir = layout.direction;
-        let step = geometry.range.step_m;
-        // Finds the row pair bracketing a radar-frame point.
-        let locate = |qx: f64, qy: f64| -> PolarHit {
-            let theta = qy.atan2(qx);
-            let uu = (dir * (theta - theta0)).rem_euclid(TAU);
-            let i = u.partition_point(|v| *v <= uu).saturating_sub(1);
-            let (lo, hi) = if i + 1 < n { (u[i], u[i + 1]) } else { (u[n - 1], TAU) };
-            let gap = hi - lo;
-            let r_m = qx.hypot(qy);
-            PolarHit {
-                row: i,
-                w_az: ((uu - lo) / gap).clamp(0.0, 1.0),
-                g_f: (r_m - r_first) / step,
-                r_m,
-                gap_ok: gap <= max_gap * (1.0 + 1e-9),
+        Ok(Self {
+            grid: *grid,
+            n,
+            bins,
+            theta0: geometry.azimuth_rad[0],
+            dir: layout.direction,
+            unwrapped: layout.unwrapped_rad,
+            median_step: layout.median_step_rad,
+            r_first,
+            step: geometry.range.step_m,
+            gate_min,
+            gate_max,
+            max_gap,
+            poses: frame_from_radar,
+        })
+    }
+
+    /// The row pair bracketing a radar-frame point, and its range.
+    #[inline]
+    fn locate(&self, qx: f64, qy: f64) -> PolarHit {
+        let n = self.n;
+        let u = &self.unwrapped;
+        let theta = qy.atan2(qx);
+        let uu = (self.dir * (theta - self.theta0)).rem_euclid(TAU);
+        let i = u.partition_point(|v| *v <= uu).saturating_sub(1);
+        let lo = u.get(i).copied().unwrap_or(0.0);
+        let hi = u.get(i + 1).copied().unwrap_or(TAU);
+        let gap = hi - lo;
+        let r_m = qx.hypot(qy);
+        PolarHit {
+            row: i,
+            w_az: ((uu - lo) / gap).clamp(0.0, 1.0),
+            g_f: (r_m - self.r_first) / self.step,
+            r_m,
+            gap_ok: gap <= self.max_gap * (1.0 + 1e-9) && i < n,
+        }
+    }
+
+    /// The table entry of a hit, or `None` for an empty cell: `(row, g0, wa, wr)` with the
+    /// weights in units of 1/65535.
+    #[inline]
+    fn entry(&self, hit: &PolarHit) -> Option<(usize, usize, u32, u32)> {
+        let bins = self.bins;
+        let inside = hit.gap_ok
+            && hit.r_m >= self.gate_min - 1e-12
+            && hit.r_m <= self.gate_max + 1e-12
+            && hit.g_f >= -1e-9
+            && hit.g_f <= (bins - 1) as f64 + 1e-9;
+        if !inside {
+            return None;
+        }
+        let g_f = hit.g_f.clamp(0.0, (bins - 1) as f64);
+        let g0 = (g_f.floor() as usize).min(bins - 2);
+        let w_r = g_f - g0 as f64;
+        let wa = (hit.w_az * WEIGHT_ONE as f64).round() as u32;
+        let wr = (w_r * WEIGHT_ONE as f64).round() as u32;
+        Some((hit.row, g0, wa, wr))
+    }
+
+    fn moving(&self) -> bool {
+        self.poses.len() == self.n && self.n > 1
+    }
+
+    /// The polar hit of one cell (with the per-azimuth pose fixed point when moving).
+    fn hit_of_cell(&self, i: usize, j: usize, ref_inv: &Pose2) -> PolarHit {
+        let n = self.n;
+        let (px, py) = self.grid.cell_centre(i, j);
+        let (qx, qy) = ref_inv.transform_point(px, py);
+        let mut hit = self.locate(qx, qy);
+        if self.moving() {
+            // Fixed-point iteration: the pose at the azimuth that sees the cell.
+            for _ in 0..3 {
+                let a = self.poses[hit.row.min(n - 1)];
+                let b = self.poses[(hit.row + 1) % n];
+                let pose = a.interpolate(&b, hit.w_az);
+                let (qx, qy) = pose.inverse().transform_point(px, py);
+                let next = self.locate(qx, qy);
+                let same = next.row == hit.row;
+                hit = next;
+                if same {
+                    break;
+                }
             }
+        }
+        hit
+    }
+
+    /// The reference pose: the only one, or the middle one of a moving scan.
+    fn reference(&self) -> Pose2 {
+        self.poses[if self.moving() { self.n / 2 } else { 0 }]
+    }
+
+    /// The mirror constants `(C1, C2)` if this geometry is mirror symmetric (see
+    /// [`Quadrant`]), else `None`.
+    fn mirror_constants(&self) -> Option<(usize, usize)> {
+        let (n, g) = (self.n, &self.grid);
+        if self.moving() || n < 4 || n % 2 != 0 || g.width % 2 != 0 || g.height % 2 != 0 {
+            return None;
+        }
+        if n > 1 << 16 || self.bins > 1 << 16 {
+            return None;
+        }
+        let s = TAU / n as f64;
+        // Uniform rows, no gap (the gap limit admits one step).
+        if self.unwrapped.iter().enumerate().any(|(k, u)| (u - k as f64 * s).abs() > 1e-9 * s)
+            || s > self.max_gap * (1.0 + 1e-9)
+            || (self.median_step - s).abs() > 1e-9 * s
+        {
+            return None;
+        }
+        // The radar at the grid centre.
+        let p = self.poses.first()?;
+        let tol = 1e-9 * g.cell_m;
+        if (p.x_m - g.centre_x_m).abs() > tol || (p.y_m - g.centre_y_m).abs() > tol {
+            return None;
+        }
+        // Image angle ψ (CCW from image right) of row 0: the grid frame angle is ψ (world)
+        // or ψ − π/2 (vehicle: x = up, y = −right); the radar angle is that minus the yaw.
+        let frame_offset = match g.frame {
+            ImageFrame::World => 0.0,
+            ImageFrame::Vehicle => std::f64::consts::FRAC_PI_2,
         };
-        let moving = frame_from_radar.len() == n && n > 1;
-        let reference = frame_from_radar[if moving { n / 2 } else { 0 }];
-        let ref_inv = reference.inverse();
-        let cells = grid.cells();
-        let mut lut: Vec<[u32; 2]> = Vec::with_capacity(cells);
+        let psi0 = self.theta0 + p.yaw_rad + frame_offset;
+        let whole = |c: f64| -> Option<usize> {
+            let r = c.round();
+            ((c - r).abs() <= 1e-6).then(|| (r as i64).rem_euclid(n as i64) as usize)
+        };
+        let c1 = whole(self.dir * (std::f64::consts::PI - 2.0 * psi0) / s)?;
+        let c2 = whole(-2.0 * self.dir * psi0 / s)?;
+        Some((c1, c2))
+    }
+}
+
+impl CartesianPlan {
+    /// Builds the plan. `frame_from_radar` is the pose of the radar in the grid's frame:
+    /// one pose (a scan at rest) or one per azimuth row (motion compensation: each row is
+    /// placed with its own pose, interpolated between rows for the cells between them).
+    ///
+    /// A centred, mirror-symmetric geometry at rest (see [`CartesianPlan::is_symmetric`])
+    /// stores a quarter of the table and applies it to the four mirror images; any other
+    /// geometry stores one entry per cell. Both give the same image.
+    pub fn new(geometry: &PolarGeometry, grid: &CartesianGrid, frame_from_radar: &[Pose2]) -> Result<Self> {
+        let setup = Setup::new(geometry, grid, frame_from_radar)?;
+        match setup.mirror_constants() {
+            Some((c1, c2)) => Ok(Self::build_quadrant(&setup, c1, c2)),
+            None => Ok(Self::build_general(&setup)),
+        }
+    }
+
+    /// As [`CartesianPlan::new`] but always with the general (one entry per cell) table:
+    /// the reference the symmetric layout is tested against, and for callers that want it.
+    pub fn new_general(geometry: &PolarGeometry, grid: &CartesianGrid, frame_from_radar: &[Pose2]) -> Result<Self> {
+        let setup = Setup::new(geometry, grid, frame_from_radar)?;
+        Ok(Self::build_general(&setup))
+    }
+
+    fn build_general(setup: &Setup<'_>) -> Self {
+        let grid = setup.grid;
+        let bins = setup.bins;
+        let ref_inv = setup.reference().inverse();
+        let mut lut: Vec<[u32; 2]> = Vec::with_capacity(grid.cells());
         let mut runs: Vec<(u32, u32)> = Vec::new();
-        let mut valid_cells = 0;
         for i in 0..grid.height {
             for j in 0..grid.width {
-                let (px, py) = grid.cell_centre(i, j);
-                let (qx, qy) = ref_inv.transform_point(px, py);
-                let mut hit = locate(qx, qy);
-                if moving {
-                    // Fixed-point iteration: the pose at the azimuth that sees the cell.
-                    for _ in 0..3 {
-                        let a = frame_from_radar[hit.row];
-                        let b = frame_from_radar[(hit.row + 1) % n];
-                        let pose = a.interpolate(&b, hit.w_az);
-                        let (qx, qy) = pose.inverse().transform_point(px, py);
-                        let next = locate(qx, qy);
-                        let same = next.row == hit.row;
-                        hit = next;
-                        if same {
-                            break;
-                        }
-                    }
-                }
-                let inside = hit.gap_ok
-                    && hit.r_m >= gate_min - 1e-12
-                    && hit.r_m <= gate_max + 1e-12
-                    && hit.g_f >= -1e-9
-                    && hit.g_f <= (bins - 1) as f64 + 1e-9;
-                if inside {
-                    let g_f = hit.g_f.clamp(0.0, (bins - 1) as f64);
-                    let g0 = (g_f.floor() as usize).min(bins - 2);
-                    let w_r = g_f - g0 as f64;
-                    let wa = (hit.w_az * WEIGHT_ONE as f64).round() as u32;
-                    let wr = (w_r * WEIGHT_ONE as f64).round() as u32;
-                    lut.push([(hit.row * bins + g0) as u32, (wa << 16) | wr]);
+                let hit = setup.hit_of_cell(i, j, &ref_inv);
+                if let Some((row, g0, wa, wr)) = setup.entry(&hit) {
+                    lut.push([(row * bins + g0) as u32, (wa << 16) | wr]);
                     let cell = (i * grid.width + j) as u32;
                     match runs.last_mut() {
                         Some((start, len)) if *start + *len == cell => *len += 1,
                         _ => runs.push((cell, 1)),
                     }
-                    valid_cells += 1;
                 }
             }
         }
-        Ok(Self {
-            grid: *grid,
-            azimuths: n,
+        let valid_cells = lut.len();
+        Self {
+            grid,
+            azimuths: setup.n,
             bins,
-            lut,
-            runs,
+            table: Table::General { lut, runs },
             valid_cells,
             fill: f32::NAN,
-        })
+        }
+    }
+
+    fn build_quadrant(setup: &Setup<'_>, c1: usize, c2: usize) -> Self {
+        let grid = setup.grid;
+        let (n, bins) = (setup.n, setup.bins);
+        let (hw, hh) = (grid.width / 2, grid.height / 2);
+        let ref_inv = setup.reference().inverse();
+        let mut rows = Vec::with_capacity(hh);
+        let mut lut: Vec<[u32; 2]> = Vec::with_capacity(hw * hh);
+        let mut symmetric = true;
+        for i in 0..hh {
+            let start = lut.len();
+            let mut p_lo = None;
+            let mut p_hi = 0;
+            for p in 0..hw {
+                let hit = setup.hit_of_cell(i, hw + p, &ref_inv);
+                if let Some((row, g0, wa, wr)) = setup.entry(&hit) {
+                    if p_lo.is_some() && p_hi != p {
+                        symmetric = false; // not one interval (cannot happen for a disc)
+                    }
+                    p_lo.get_or_insert(p);
+                    p_hi = p + 1;
+                    lut.push([((row as u32) << 16) | g0 as u32, (wa << 16) | wr]);
+                }
+            }
+            let p_lo = p_lo.unwrap_or(0);
+            let p_hi = p_hi.max(p_lo);
+            rows.push((p_lo as u32, p_hi as u32, start as u32));
+        }
+        if !symmetric {
+            return Self::build_general(setup);
+        }
+        // The rows the top-right quadrant uses form one cyclic interval of about N/4 + 1
+        // rows: find where it starts, and renumber the entries' rows from there.
+        let mut used = vec![false; n];
+        for e in &lut {
+            if let Some(u) = used.get_mut((e[0] >> 16) as usize) {
+                *u = true;
+            }
+        }
+        let starts: Vec<usize> = (0..n).filter(|&a| used[a] && !used[(a + n - 1) % n]).collect();
+        let (first_row, span) = match starts.as_slice() {
+            [s] => (*s, (0..n).take_while(|k| used[(s + k) % n]).count()),
+            _ => (0, n), // all rows used (a tiny grid) or none: number them from 0
+        };
+        for e in &mut lut {
+            let a = (e[0] >> 16) as usize;
+            let l = (a + n - first_row) % n;
+            e[0] = ((l as u32) << 16) | (e[0] & 0xffff);
+        }
+        let half = n / 2;
+        let b = bins as u32;
+        let row_offsets: Vec<[u32; 8]> = (0..=span)
+            .map(|l| {
+                let a = (first_row + l) % n;
+                let m1 = (c1 + n - a) % n;
+                let m2 = (c2 + n - a) % n;
+                let m3 = (a + half) % n;
+                let rows = [a, (a + 1) % n, m1, (m1 + n - 1) % n, m2, (m2 + n - 1) % n, m3, (m3 + 1) % n];
+                rows.map(|r| r as u32 * b)
+            })
+            .collect();
+        let scratch = std::sync::Mutex::new(QuadScratch::new(row_offsets.len(), bins, hw));
+        let valid_cells = 4 * lut.len();
+        Self {
+            grid,
+            azimuths: n,
+            bins,
+            table: Table::Quadrant(Quadrant { rows, lut, first_row, row_offsets, bins, scratch }),
+            valid_cells,
+            fill: f32::NAN,
+        }
+    }
+
+    /// `true` if this plan uses the mirror-symmetric (quarter) table: a centred grid of even
+    /// size at rest, `N` even uniformly spaced azimuths symmetric about the image axes.
+    pub fn is_symmetric(&self) -> bool {
+        matches!(self.table, Table::Quadrant(_))
+    }
+
+    /// Calls `f(first cell, length)` for each run of consecutive valid cells, in order.
+    fn for_each_run(&self, mut f: impl FnMut(usize, usize)) {
+        match &self.table {
+            Table::General { runs, .. } => {
+                for &(start, len) in runs {
+                    f(start as usize, len as usize);
+                }
+            }
+            Table::Quadrant(q) => {
+                let (w, h) = (self.grid.width, self.grid.height);
+                let hw = w / 2;
+                let rows_top = q.rows.iter().enumerate();
+                let rows_bottom = q.rows.iter().enumerate().rev().map(|(i, r)| (h - 1 - i, r));
+                for (i, &(lo, hi, _)) in rows_top.chain(rows_bottom) {
+                    let (lo, hi) = (lo as usize, hi as usize);
+                    if hi > lo {
+                        f(i * w + hw - hi, hi - lo);
+                        f(i * w + hw + lo, hi - lo);
+                    }
+                }
+            }
+        }
     }
 
     /// Sets the value written to empty cells (default NaN).
@@ -311,12 +610,11 @@ impl CartesianPlan {
     /// `true` for cells that receive data, row-major (height, width).
     pub fn valid_mask(&self) -> Vec<bool> {
         let mut mask = vec![false; self.grid.cells()];
-        for &(start, len) in &self.runs {
-            let (a, b) = (start as usize, (start + len) as usize);
-            if let Some(m) = mask.get_mut(a..b) {
+        self.for_each_run(|start, len| {
+            if let Some(m) = mask.get_mut(start..start + len) {
                 m.fill(true);
             }
-        }
+        });
         mask
     }
 
@@ -342,25 +640,30 @@ impl CartesianPlan {
     /// Allocates nothing.
     pub fn apply(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
         self.check(power, out.len(), "out")?;
-        // Each cell is written once: the gaps between runs get `fill`, the runs get data.
-        let mut next = 0usize;
-        let mut off = 0usize;
-        for &(start, len) in &self.runs {
-            let (a, b) = (start as usize, (start + len) as usize);
-            if let Some(gap) = out.get_mut(next..a) {
-                gap.fill(self.fill);
+        match &self.table {
+            Table::General { lut, runs } => {
+                // Each cell is written once: the gaps between runs get `fill`, the runs data.
+                let mut next = 0usize;
+                let mut off = 0usize;
+                for &(start, len) in runs {
+                    let (a, b) = (start as usize, (start + len) as usize);
+                    if let Some(gap) = out.get_mut(next..a) {
+                        gap.fill(self.fill);
+                    }
+                    let (Some(o), Some(e)) = (out.get_mut(a..b), lut.get(off..off + len as usize)) else {
+                        break; // unreachable: runs and lut are built together
+                    };
+                    for (o, &[k, w]) in o.iter_mut().zip(e) {
+                        *o = self.sample(power, k, w);
+                    }
+                    off += len as usize;
+                    next = b;
+                }
+                if let Some(tail) = out.get_mut(next..) {
+                    tail.fill(self.fill);
+                }
             }
-            let (Some(o), Some(e)) = (out.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
-                break; // unreachable: runs and lut are built together
-            };
-            for (o, &[k, w]) in o.iter_mut().zip(e) {
-                *o = self.sample(power, k, w);
-            }
-            off += len as usize;
-            next = b;
-        }
-        if let Some(tail) = out.get_mut(next..) {
-            tail.fill(self.fill);
+            Table::Quadrant(q) => self.quadrant_pass::<false>(q, power, out),
         }
         Ok(())
     }
@@ -372,22 +675,151 @@ impl CartesianPlan {
         if counts.len() != sum.len() {
             return Err(K2piError::shape("counts", format!("{} values", sum.len()), format!("{}", counts.len())));
         }
-        let mut off = 0usize;
-        for &(start, len) in &self.runs {
-            let (a, b) = (start as usize, (start + len) as usize);
-            let (Some(s), Some(c), Some(e)) = (sum.get_mut(a..b), counts.get_mut(a..b), self.lut.get(off..off + len as usize)) else {
-                break; // unreachable: runs and lut are built together
-            };
-            for (s, &[k, w]) in s.iter_mut().zip(e) {
-                *s += self.sample(power, k, w);
+        match &self.table {
+            Table::General { lut, runs } => {
+                let mut off = 0usize;
+                for &(start, len) in runs {
+                    let (a, b) = (start as usize, (start + len) as usize);
+                    let (Some(s), Some(e)) = (sum.get_mut(a..b), lut.get(off..off + len as usize)) else {
+                        break; // unreachable: runs and lut are built together
+                    };
+                    for (s, &[k, w]) in s.iter_mut().zip(e) {
+                        *s += self.sample(power, k, w);
+                    }
+                    off += len as usize;
+                }
             }
-            // A separate pass so it vectorises.
-            for c in c.iter_mut() {
-                *c += 1;
-            }
-            off += len as usize;
+            Table::Quadrant(q) => self.quadrant_pass::<true>(q, power, sum),
         }
+        // A separate pass so it vectorises.
+        self.for_each_run(|start, len| {
+            if let Some(c) = counts.get_mut(start..start + len) {
+                for c in c.iter_mut() {
+                    *c += 1;
+                }
+            }
+        });
         Ok(())
+    }
+
+    /// The symmetric table's pass over the image: each quadrant row's entries give four
+    /// image rows' cells (top right forward, top left backward, bottom right forward, bottom
+    /// left backward). `ADD = false` writes (and fills the empty cells), `true` adds.
+    fn quadrant_pass<const ADD: bool>(&self, q: &Quadrant, power: &[f32], out: &mut [f32]) {
+        let (w, h) = (self.grid.width, self.grid.height);
+        let (hw, hh) = (w / 2, h / 2);
+        let bins = self.bins;
+        let fill = self.fill;
+        // Interleave the mirrors' rows once per call (≈ N/4 rows × bins × 4 values); if another
+        // thread is applying this plan right now, read the polar rows directly instead.
+        let mut guard = q.scratch.try_lock().ok();
+        if let Some(s) = guard.as_deref_mut() {
+            for (dst, t) in s.mirrored.chunks_exact_mut(bins).zip(&q.row_offsets) {
+                let src = [0, 2, 4, 6].map(|k| power.get(t[k] as usize..t[k] as usize + bins).unwrap_or(&[]));
+                let rows = src[0].iter().zip(src[1]).zip(src[2]).zip(src[3]);
+                for (d, (((&p0, &p1), &p2), &p3)) in dst.iter_mut().zip(rows) {
+                    *d = [p0, p1, p2, p3];
+                }
+            }
+        }
+        let scale = 1.0 / WEIGHT_ONE;
+        let (top, bottom) = out.split_at_mut(hh * w);
+        let pairs = top.chunks_exact_mut(w).zip(bottom.chunks_exact_mut(w).rev());
+        for ((trow, brow), &(lo, hi, off)) in pairs.zip(&q.rows) {
+            let (lo, hi, off) = (lo as usize, hi as usize, off as usize);
+            let (tl, tr) = trow.split_at_mut(hw);
+            let (bl, br) = brow.split_at_mut(hw);
+            if !ADD {
+                for half in [&mut *tl, &mut *bl] {
+                    if let Some(s) = half.get_mut(..hw.saturating_sub(hi)) {
+                        s.fill(fill);
+                    }
+                    if let Some(s) = half.get_mut(hw.saturating_sub(lo)..) {
+                        s.fill(fill);
+                    }
+                }
+                for half in [&mut *tr, &mut *br] {
+                    if let Some(s) = half.get_mut(..lo.min(hw)) {
+                        s.fill(fill);
+                    }
+                    if let Some(s) = half.get_mut(hi.min(hw)..) {
+                        s.fill(fill);
+                    }
+                }
+            }
+            if hi <= lo {
+                continue;
+            }
+            let (Some(e), Some(o0), Some(o1), Some(o2), Some(o3)) = (
+                q.lut.get(off..off + (hi - lo)),
+                tr.get_mut(lo..hi),
+                tl.get_mut(hw - hi..hw - lo),
+                br.get_mut(lo..hi),
+                bl.get_mut(hw - hi..hw - lo),
+            ) else {
+                continue; // unreachable: rows and lut are built together, lo <= hi <= hw
+            };
+            let outs = o0.iter_mut().zip(o1.iter_mut().rev()).zip(o2).zip(o3.iter_mut().rev());
+            let put = |(((o0, o1), o2), o3): (((&mut f32, &mut f32), &mut f32), &mut f32), v: &[f32; 4]| {
+                if ADD {
+                    *o0 += v[0];
+                    *o1 += v[1];
+                    *o2 += v[2];
+                    *o3 += v[3];
+                } else {
+                    (*o0, *o1, *o2, *o3) = (v[0], v[1], v[2], v[3]);
+                }
+            };
+            match guard.as_deref_mut() {
+                Some(QuadScratch { mirrored: m, row }) => {
+                    // Pass 1: the four mirrors of each cell as four lanes (contiguous loads,
+                    // vector arithmetic, one vector store); rows A at l, rows B at l + 1 (see
+                    // `Quadrant::row_offsets`). Pass 2 scatters the lanes to the four rows.
+                    let Some(row) = row.get_mut(..e.len()) else {
+                        continue; // unreachable: the row buffer holds width/2 cells
+                    };
+                    for (v, &[lg, wt]) in row.iter_mut().zip(e) {
+                        let k = ((lg >> 16) as usize) * bins + (lg & 0xffff) as usize;
+                        let (Some(&[a0, a1]), Some(&[b0, b1])) = (m.get(k..k + 2), m.get(k + bins..k + bins + 2)) else {
+                            continue; // unreachable: entries index inside the scratch
+                        };
+                        let wa = (wt >> 16) as f32 * scale;
+                        let wr = (wt & 0xffff) as f32 * scale;
+                        for l in 0..4 {
+                            let x = a0[l] + wr * (a1[l] - a0[l]);
+                            let y = b0[l] + wr * (b1[l] - b0[l]);
+                            v[l] = x + wa * (y - x);
+                        }
+                    }
+                    for (o, v) in outs.zip(row.iter()) {
+                        put(o, v);
+                    }
+                }
+                None => {
+                    let Some(last) = power.len().checked_sub(2) else {
+                        return; // unreachable: power.len() == azimuths·bins ≥ 4 was checked
+                    };
+                    for (o, &[lg, wt]) in outs.zip(e) {
+                        let g0 = (lg & 0xffff) as usize;
+                        let wa = (wt >> 16) as f32 * scale;
+                        let wr = (wt & 0xffff) as f32 * scale;
+                        let t = q.row_offsets.get((lg >> 16) as usize).copied().unwrap_or([0; 8]);
+                        // The `min` clamps are no-ops for a valid plan; they drop the bounds checks.
+                        let ia = [t[0], t[2], t[4], t[6]].map(|k| (k as usize + g0).min(last));
+                        let ib = [t[1], t[3], t[5], t[7]].map(|k| (k as usize + g0).min(last));
+                        let mut v = [0.0f32; 4];
+                        for l in 0..4 {
+                            let (pa0, pa1) = (power[ia[l]], power[ia[l] + 1]);
+                            let (pb0, pb1) = (power[ib[l]], power[ib[l] + 1]);
+                            let x = pa0 + wr * (pa1 - pa0);
+                            let y = pb0 + wr * (pb1 - pb0);
+                            v[l] = x + wa * (y - x);
+                        }
+                        put(o, &v);
+                    }
+                }
+            }
+        }
     }
 
     /// Bilinear sample of one cell. `power.len() == azimuths·bins` was checked by the caller;
@@ -466,6 +898,93 @@ mod tests {
         }
         assert!(checked > 5000);
         assert_eq!(checked, plan.valid_cells());
+    }
+
+    /// Naive f64 bilinear for rows `theta0 + dir·a·2π/n` (radar frame) at a grid-frame
+    /// point seen from `pose`.
+    fn naive_rows(power: &[f32], n: usize, bins: usize, theta0: f64, dir: f64, pose: &Pose2, x: f64, y: f64) -> Option<f64> {
+        let (qx, qy) = pose.inverse().transform_point(x, y);
+        let r = qx.hypot(qy);
+        let gf = (r - 3.0) / 0.25;
+        if gf < -1e-9 || gf > (bins - 1) as f64 + 1e-9 {
+            return None;
+        }
+        let gf = gf.clamp(0.0, (bins - 1) as f64);
+        let af = (dir * (qy.atan2(qx) - theta0)).rem_euclid(TAU) / (TAU / n as f64);
+        let a0 = af.floor() as usize % n;
+        let a1 = (a0 + 1) % n;
+        let wa = af - af.floor();
+        let g0 = (gf.floor() as usize).min(bins - 2);
+        let wr = gf - g0 as f64;
+        let v = |a: usize, g: usize| power[a * bins + g] as f64;
+        let lo = v(a0, g0) * (1.0 - wr) + v(a0, g0 + 1) * wr;
+        let hi = v(a1, g0) * (1.0 - wr) + v(a1, g0 + 1) * wr;
+        Some(lo * (1.0 - wa) + hi * wa)
+    }
+
+    #[test]
+    fn symmetric_table_matches_general_and_naive() {
+        let bins = 120;
+        let r: Vec<f64> = (0..bins).map(|g| 3.0 + g as f64 * 0.25).collect();
+        let mut rng = crate::rng::Rng::new(11);
+        // (rows, first row angle, direction, frame, pose, expected symmetric?)
+        let cases = [
+            // WORKLOADS: clockwise from north on whole degrees, north-up.
+            (360, PI / 2.0, -1.0, ImageFrame::World, Pose2::identity(), true),
+            (360, 0.0, 1.0, ImageFrame::Vehicle, Pose2::identity(), true),
+            // Rows on half degrees and a yaw of 30.5°: still symmetric.
+            (360, 0.5f64.to_radians(), 1.0, ImageFrame::World, Pose2::new(0.0, 0.0, 30.5f64.to_radians()), true),
+            (400, -13.0 * TAU / 5600.0 * 0.0, -1.0, ImageFrame::Vehicle, Pose2::identity(), true),
+            // Not symmetric: a yaw of 0.3 rad, an off-centre radar, an odd row count.
+            (360, 0.0, 1.0, ImageFrame::World, Pose2::new(0.0, 0.0, 0.3), false),
+            (360, 0.0, 1.0, ImageFrame::World, Pose2::new(0.4, -0.2, 0.0), false),
+            (359, 0.0, 1.0, ImageFrame::World, Pose2::identity(), false),
+        ];
+        for (k, &(n, theta0, dir, frame, pose, symmetric)) in cases.iter().enumerate() {
+            let az: Vec<f64> = (0..n).map(|a| theta0 + dir * a as f64 * TAU / n as f64).collect();
+            let geo = PolarGeometry::new(&r, &az).unwrap();
+            let grid = CartesianGrid::square(96, 0.6, frame);
+            let plan = CartesianPlan::new(&geo, &grid, &[pose]).unwrap();
+            assert_eq!(plan.is_symmetric(), symmetric, "case {k}");
+            let general = CartesianPlan::new_general(&geo, &grid, &[pose]).unwrap();
+            assert!(!general.is_symmetric());
+            let power: Vec<f32> = (0..n * bins).map(|_| rng.uniform() as f32 * 40.0).collect();
+            let mut out = vec![0.0; grid.cells()];
+            let mut out_g = vec![0.0; grid.cells()];
+            plan.apply(&power, &mut out).unwrap();
+            general.apply(&power, &mut out_g).unwrap();
+            assert_eq!(plan.valid_cells(), general.valid_cells(), "case {k}");
+            assert_eq!(plan.valid_mask(), general.valid_mask(), "case {k}");
+            let mut checked = 0;
+            for i in 0..grid.height {
+                for j in 0..grid.width {
+                    let (x, y) = grid.cell_centre(i, j);
+                    let (got, genl) = (out[i * grid.width + j], out_g[i * grid.width + j]);
+                    match naive_rows(&power, n, bins, theta0, dir, &pose, x, y) {
+                        Some(v) if !genl.is_nan() => {
+                            assert!((got as f64 - v).abs() < 2e-3, "case {k} cell {i},{j}: {got} vs {v}");
+                            assert!((genl as f64 - v).abs() < 2e-3, "case {k} cell {i},{j}: general {genl} vs {v}");
+                            checked += 1;
+                        }
+                        _ => assert!(got.is_nan() && genl.is_nan(), "case {k} cell {i},{j}: {got} / {genl}"),
+                    }
+                }
+            }
+            // Only cells within 1e-9 bins of the range ends may differ in validity from the
+            // naive test above.
+            assert!(checked + 8 >= plan.valid_cells() && checked > 4000, "case {k}: {checked}");
+            // accumulate: the same values added, counts of one.
+            let mut sum = vec![1.0; grid.cells()];
+            let mut counts = vec![0; grid.cells()];
+            plan.accumulate(&power, &mut sum, &mut counts).unwrap();
+            for ((s, c), o) in sum.iter().zip(&counts).zip(&out) {
+                if o.is_nan() {
+                    assert!(*c == 0 && *s == 1.0);
+                } else {
+                    assert!(*c == 1 && (s - 1.0 - o).abs() < 1e-4);
+                }
+            }
+        }
     }
 
     #[test]
