@@ -59,6 +59,43 @@ def test_matches_numpy_reference_vehicle_and_world() -> None:
         assert np.array_equal(plan.valid_mask(), np.isfinite(ref))
 
 
+@pytest.mark.parametrize(
+    "frame, yaw, centre, step_sign, symmetric",
+    [
+        ("world", 0.0, (0.0, 0.0), -1.0, True),  # the WORKLOADS layout: clockwise from north
+        ("vehicle", 0.0, (0.0, 0.0), 1.0, True),
+        ("world", np.radians(45.5), (0.0, 0.0), 1.0, True),  # yaw on a half degree
+        ("world", 0.3, (0.0, 0.0), 1.0, False),  # rows not symmetric about the image axes
+        ("world", 0.0, (0.7, -0.3), 1.0, False),  # radar off the grid centre
+    ],
+)
+def test_symmetric_and_general_tables_match_numpy(frame, yaw, centre, step_sign, symmetric) -> None:
+    """Even-sized grids: the centred geometries at rest take the mirror-symmetric quarter
+    table, the others the general one; both against the float64 numpy bilinear."""
+    rng = np.random.default_rng(2)
+    n, bins, width, cell = 360, 160, 200, 0.45
+    power = rng.uniform(0, 50, (n, bins)).astype(np.float32)
+    theta0 = np.pi / 2 if step_sign < 0 else np.radians(0.5)
+    az = theta0 + step_sign * np.radians(np.arange(n, dtype=np.float64))
+    rg = 3.0 + 0.25 * np.arange(bins)
+    pose = np.array([centre[0], centre[1], yaw])
+    plan = CartesianPlan(rg, az, width, cell, frame=frame, frame_from_radar=pose)
+    assert plan.symmetric is symmetric
+    img = plan.apply(power)
+    x, y = _grid_xy(width, cell, frame)
+    x, y = x - centre[0], y - centre[1]
+    c, s = np.cos(yaw), np.sin(yaw)
+    xr, yr = c * x + s * y, -s * x + c * y
+    # Row a sits at θ0 + step_sign·a°: its fractional row is step_sign·(θ − θ0) in degrees.
+    ref = _naive_bilinear(
+        power, step_sign * np.degrees(theta0), 1.0, 3.0, 0.25, step_sign * np.arctan2(yr, xr), np.hypot(xr, yr)
+    )
+    assert np.array_equal(np.isnan(img), np.isnan(ref))
+    assert np.nanmax(np.abs(img - ref)) < 2e-3
+    assert plan.valid_cells == int(np.isfinite(ref).sum())
+    assert np.array_equal(plan.valid_mask(), np.isfinite(ref))
+
+
 def test_out_buffer_and_fill() -> None:
     az = np.radians(np.arange(360.0))
     rg = 3.0 + 0.25 * np.arange(100)

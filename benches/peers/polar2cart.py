@@ -8,7 +8,12 @@ k2pi's plan takes CCW-from-east angles, so its rows are given as θ = π/2 − a
 north-up ("world") grid, which is the same cell layout as the workload's. Single thread,
 medians of repeated calls, one run.
 
-    python benches/peers/polar2cart.py [--repeats 30]
+    python benches/peers/polar2cart.py [--repeats 30] [--clock cpu]
+
+``--clock cpu`` times with the calling thread's CPU time (``time.thread_time``) instead of
+wall time: on a shared, loaded machine wall time mostly measures the other jobs. Every
+implementation here runs single-threaded on the calling thread (cv2 with setNumThreads(1),
+k2pi releases the GIL but computes on the same thread), so the ratios stay comparable.
 """
 
 from __future__ import annotations
@@ -79,20 +84,27 @@ def check(out: np.ndarray, ref: np.ndarray) -> str:
     return f"{verdict} (mean {mean:.4f} dB, max {100 * mx / span:.2f}% of span)"
 
 
+CLOCK = time.perf_counter
+
+
 def timeit(fn, repeats: int) -> float:
     fn()
     ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(CLOCK() - t0)
     return float(np.median(ts)) * 1e3
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall", help="wall time or thread CPU time")
     args = ap.parse_args()
+    global CLOCK
+    CLOCK = time.thread_time if args.clock == "cpu" else time.perf_counter
+    print(f"clock: {'thread CPU time' if args.clock == 'cpu' else 'wall time'}; load average {os.getloadavg()}")
     import cv2
 
     cv2.setNumThreads(1)

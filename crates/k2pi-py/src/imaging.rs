@@ -287,6 +287,12 @@ impl PyCartesianPlan {
     fn valid_cells(&self) -> usize {
         self.inner.valid_cells()
     }
+    /// True if the plan uses the mirror-symmetric quarter table (centred grid of even size at
+    /// rest, evenly spaced azimuths symmetric about the image axes); the image is the same.
+    #[getter]
+    fn symmetric(&self) -> bool {
+        self.inner.is_symmetric()
+    }
     #[getter]
     fn fill(&self) -> f32 {
         self.inner.fill()
