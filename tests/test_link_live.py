@@ -1,5 +1,7 @@
 """LiveLink: radar revolutions bundled with the sensors of their span, over loopback; a slow
-consumer skips the oldest revolutions (counted) without losing any odometer distance."""
+consumer gets the oldest waiting revolutions as skipped bundles (no spectra, every sensor
+message of their span, counted and listed); a stalled one past the stub bound loses radar
+revolutions but no odometer distance. The held backlog never exceeds its bound."""
 
 from __future__ import annotations
 
@@ -78,22 +80,61 @@ def test_bundles_carry_the_sensors_of_their_span():
     assert live.stats.skipped == 0
 
 
-def test_a_slow_consumer_skips_the_oldest_and_keeps_the_distance():
+def span_rows(rows, b, first):
+    """The rows of ``rows`` inside bundle ``b``'s span (the first bundle takes earlier ones)."""
+    t0 = -np.inf if first else b.t_s[0] - 1e-9
+    return rows[(rows["t_s"] < b.t_end_s) & (rows["t_s"] >= t0)]
+
+
+def test_a_slow_consumer_skips_the_oldest_and_keeps_every_sensor_message():
     def consume(live, out):
         for b in live.revolutions():
             out.append(b)
-            time.sleep(0.25)  # "processing" takes 2.5 revolutions at 10x
+            if not b.skipped:
+                time.sleep(0.25)  # "processing" takes 2.5 revolutions at 10x
 
     live, out, odo, comp, gps = serve_and_consume(12, 10.0, consume, max_backlog=1)
     st = live.stats
-    assert st.skipped > 0 and st.received == 12
-    assert st.handed_out + st.skipped + live.pending == st.received
-    assert sum(b.skipped_before for b in out) == st.skipped
-    idx = [b.index for b in out]
-    assert idx == sorted(idx) and set(idx).isdisjoint(st.skipped_indices)
-    # No distance lost: what the bundles carry is the whole odometer up to the last one's end.
-    last_end = out[-1].t_end_s
-    carried = sum(float(b.odometer["distance_m"].sum()) for b in out)
-    assert carried == pytest.approx(float(odo["distance_m"][odo["t_s"] < last_end].sum()),
-                                    abs=1e-4)
+    assert st.received == 12 and st.skipped > 0 and st.discarded == 0
+    # Every revolution is handed out, in order: skipped ones without their spectra.
+    assert [b.index for b in out] == list(range(12))
+    assert st.handed_out == 12 and live.pending == 0 and live.pending_skipped == 0
+    skipped = [b for b in out if b.skipped]
+    assert [b.index for b in skipped] == list(st.skipped_indices) and len(skipped) == st.skipped
+    assert st.max_waiting <= 1  # never more than max_backlog revolutions of spectra held
+    for b in out:
+        k = b.index
+        assert b.n_azimuths == AZ and b.t_end_s == pytest.approx(k + 1.0, abs=1e-6)
+        if b.skipped:
+            assert b.power_db is None and b.encoder_angle_rad.size == 0
+            np.testing.assert_allclose(b.t_s, [k, k + (AZ - 1) / AZ], atol=1e-6)
+        else:
+            np.testing.assert_allclose(b.power_db, float(k), atol=0.25)
+        # Each bundle, skipped or not, carries exactly the sensor messages of its own span.
+        first = k == 0
+        np.testing.assert_allclose(b.odometer["distance_m"],
+                                   span_rows(odo, b, first)["distance_m"], atol=1e-5)
+        assert b.compass.size == span_rows(comp, b, first).size == 10
+        assert b.gps.size == 1
     assert len(st.latencies_s) == len(out)
+
+
+def test_a_stalled_consumer_discards_stubs_beyond_the_bound_and_keeps_the_distance():
+    def consume(live, out):
+        for b in live.revolutions():
+            out.append(b)
+            if b.index == 0:
+                time.sleep(1.3)  # stalled for 13 revolutions at 10x
+
+    live, out, odo, comp, gps = serve_and_consume(16, 10.0, consume, max_backlog=2,
+                                                  max_skipped_waiting=3)
+    st = live.stats
+    assert st.received == 16 and st.discarded > 0
+    assert st.handed_out + st.discarded == 16
+    assert sum(b.discarded_before for b in out) == st.discarded
+    idx = [b.index for b in out]
+    assert idx == sorted(idx) and idx[0] == 0 and idx[-1] == 15
+    # A discarded revolution's sensor messages went to the next bundle: no distance lost.
+    carried = sum(float(b.odometer["distance_m"].sum()) for b in out)
+    assert carried == pytest.approx(
+        float(odo["distance_m"][odo["t_s"] < out[-1].t_end_s].sum()), abs=1e-4)

@@ -1,8 +1,9 @@
 """``k2pi live`` over real loopback sockets: a simulated park drive replayed by the ``k2pi serve``
 machinery at 10x real time, consumed by ``k2pi live``. Every revolution arrives and gets a
 pose (checked against the simulator's true track); with a one-revolution backlog and an
-expensive pipeline configuration the pipeline falls behind, says which revolutions it skipped,
-and the recording made at the same time still holds every message."""
+expensive pipeline configuration the pipeline falls behind, says which revolutions it skipped
+(they still get a prediction-only pose from their odometer and compass), and the recording
+made at the same time still holds every message."""
 
 from __future__ import annotations
 
@@ -169,7 +170,7 @@ def count_topics(mcap_path):
 
 def test_a_slow_pipeline_skips_revolutions_and_the_recording_keeps_everything(
         park_run, tmp_path, capsys):
-    path, _truth, counts = park_run
+    path, truth, counts = park_run
     # A real but expensive configuration: 1024² images at 0.2 m, a ±6° rotation search in
     # 0.25° steps against up to 4 frames — far more than 0.1 s per revolution on any machine.
     cfg = tmp_path / "slow.toml"
@@ -180,17 +181,31 @@ def test_a_slow_pipeline_skips_revolutions_and_the_recording_keeps_everything(
     out, rec = tmp_path / "out", tmp_path / "rec.mcap"
     assert run_live(["--out", str(out), "--record", str(rec), "--max-backlog", "1",
                      "--config", str(cfg)], replay) == 0
-    live = json.loads((out / "report.json").read_text())["live"]
+    report = json.loads((out / "report.json").read_text())
+    live = report["live"]
     assert live["revolutions_received"] == N_REV
     assert live["revolutions_skipped"] > 0
     assert live["revolutions_processed"] + live["revolutions_skipped"] == N_REV
+    assert live["revolutions_predicted"] == live["revolutions_skipped"]
+    assert live["skipped_discarded"] == 0
     assert "processing fell behind" in live["skipped_reason"]
+    assert live["max_waiting"] <= 1
+    # Every revolution has a pose: the skipped ones from a prediction-only step.
     traj = read_tum(out / "trajectory.tum")
-    assert len(traj) == live["revolutions_processed"]
-    # The poses written are those of the revolutions not skipped (1 s apart in run time).
-    done = sorted(set(range(N_REV)) - set(live["skipped_indices"]))
-    assert len(done) == len(traj) and len(live["skipped_indices"]) == live["revolutions_skipped"]
-    np.testing.assert_allclose(np.diff(traj[:, 0]), np.diff(done), atol=0.01)
+    assert len(traj) == N_REV
+    np.testing.assert_allclose(np.diff(traj[:, 0]), 1.0, atol=0.01)
+    skipped = sorted(live["skipped_indices"])
+    assert len(skipped) == live["revolutions_skipped"]
+    # The per-revolution log says which ones, and the pipeline only predicted those.
+    rows = [l.split(",") for l in (out / "live_revolutions.csv").read_text().splitlines()[1:]]
+    assert [int(r[0]) for r in rows] == list(range(N_REV))
+    assert [int(r[0]) for r in rows if r[9] == "1"] == skipped
+    assert report["counts"].get("revolution_skipped", 0) == len(skipped)
+    assert "recording_gap" not in report["counts"]  # no sensor data was lost with them
+    # Dead reckoning across the skipped ones keeps the track (distance from the start).
+    start = truth[0][0]
+    true_d = np.array([np.hypot(*(t[1][:2] - start[:2])) for t in truth])
+    np.testing.assert_allclose(np.hypot(traj[:, 1], traj[:, 2]), true_d, atol=1.5)
     err = capsys.readouterr().err
     assert f"{live['revolutions_skipped']} skipped" in err and "processing fell behind" in err
 
@@ -219,3 +234,28 @@ def test_spectra_on_another_range_axis_are_resampled_onto_the_pipelines():
     assert np.all(np.isnan(q[:, ~inside]))
     with pytest.raises(ValueError, match="range axis"):
         to_range_axis(np.zeros((2, 5), np.float32), in_axis, out_axis)
+
+
+def test_the_background_map_is_the_pipelines_own_map():
+    """The map thread works from a snapshot taken between two revolutions; the snapshot gives
+    exactly what ScanSlam.global_map gives on the pipeline itself, and does not change when
+    the pipeline goes on."""
+    from k2pi.link.live_slam import _MapSnapshot
+    from k2pi.pipeline import ScanSlam
+
+    sim = k2pi.Simulator("park", seed=3)
+    slam = ScanSlam(sim.config)
+    for _ in range(4):
+        slam.step(sim.next_revolution())
+    assert len(slam.frames) >= 1
+    snap = _MapSnapshot(slam)
+    want = slam.global_map()
+    got = snap.global_map()
+    np.testing.assert_array_equal(got["counts"], want["counts"])
+    np.testing.assert_array_equal(np.isnan(got["mean_db"]), np.isnan(want["mean_db"]))
+    np.testing.assert_allclose(got["mean_db"], want["mean_db"], equal_nan=True)
+    assert got["origin_xy_m"] == want["origin_xy_m"] and got["cell_m"] == want["cell_m"]
+    for _ in range(3):
+        slam.step(sim.next_revolution())
+    again = snap.global_map()
+    np.testing.assert_array_equal(again["counts"], want["counts"])

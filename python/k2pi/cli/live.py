@@ -53,13 +53,16 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
 
 def _line(log) -> str:
     extra = ""
-    if log.skipped_before:
-        extra += f"  [{log.skipped_before} skipped before]"
+    if log.skipped:
+        extra += "  [skipped: behind, prediction only]"
+    if log.discarded_before:
+        extra += f"  [{log.discarded_before} skipped revolutions discarded before: data gap]"
     if log.pipeline_skipped:
         extra += f"  [prediction only: {log.pipeline_skipped}]"
     return (f"rev {log.index:5d}  t {log.t_s:9.2f} s  x {log.pose[0]:8.2f}  y {log.pose[1]:8.2f}  "
             f"yaw {log.pose[2]:+.3f}  latency {1e3 * log.latency_s:7.1f} ms  "
-            f"process {1e3 * log.process_s:7.1f} ms  backlog {log.backlog}{extra}")
+            f"process {1e3 * log.process_s:7.1f} ms  glue {1e3 * log.glue_s:5.2f} ms  "
+            f"backlog {log.backlog}{extra}")
 
 
 def print_live_summary(rep: dict, file=None) -> None:
@@ -72,6 +75,9 @@ def print_live_summary(rep: dict, file=None) -> None:
         idx = rep["skipped_indices"]
         print(f"  skipped: {rep['skipped_reason']}; revolutions {idx[:50]}"
               + (" ..." if len(idx) > 50 else ""), file=file)
+        if rep.get("skipped_discarded"):
+            print(f"  {rep['skipped_discarded']} skipped revolutions discarded (a gap in the "
+                  "radar data: the pipeline was stalled)", file=file)
     if rep["pipeline_prediction_only"]:
         print("  prediction only: " + ", ".join(
             f"{k} ({v})" for k, v in rep["pipeline_prediction_only"].items()), file=file)
@@ -79,6 +85,14 @@ def print_live_summary(rep: dict, file=None) -> None:
         print(f"  latency p50 {lat['p50_ms']:.1f} ms  p99 {lat['p99_ms']:.1f} ms  "
               f"max {lat['max_ms']:.1f} ms;  processing p50 {proc['p50_ms']:.1f} ms  "
               f"p99 {proc['p99_ms']:.1f} ms  max {proc['max_ms']:.1f} ms", file=file)
+    glue = rep.get("glue") or {}
+    if glue.get("p50_ms") is not None:
+        print(f"  glue (live code outside the SLAM step) p50 {glue['p50_ms']:.2f} ms  "
+              f"max {glue['max_ms']:.2f} ms;  maps written {rep['maps_written']} "
+              f"({rep['map_time_s']:.2f} s in the background)", file=file)
+    cpu = rep.get("cpu_s") or {}
+    if cpu:
+        print("  cpu s: " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()), file=file)
     print(f"  link: {rep['partial_revolutions']} partial revolutions dropped, "
           f"{rep['lost_packets']} lost packets, {rep['sensor_messages']} sensor messages "
           f"({rep['sensor_dropped']} dropped)", file=file)

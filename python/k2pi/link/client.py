@@ -78,7 +78,7 @@ class ColossusClient:
                  bit_depth: int | None = None, connect_timeout_s: float = 2.0,
                  idle_timeout_s: float = 7.0, backoff_initial_s: float = 0.5,
                  backoff_max_s: float = 5.0, split_units_per_s: float = 1e9,
-                 emit_partial: bool = False, poll_s: float = 0.05,
+                 emit_partial: bool = False, poll_s: float = 0.05, coalesce_s: float = 0.0,
                  message_hook: Callable[[float, Message], None] | None = None) -> None:
         self.host = host
         self.port = port
@@ -90,6 +90,7 @@ class ColossusClient:
         self.split_units_per_s = split_units_per_s
         self.emit_partial = emit_partial
         self.poll_s = poll_s
+        self.coalesce_s = max(0.0, float(coalesce_s))
         self.message_hook = message_hook
         self.stats = ClientStats()
         self.configuration: Configuration | None = None
@@ -151,11 +152,20 @@ class ColossusClient:
 
     def _session(self, sock: socket.socket) -> Iterator[Message]:
         parser = ColossusParser(bit_depth=self.bit_depth)
-        last_byte = time.monotonic()
+        last_byte = last_read = time.monotonic()
         started = False
         got_config = False
+        coalesce = self.coalesce_s
         try:
             while not self._stop.is_set():
+                if coalesce:
+                    # At most one read per coalesce_s: the bytes of several azimuths come
+                    # in one recv (fewer system calls and wake-ups; adds ≤ coalesce_s of
+                    # latency to an azimuth, nothing to the data).
+                    rest = coalesce - (time.monotonic() - last_read)
+                    if rest > 0 and self._stop.wait(rest):
+                        return
+                    last_read = time.monotonic()
                 try:
                     data = sock.recv(262144)
                 except socket.timeout:

@@ -12,14 +12,28 @@ revolution, with the odometer / compass / GNSS messages of its span) and runs
   socket to the moment its pose is on disk (waiting in the backlog + processing), and the
   processing time alone.
 
+- appends one line per revolution to ``OUT/live_revolutions.csv`` (index, time, pose,
+  latency, processing time, the glue's own time, backlog, skipped or not).
+
 Falling behind: the link keeps at most ``max_backlog`` completed revolutions waiting; when the
-pipeline is slower than the radar, the **oldest** waiting revolution is skipped, counted and
-listed (its sensor messages go to the next bundle, so no odometer distance is lost; the EKF
-predicts across the gap). A recorder (``record_path``) has its own connections to the radar
-and the sensor stream and its own thread, so it receives every message whatever the pipeline
-does. Memory: the backlog, the sensor queue and the latency log are bounded; what grows is the
-pipeline's own state (one pose per revolution, one landmark-frame image per
-``frames.new_frame_distance_m`` of new ground, see ``docs/pipeline.md``).
+pipeline is slower than the radar, the **oldest** waiting revolution is skipped: its spectra
+are dropped, and it is handed over as a bundle without spectra but with all its sensor
+messages, on which the pipeline runs a prediction-only step (odometer + compass, ~2 ms: no
+imaging, no matching). No odometer distance is lost, the trajectory keeps one pose per
+revolution, and the skipped revolutions are counted and listed. A recorder (``recorder``)
+has its own connections to the radar and the sensor stream and its own thread, so it
+receives every message whatever the pipeline does.
+
+The map is written by a background thread at the lowest CPU priority (nice 19) from a
+snapshot of the pipeline's state taken between two revolutions, so a map write (hundreds of
+milliseconds) never holds up the revolution being processed; if a map write is still running
+when the next one is due, that one is postponed.
+
+Memory: the backlog, the skipped stubs, the sensor queue and the latency figures (the last
+``log_size`` revolutions) are bounded; the per-revolution lines go to disk. What grows is the
+pipeline's own state (one ``StepResult`` per revolution, one landmark-frame image per
+``frames.new_frame_distance_m`` of new ground — bounded by the explored area on a repeated
+route —, see ``docs/pipeline.md``).
 
 The spectra arrive with the radar's range axis (the Colossus configuration, float32-exact);
 when it is the pipeline's axis they are used as they are, otherwise they are resampled onto it
@@ -30,6 +44,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -85,16 +100,18 @@ def to_range_axis(power_db: np.ndarray, axis_in_m: np.ndarray, axis_out_m: np.nd
 
 @dataclass
 class RevolutionLog:
-    """One processed revolution."""
+    """One revolution handed to the pipeline."""
 
     index: int
     t_s: float
     pose: tuple[float, float, float]
     latency_s: float               # last azimuth parsed → pose written
     process_s: float               # ScanSlam.step alone
-    backlog: int                   # revolutions waiting when it was done
-    skipped_before: int            # revolutions the link skipped just before it
+    backlog: int                   # revolutions waiting (with spectra) when it was done
+    skipped: bool                  # the link skipped it: prediction-only step, no spectra
     pipeline_skipped: str | None   # why the pipeline did not image/match it (prediction only)
+    glue_s: float = 0.0            # this module's own time for it, outside ScanSlam.step
+    discarded_before: int = 0      # skipped stubs thrown away just before it (a data gap)
 
 
 def _percentiles_ms(values: Any) -> dict[str, float | None]:
@@ -116,12 +133,41 @@ def _warm_up() -> None:
     import k2pi.cli.process  # noqa: F401
 
 
+class _MapSnapshot:
+    """What :meth:`ScanSlam.global_map` reads, copied between two revolutions (the frames'
+    images are never modified once stored), so the map can be computed in another thread
+    while the pipeline goes on."""
+
+    def __init__(self, slam: Any) -> None:
+        self.config = slam.config
+        self.frames = list(slam.frames)
+        self._half_extent_m = slam._half_extent_m
+        self._trajectory = slam.trajectory()
+        self._frame_poses = slam.smoothed_frame_poses()
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._trajectory
+
+    def smoothed_frame_poses(self) -> np.ndarray:
+        return self._frame_poses
+
+    def global_map(self) -> dict[str, Any]:
+        from k2pi.pipeline import ScanSlam
+
+        return ScanSlam.global_map(self)  # type: ignore[arg-type]
+
+
+CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,skipped,"
+              "pipeline_skipped\n")
+
+
 class LiveSlam:
     """Run a :class:`~k2pi.pipeline.ScanSlam` on a :class:`~k2pi.link.live.LiveLink` (module doc).
 
     ``recorder``: an optional :class:`~k2pi.link.recorder.LinkRecorder` run in its own thread
     for the whole session. ``on_revolution(log)`` is called after each processed revolution
-    (the CLI prints it).
+    (the CLI prints it). ``log_size``: how many revolutions the latency figures cover (the
+    last ones; the CSV has them all).
     """
 
     def __init__(self, link: Any, slam: Any, out_dir: str | Path, *, recorder: Any = None,
@@ -134,16 +180,31 @@ class LiveSlam:
         self.recorder = recorder
         self.map_interval_s = float(map_interval_s)
         self.on_revolution = on_revolution
-        self.logs: collections.deque[RevolutionLog] = collections.deque(maxlen=log_size)
-        self.processed = 0
+        # (latency_s, process_s, glue_s) of full and of skipped (prediction-only) revolutions
+        self._full: collections.deque[tuple[float, float, float]] = collections.deque(
+            maxlen=log_size)
+        self._pred: collections.deque[tuple[float, float, float]] = collections.deque(
+            maxlen=log_size)
+        self.recent: collections.deque[RevolutionLog] = collections.deque(maxlen=100)
+        self.processed = 0             # revolutions with spectra through the whole pipeline
+        self.predicted = 0             # skipped by the link: prediction-only steps
+        self.first_t_s: float | None = None
+        self.last_t_s: float | None = None
         self.pipeline_skips: dict[str, int] = {}
         self.maps_written = 0
+        self.maps_postponed = 0
         self.map_s = 0.0
+        self.snapshot_s = 0.0
         self.error: str | None = None
         self.stop_reason: str | None = None
         self.wall_s = 0.0
+        self.cpu_s: dict[str, float] = {}
         self._stop = threading.Event()
         self._rec_thread: threading.Thread | None = None
+        self._map_thread: threading.Thread | None = None
+        self._map_cpu_s = 0.0
+        self._csv: Any = None
+        self._axis_ok: tuple[Any, bool] = (None, False)
 
     def stop(self, reason: str = "stopped") -> None:
         """Stop from any thread (signal handler, timer): the link ends, what is waiting in the
@@ -164,6 +225,8 @@ class LiveSlam:
         self.out.mkdir(parents=True, exist_ok=True)
         _warm_up()
         t_start = time.monotonic()
+        cpu0 = time.process_time()
+        thread_cpu0 = time.thread_time()
         if self.recorder is not None:
             self._rec_thread = threading.Thread(target=self._record, daemon=True,
                                                 name="k2pi-live-recorder")
@@ -174,13 +237,17 @@ class LiveSlam:
         watch.start()
         traj = TrajectoryWriter(self.out / "trajectory.tum", "tum",
                                 comment="k2pi live Scan-SLAM estimate, appended per revolution")
+        self._csv = open(self.out / "live_revolutions.csv", "w", encoding="utf-8")  # noqa: SIM115
+        self._csv.write(CSV_HEADER)
         next_map = time.monotonic() + self.map_interval_s
         try:
             for bundle in self.link.revolutions(max_revolutions=max_revolutions):
                 self._process(bundle, traj)
                 if time.monotonic() >= next_map:
-                    self._write_map()
-                    next_map = time.monotonic() + self.map_interval_s
+                    if self._start_map():
+                        next_map = time.monotonic() + self.map_interval_s
+                    else:
+                        self.maps_postponed += 1
         except KeyboardInterrupt:
             self.stop("interrupted")
         except Exception as exc:  # noqa: BLE001 - the outputs and the recording must survive
@@ -188,25 +255,52 @@ class LiveSlam:
             self.stop("error")
         finally:
             traj.close()
+            self._csv.close()
             self._stop.set()
             self.link.stop()
             watch.join(1.0)
+            if self._map_thread is not None:
+                self._map_thread.join()
             self._finish_recorder(stop_when_radar_closes)
         if self.stop_reason is None:
             self.stop_reason = ("max_revolutions" if max_revolutions is not None
-                                and self.processed >= max_revolutions else "radar link ended")
+                                and self.processed + self.predicted >= max_revolutions
+                                else "radar link ended")
         self.wall_s = time.monotonic() - t_start
+        ls = self.link.stats
+        self.cpu_s = {"process": round(time.process_time() - cpu0, 3),
+                      "pipeline_thread": round(time.thread_time() - thread_cpu0, 3),
+                      "radar_receive_thread": round(ls.radar_cpu_s, 3),
+                      "sensor_receive_thread": round(ls.sensor_cpu_s, 3),
+                      "map_thread": round(self._map_cpu_s, 3)}
         return self._final_outputs()
+
+    def _spectra(self, bundle: Any) -> np.ndarray:
+        """The bundle's spectra on the pipeline's range axis (the axis check is done once per
+        axis array: the link hands out the same array while the configuration holds)."""
+        ax = bundle.range_axis_m
+        if self._axis_ok[0] is ax and self._axis_ok[1]:
+            return bundle.power_db
+        out = to_range_axis(bundle.power_db, ax, self.slam.range_m)
+        self._axis_ok = (ax, out is bundle.power_db)
+        return out
 
     def _process(self, bundle: Any, traj: Any) -> None:
         from k2pi.trajectory_io import TRAJECTORY_DTYPE
 
+        g0 = time.monotonic()
+        if bundle.skipped:
+            # Prediction only: the sensors of its span, no spectra (the pipeline says "no
+            # beat frames or spectra" and predicts).
+            spectra = np.zeros((0, self.slam.range_m.size), dtype=np.float32)
+            az = np.zeros(0)
+        else:
+            spectra = self._spectra(bundle)
+            az = bundle.encoder_angle_rad
         rev = SpectraRevolution(
-            index=int(bundle.index), t_s=bundle.t_s, encoder_angle_rad=bundle.encoder_angle_rad,
-            spectra=to_range_axis(bundle.power_db, bundle.range_axis_m, self.slam.range_m),
-            range_axis_m=self.slam.range_m, spectrum_t_s=bundle.t_s,
-            spectrum_azimuth_rad=bundle.encoder_angle_rad, odometer=bundle.odometer,
-            compass=bundle.compass, gps=bundle.gps)
+            index=int(bundle.index), t_s=bundle.t_s, encoder_angle_rad=az, spectra=spectra,
+            range_axis_m=self.slam.range_m, spectrum_t_s=bundle.t_s, spectrum_azimuth_rad=az,
+            odometer=bundle.odometer, compass=bundle.compass, gps=bundle.gps)
         t0 = time.monotonic()
         res = self.slam.step(rev)
         t1 = time.monotonic()
@@ -215,32 +309,68 @@ class LiveSlam:
             row = np.zeros(1, dtype=TRAJECTORY_DTYPE)
             row["t_s"], row["x_m"], row["y_m"], row["yaw_rad"] = res.t_s, *res.pose[:3]
             traj.write(row)
-        done = time.monotonic()
-        self.processed += 1
-        if res.skipped:
-            key = res.skipped if (res.skipped in self.pipeline_skips
-                                  or len(self.pipeline_skips) < 50) else "other"
+        pose = (float(res.pose[0]), float(res.pose[1]), float(res.pose[2]))
+        why = None if bundle.skipped else res.skipped
+        if why:
+            key = why if (why in self.pipeline_skips or len(self.pipeline_skips) < 50) else "other"
             self.pipeline_skips[key] = self.pipeline_skips.get(key, 0) + 1
+        backlog = self.link.pending
+        done = time.monotonic()
+        latency = done - bundle.received_monotonic_s
+        glue = (t0 - g0) + (done - t1)
+        self._csv.write(
+            f"{int(bundle.index)},{float(res.t_s):.6f},{pose[0]:.4f},{pose[1]:.4f},"
+            f"{pose[2]:.6f},{1e3 * latency:.3f},{1e3 * (t1 - t0):.3f},{1e3 * glue:.3f},"
+            f"{backlog},{int(bundle.skipped)},{(why or '').replace(',', ';')}\n")
+        self._csv.flush()
+        if bundle.skipped:
+            self.predicted += 1
+            self._pred.append((latency, t1 - t0, glue))
+        else:
+            self.processed += 1
+            self._full.append((latency, t1 - t0, glue))
+        if self.first_t_s is None:
+            self.first_t_s = float(res.t_s)
+        self.last_t_s = float(res.t_s)
         log = RevolutionLog(
-            index=int(bundle.index), t_s=float(res.t_s),
-            pose=(float(res.pose[0]), float(res.pose[1]), float(res.pose[2])),
-            latency_s=done - bundle.received_monotonic_s, process_s=t1 - t0,
-            backlog=self.link.pending, skipped_before=int(bundle.skipped_before),
-            pipeline_skipped=res.skipped)
-        self.logs.append(log)
+            index=int(bundle.index), t_s=float(res.t_s), pose=pose, latency_s=latency,
+            process_s=t1 - t0, backlog=backlog, skipped=bool(bundle.skipped),
+            pipeline_skipped=why, glue_s=glue,
+            discarded_before=int(getattr(bundle, "discarded_before", 0)))
+        self.recent.append(log)
         if self.on_revolution is not None:
             self.on_revolution(log)
 
-    def _write_map(self) -> None:
+    # -- the map, in the background
+    def _start_map(self) -> bool:
+        """Snapshot the pipeline and write the map in a background thread; False if the
+        previous map write is still running."""
+        if self._map_thread is not None and self._map_thread.is_alive():
+            return False
+        t0 = time.monotonic()
+        snap = _MapSnapshot(self.slam)
+        self.snapshot_s += time.monotonic() - t0
+        self._map_thread = threading.Thread(target=self._write_map, args=(snap,), daemon=True,
+                                            name="k2pi-live-map")
+        self._map_thread.start()
+        return True
+
+    def _write_map(self, snap: _MapSnapshot) -> None:
         from k2pi.cli.process import _write_map
 
+        try:  # the lowest CPU priority for this thread only (Linux: threads have their own)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except (AttributeError, OSError):
+            pass
         t0 = time.monotonic()
+        c0 = time.thread_time()
         try:
-            _write_map(self.out, self.slam.global_map())
+            _write_map(self.out, snap.global_map())
             self.maps_written += 1
         except Exception as exc:  # noqa: BLE001 - a map is not worth losing the run
             self.error = self.error or f"map: {type(exc).__name__}: {exc}"
         self.map_s += time.monotonic() - t0
+        self._map_cpu_s += time.thread_time() - c0
 
     def _watch(self, t_start: float, duration_s: float | None, on_close: bool) -> None:
         st = self.link.client.stats
@@ -278,9 +408,10 @@ class LiveSlam:
     # -- the end
     def report(self) -> dict[str, Any]:
         ls = self.link.stats
-        logs = list(self.logs)
-        run_s = (logs[-1].t_s - logs[0].t_s) if len(logs) > 1 else 0.0
         cs = self.link.client.stats
+        run_s = ((self.last_t_s - self.first_t_s) if self.first_t_s is not None
+                 and self.last_t_s is not None else 0.0)
+        full, pred = list(self._full), list(self._pred)
         rep: dict[str, Any] = {
             "stop_reason": self.stop_reason,
             "error": self.error,
@@ -288,22 +419,33 @@ class LiveSlam:
             "revolutions_received": ls.received,
             "revolutions_processed": self.processed,
             "revolutions_skipped": ls.skipped,
+            "revolutions_predicted": self.predicted,
             "skipped_indices": list(ls.skipped_indices),
-            "skipped_reason": (f"processing fell behind: the backlog of {self.link.max_backlog} "
-                               "revolutions was full, the oldest waiting one was dropped"
-                               if ls.skipped else None),
-            "waiting_at_end": self.link.pending,
+            "skipped_reason": (
+                f"processing fell behind: the backlog of {self.link.max_backlog} revolutions "
+                "was full, the oldest waiting one lost its spectra and got a prediction-only "
+                "step (odometer + compass)" if ls.skipped else None),
+            "skipped_discarded": ls.discarded,
+            "waiting_at_end": self.link.pending + self.link.pending_skipped,
+            "max_waiting": ls.max_waiting,
             "pipeline_prediction_only": dict(sorted(self.pipeline_skips.items())),
             "partial_revolutions": cs.partial_revolutions,
             "lost_packets": int(cs.assembler.lost_packets),
             "link": cs.as_dict(),
             "sensor_messages": ls.sensor_messages,
             "sensor_dropped": ls.sensor_dropped,
-            "latency": _percentiles_ms(l.latency_s for l in logs),
-            "processing": _percentiles_ms(l.process_s for l in logs),
+            "latency": _percentiles_ms(x[0] for x in full),
+            "processing": _percentiles_ms(x[1] for x in full),
+            "glue": _percentiles_ms(x[2] for x in full + pred),
+            "prediction_only_processing": _percentiles_ms(x[1] for x in pred),
+            "prediction_only_latency": _percentiles_ms(x[0] for x in pred),
+            "figures_cover_last": self._full.maxlen,
             "run_time_covered_s": round(run_s, 3),
             "maps_written": self.maps_written,
+            "maps_postponed": self.maps_postponed,
             "map_time_s": round(self.map_s, 3),
+            "map_snapshot_time_s": round(self.snapshot_s, 3),
+            "cpu_s": self.cpu_s,
             "t0_unix_s": self.link.t0_unix_s,
         }
         if self.recorder is not None:

@@ -56,7 +56,7 @@ class LinkRecorder:
                  sensor_host: str | None = None, sensor_port: int | None = None,
                  sensor_udp: bool = False, radar_config=None, db_per_count: float | None = None,
                  floor_db: float = -40.0, plane: nmea.LocalTangentPlane | None = None,
-                 idle_timeout_s: float = 7.0) -> None:
+                 idle_timeout_s: float = 7.0, coalesce_s: float = 0.005) -> None:
         from k2pi import RadarConfig
         from k2pi.recording import RecordingWriter
 
@@ -66,8 +66,9 @@ class LinkRecorder:
             source="radar", time_origin_unix_ns=int(self.t0_unix_s * 1e9),
             metadata={"recorder": "k2pi record", "radar": f"{radar_host}:{radar_port}"},
             background_flush=True)
+        # coalesce_s: one socket read per 5 ms at most (fewer wake-ups, same data).
         self.client = ColossusClient(radar_host, radar_port, idle_timeout_s=idle_timeout_s,
-                                     message_hook=self._on_radar)
+                                     coalesce_s=coalesce_s, message_hook=self._on_radar)
         self.sensor_addr = (sensor_host, sensor_port) if sensor_port is not None else None
         self.sensor_udp = sensor_udp
         self.db_per_count = db_per_count
