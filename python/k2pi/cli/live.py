@@ -8,8 +8,9 @@ received → pose written) and processing time. At the end: the outputs of ``k2p
 (trajectory files, map, Fig. 5, ``report.json`` with a ``live`` section) and a summary —
 revolutions received / processed / skipped and why, latency p50 / p99 / max.
 
-``--record RUN.mcap`` also records every message (its own connections and thread: it gets
-everything even when the pipeline falls behind). ``--once`` stops when the radar closes the
+``--record RUN.mcap`` also records every message (``k2pi record`` in a child process with its
+own connections, started before the pipeline's link: it gets everything even when the
+pipeline falls behind or dies). ``--once`` stops when the radar closes the
 connection (the end of a ``k2pi serve`` replay) instead of reconnecting.
 """
 
@@ -98,9 +99,12 @@ def print_live_summary(rep: dict, file=None) -> None:
           f"({rep['sensor_dropped']} dropped)", file=file)
     if "recording" in rep:
         r = rep["recording"]
-        print(f"  recorded to {r['path']}: {r['spectra']} spectra, {r['odometer']} odometer, "
-              f"{r['compass']} compass, {r['gps']} gps, {r['write_errors']} write errors",
-              file=file)
+        if "spectra" in r:
+            print(f"  recorded to {r['path']} (process {r.get('process')}): {r['spectra']} "
+                  f"spectra, {r['odometer']} odometer, {r['compass']} compass, {r['gps']} gps, "
+                  f"{r['write_errors']} write errors", file=file)
+        else:
+            print(f"  recording {r['path']}: {r.get('error')}", file=file)
     if rep.get("error"):
         print(f"  error: {rep['error']}", file=file)
 
@@ -136,11 +140,13 @@ def run(args: argparse.Namespace) -> int:
                     quantiser=quantiser, max_backlog=args.max_backlog)
     recorder = None
     if args.record:
-        from k2pi.link.recorder import LinkRecorder
+        from k2pi.link.recorder import RecorderProcess
 
-        recorder = LinkRecorder(args.record, rh, rp, sensor_host=sh, sensor_port=sp,
-                                sensor_udp=args.sensors_udp, radar_config=radar,
-                                db_per_count=args.db_per_count, floor_db=args.floor_db)
+        recorder = RecorderProcess(args.record, args.radar, sensors=args.sensors,
+                                   sensor_udp=args.sensors_udp,
+                                   radar_config_path=args.radar_config,
+                                   db_per_count=args.db_per_count, floor_db=args.floor_db,
+                                   once=args.once)
     live = LiveSlam(link, slam, args.out, recorder=recorder, map_interval_s=args.map_interval,
                     on_revolution=None if args.quiet else
                     (lambda log: print(_line(log), file=sys.stderr, flush=True)))

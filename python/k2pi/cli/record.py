@@ -20,6 +20,14 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
                    help="dB per count (default 0.5 for 8-bit data, 1/256 for 16-bit)")
     p.add_argument("--floor-db", type=float, default=-40.0)
     p.add_argument("--duration", type=float, default=None, metavar="S")
+    p.add_argument("--once", action="store_true",
+                   help="stop when the radar closes the connection (the end of a replay)")
+    p.add_argument("--stats-json", default=None, metavar="PATH",
+                   help="write the message counts to PATH at the end")
+    p.add_argument("--stop-with-parent", type=int, default=None, metavar="PID",
+                   help=argparse.SUPPRESS)  # k2pi live's child: stop when PID is gone
+    p.add_argument("--ready-line", action="store_true",
+                   help=argparse.SUPPRESS)  # print "k2pi record: connected" on stdout
     return p
 
 
@@ -38,11 +46,37 @@ def run(args: argparse.Namespace) -> int:
                        db_per_count=args.db_per_count, floor_db=args.floor_db)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: rec.stop())
+    if args.stop_with_parent is not None:
+        threading.Thread(target=_stop_with_parent, args=(args.stop_with_parent, rec),
+                         daemon=True).start()
     print(f"k2pi record: {args.radar} -> {args.out}", file=sys.stderr, flush=True)
+    on_connected = None
+    if args.ready_line:
+        def on_connected() -> None:
+            print("k2pi record: connected", flush=True)
     try:
-        rec.run(duration_s=args.duration)
+        rec.run(duration_s=args.duration, once=args.once, on_connected=on_connected)
     except KeyboardInterrupt:
         rec.stop()
+    stats = {**rec.stats.as_dict(), "link": rec.client.stats.as_dict()}
+    if args.stats_json:
+        import json
+        import os
+
+        tmp = args.stats_json + ".tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(stats, fh)
+        os.replace(tmp, args.stats_json)
     print(f"k2pi record: {rec.stats.as_dict()}; link {rec.client.stats.as_dict()}",
           file=sys.stderr)
     return 0
+
+
+def _stop_with_parent(pid: int, rec) -> None:
+    """Stop recording when the process that started this one is gone (re-parented)."""
+    import os
+
+    while not rec.stopped.wait(0.5):
+        if os.getppid() != pid:
+            rec.stop()
+            return

@@ -25,7 +25,10 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
     p.add_argument("--db-per-count", type=float, default=None)
     p.add_argument("--encoder-size", type=int, default=5760)
     p.add_argument("--wait-client", type=float, default=0.0, metavar="S",
-                   help="wait up to S seconds for a first client before starting")
+                   help="wait up to S seconds for the first client(s) before starting")
+    p.add_argument("--clients", type=int, default=1, metavar="N",
+                   help="with --wait-client: wait for N radar clients, e.g. 2 for "
+                        "k2pi live --record (the recorder and the pipeline)")
     return p
 
 
@@ -59,8 +62,11 @@ def run(args: argparse.Namespace) -> int:
                   + (f", sensors on TCP {sensors.address[1]}" if sensors is not None
                      and sensors.tcp_port is not None else ""), file=sys.stderr, flush=True)
             deadline = time.monotonic() + args.wait_client
-            while radar.n_clients == 0 and time.monotonic() < deadline:
+            want = max(1, args.clients)
+            while radar.n_clients < want and time.monotonic() < deadline:
                 time.sleep(0.02)
+            if args.wait_client > 0:
+                time.sleep(0.2)  # the clients' start_fft_data
             onboard = Onboard(radar, sensors, t0_unix_s=t0,
                               quantiser=PowerQuantiser(args.bit_depth, args.floor_db,
                                                        args.db_per_count),

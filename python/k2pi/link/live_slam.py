@@ -21,8 +21,9 @@ are dropped, and it is handed over as a bundle without spectra but with all its 
 messages, on which the pipeline runs a prediction-only step (odometer + compass, ~2 ms: no
 imaging, no matching). No odometer distance is lost, the trajectory keeps one pose per
 revolution, and the skipped revolutions are counted and listed. A recorder (``recorder``)
-has its own connections to the radar and the sensor stream and its own thread, so it
-receives every message whatever the pipeline does.
+has its own connections to the radar and the sensor stream, in a child process
+(:class:`~k2pi.link.recorder.RecorderProcess`) or a thread, so it receives every message
+whatever the pipeline does.
 
 The map is written by a background thread at the lowest CPU priority (nice 19) from a
 snapshot of the pipeline's state taken between two revolutions, so a map write (hundreds of
@@ -164,8 +165,9 @@ CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,s
 class LiveSlam:
     """Run a :class:`~k2pi.pipeline.ScanSlam` on a :class:`~k2pi.link.live.LiveLink` (module doc).
 
-    ``recorder``: an optional :class:`~k2pi.link.recorder.LinkRecorder` run in its own thread
-    for the whole session. ``on_revolution(log)`` is called after each processed revolution
+    ``recorder``: an optional :class:`~k2pi.link.recorder.RecorderProcess` (a child process,
+    started and connected before the pipeline's own link, what ``k2pi live --record`` uses) or
+    :class:`~k2pi.link.recorder.LinkRecorder` (run in a thread of this process). ``on_revolution(log)`` is called after each processed revolution
     (the CLI prints it). ``log_size``: how many revolutions the latency figures cover (the
     last ones; the CSV has them all).
     """
@@ -204,6 +206,8 @@ class LiveSlam:
         self._map_thread: threading.Thread | None = None
         self._map_cpu_s = 0.0
         self._csv: Any = None
+        self.recording: dict[str, Any] = {}
+        self.recording_ready = False
         self._axis_ok: tuple[Any, bool] = (None, False)
 
     def stop(self, reason: str = "stopped") -> None:
@@ -227,10 +231,7 @@ class LiveSlam:
         t_start = time.monotonic()
         cpu0 = time.process_time()
         thread_cpu0 = time.thread_time()
-        if self.recorder is not None:
-            self._rec_thread = threading.Thread(target=self._record, daemon=True,
-                                                name="k2pi-live-recorder")
-            self._rec_thread.start()
+        self._start_recorder()
         watch = threading.Thread(target=self._watch, args=(t_start, duration_s,
                                                             stop_when_radar_closes),
                                  daemon=True, name="k2pi-live-watch")
@@ -385,6 +386,18 @@ class LiveSlam:
                 return
 
     # -- the recorder
+    def _start_recorder(self) -> None:
+        if self.recorder is None:
+            return
+        if hasattr(self.recorder, "finish"):  # a RecorderProcess: a child process
+            # Connected before the pipeline's own link, so that it sees everything the
+            # pipeline sees.
+            self.recording_ready = self.recorder.start()
+            return
+        self._rec_thread = threading.Thread(target=self._record, daemon=True,
+                                            name="k2pi-live-recorder")
+        self._rec_thread.start()
+
     def _record(self) -> None:
         try:
             self.recorder.run()
@@ -392,6 +405,14 @@ class LiveSlam:
             self.error = self.error or f"recorder: {type(exc).__name__}: {exc}"
 
     def _finish_recorder(self, drain: bool) -> None:
+        if self.recorder is not None and hasattr(self.recorder, "finish"):
+            self.recording = self.recorder.finish(drain=drain)
+            err = self.recording.get("error") or (
+                f"recorder exit code {self.recording['exit_code']}"
+                if self.recording.get("exit_code") not in (0, None) else None)
+            if err:
+                self.error = self.error or f"recorder: {err}"
+            return
         if self.recorder is None or self._rec_thread is None:
             return
         if drain:
@@ -448,8 +469,12 @@ class LiveSlam:
             "cpu_s": self.cpu_s,
             "t0_unix_s": self.link.t0_unix_s,
         }
-        if self.recorder is not None:
-            rep["recording"] = {"path": str(self.recorder.writer.path),
+        if self.recorder is not None and hasattr(self.recorder, "finish"):
+            rep["recording"] = {"path": str(self.recorder.path), "process": self.recorder.pid,
+                                "connected_before_start": self.recording_ready,
+                                **self.recording}
+        elif self.recorder is not None:
+            rep["recording"] = {"path": str(self.recorder.writer.path), "process": None,
                                 **self.recorder.stats.as_dict(),
                                 "link": self.recorder.client.stats.as_dict()}
         return rep

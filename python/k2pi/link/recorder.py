@@ -17,11 +17,16 @@ k2pi recording (MCAP, docs/recording.md), streamed to disk.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any, Callable
 
 
 from k2pi.link import nmea, odometer
@@ -151,8 +156,19 @@ class LinkRecorder:
             self.stats.unhandled += 1  # RMC / VTG: redundant with GGA and the odometer
 
     # -- run
-    def run(self, *, duration_s: float | None = None, max_connects: int | None = None) -> None:
-        """Record until :meth:`stop`, ``duration_s``, or the radar is gone for good."""
+    @property
+    def connected(self) -> bool:
+        """The radar session is up (configuration received) and so is the sensor stream."""
+        return self.client.stats.sessions >= 1 and (
+            self.sensor_addr is None or self.sensor_udp or self._sensor_rx is not None)
+
+    def run(self, *, duration_s: float | None = None, max_connects: int | None = None,
+            once: bool = False, tail_s: float = 0.3,
+            on_connected: Callable[[], None] | None = None) -> None:
+        """Record until :meth:`stop`, ``duration_s``, or the radar is gone for good; with
+        ``once``, until the radar closes its first session (the end of a replay), then
+        ``tail_s`` more for the last sensor lines. ``on_connected()`` is called once the
+        radar session and the sensor stream are up."""
         sensor_th = None
         if self.sensor_addr is not None:
             sensor_th = threading.Thread(target=self._sensor_loop, daemon=True)
@@ -162,6 +178,11 @@ class LinkRecorder:
             timer = threading.Timer(duration_s, self.stop)
             timer.daemon = True
             timer.start()
+        watch = None
+        if once or on_connected is not None:
+            watch = threading.Thread(target=self._watch, args=(once, tail_s, on_connected),
+                                     daemon=True)
+            watch.start()
         try:
             for _ in self.client.messages(max_connects=max_connects):
                 pass
@@ -173,6 +194,23 @@ class LinkRecorder:
                 sensor_th.join(2.0)
             self.writer.close()
 
+    def _watch(self, once: bool, tail_s: float, on_connected) -> None:
+        st = self.client.stats
+        told = on_connected is None
+        while not self._stop.wait(0.02):
+            if not told and self.connected:
+                told = True
+                on_connected()
+            if once and st.sessions >= 1 and (st.disconnects + st.idle_timeouts) >= 1:
+                self._stop.wait(tail_s)
+                self.stop()
+                return
+
+    @property
+    def stopped(self) -> threading.Event:
+        """Set once the recorder is told to stop."""
+        return self._stop
+
     def stop(self) -> None:
         self._stop.set()
         self.client.stop()
@@ -180,4 +218,95 @@ class LinkRecorder:
             self._sensor_rx.stop()
 
 
-__all__ = ["LinkRecorder", "RecorderStats"]
+class RecorderProcess:
+    """``k2pi record`` in a child process, for ``k2pi live --record``.
+
+    The recording then has its own interpreter (no GIL shared with the pipeline), its own
+    connections and its own memory: whatever the pipeline does — falls behind, stalls,
+    crashes — the recorder keeps reading its sockets. The child stops when told
+    (:meth:`finish`), when the radar closes its session (``once``: the end of a replay), or
+    when this process dies. Its counts come back in a JSON file at the end.
+    """
+
+    def __init__(self, path: str | Path, radar: str, *, sensors: str | None = None,
+                 sensor_udp: bool = False, radar_config_path: str | None = None,
+                 db_per_count: float | None = None, floor_db: float = -40.0,
+                 once: bool = False) -> None:
+        self.path = Path(path)
+        self.stats_path = self.path.with_name(self.path.name + ".stats.json")
+        cmd = [sys.executable, "-m", "k2pi.cli", "record", str(self.path), "--radar", radar,
+               "--floor-db", repr(float(floor_db)), "--stats-json", str(self.stats_path),
+               "--stop-with-parent", str(os.getpid()), "--ready-line"]
+        if sensors:
+            cmd += ["--sensors", sensors] + (["--sensors-udp"] if sensor_udp else [])
+        if radar_config_path:
+            cmd += ["--config", str(radar_config_path)]
+        if db_per_count is not None:
+            cmd += ["--db-per-count", repr(float(db_per_count))]
+        if once:
+            cmd.append("--once")
+        self.cmd = cmd
+        self.proc: subprocess.Popen | None = None
+        self._reader: threading.Thread | None = None
+        self.result: dict[str, Any] = {}
+        self._ready = threading.Event()
+
+    def start(self, *, ready_timeout_s: float = 20.0) -> bool:
+        """Start the child; wait until it is connected (True) or ``ready_timeout_s``."""
+        try:
+            self.stats_path.unlink()
+        except OSError:
+            pass
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        self._reader = threading.Thread(target=self._read_stdout, daemon=True)
+        self._reader.start()
+        deadline = time.monotonic() + ready_timeout_s
+        while not self._ready.wait(0.05):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                break
+        return self._ready.is_set()
+
+    def _read_stdout(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("k2pi record: connected"):
+                self._ready.set()
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    def finish(self, *, drain: bool, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Stop the child: with ``drain`` let it read its connection to the end first (it
+        stops by itself when the radar closes: ``once``), else at once (SIGTERM). Returns
+        its counts (``{"error": ...}`` if it could not report)."""
+        if self.proc is None:
+            return {"error": "the recorder was never started"}
+        if drain:
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                pass
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        if self._reader is not None:
+            self._reader.join(5.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        try:
+            self.result = json.loads(self.stats_path.read_text())
+            self.stats_path.unlink()
+        except (OSError, ValueError) as exc:
+            self.result = {"error": f"no counts from the recorder (exit code "
+                                    f"{self.proc.returncode}): {exc}"}
+        self.result["exit_code"] = self.proc.returncode
+        return self.result
+
+
+__all__ = ["LinkRecorder", "RecorderProcess", "RecorderStats"]
