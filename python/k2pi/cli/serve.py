@@ -26,6 +26,10 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
     p.add_argument("--encoder-size", type=int, default=5760)
     p.add_argument("--wait-client", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for the first client(s) before starting")
+    p.add_argument("--loop", type=int, default=1, metavar="N",
+                   help="replay the recording N times in a row (0: forever), each pass shifted "
+                        "in time by the recording's span: for a closed-loop drive "
+                        "(e.g. the simulated park lap), a drive N times as long")
     p.add_argument("--clients", type=int, default=1, metavar="N",
                    help="with --wait-client: wait for N radar clients, e.g. 2 for "
                         "k2pi live --record (the recorder and the pipeline)")
@@ -35,16 +39,21 @@ def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentP
 def run(args: argparse.Namespace) -> int:
     import k2pi
     from k2pi.link.onboard import Onboard
-    from k2pi.link.replay import open_replay, recording_events
+    from k2pi.errors import InvalidInputError
+    from k2pi.link.replay import looped_revolutions, open_replay, recording_events
     from k2pi.link.sensors_server import SensorServer, SimSensorEncoder
     from k2pi.link.server import ColossusServer, PowerQuantiser
     from k2pi.recording import Recording
 
     factory = getattr(k2pi, "RangeProcessor", None)
+    if args.loop < 0:
+        raise InvalidInputError(f"--loop must be ≥ 0 (0: forever), got {args.loop}")
     with Recording(args.run) as rec:
         origin_ns = rec.time_origin_unix_ns
         colossus, revs, spectra, proc = open_replay(rec, processor_factory=factory,
                                                     encoder_size=args.encoder_size)
+        if args.loop != 1:
+            revs = looped_revolutions(revs, rec, args.loop or None)
         t0 = origin_ns * 1e-9 if origin_ns else time.time()
         radar = ColossusServer(colossus, host=args.host, port=args.port,
                                bit_depth=args.bit_depth)
@@ -58,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
             if sensors is not None:
                 sensors.start()
             print(f"k2pi serve: {args.run} ({'spectra' if spectra else 'beat frames'}) at "
-                  f"{args.rate}x; Colossus on {radar.address[0]}:{radar.address[1]}"
+                  f"{args.rate}x" + (f", {args.loop or 'endless'} passes" if args.loop != 1
+                                     else "") + "; Colossus on {radar.address[0]}:{radar.address[1]}"
                   + (f", sensors on TCP {sensors.address[1]}" if sensors is not None
                      and sensors.tcp_port is not None else ""), file=sys.stderr, flush=True)
             deadline = time.monotonic() + args.wait_client

@@ -25,7 +25,7 @@ has its own connections to the radar and the sensor stream, in a child process
 (:class:`~k2pi.link.recorder.RecorderProcess`) or a thread, so it receives every message
 whatever the pipeline does.
 
-The map is written by a background thread at the lowest CPU priority (nice 19) from a
+The map is written by a background thread at a low CPU priority (nice 10) from a
 snapshot of the pipeline's state taken between two revolutions, so a map write (hundreds of
 milliseconds) never holds up the revolution being processed; if a map write is still running
 when the next one is due, that one is postponed.
@@ -157,6 +157,11 @@ class _MapSnapshot:
 
         return ScanSlam.global_map(self)  # type: ignore[arg-type]
 
+
+# The map thread's niceness: below the pipeline (sharing a core with a busy pipeline thread it
+# gets ~1/10 of it: weights 110 vs 1024) but not 19, at which a loaded machine (load 8 on 2
+# cores) starved one map write for 51 s.
+MAP_NICE = 10
 
 CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,skipped,"
               "pipeline_skipped\n")
@@ -359,8 +364,8 @@ class LiveSlam:
     def _write_map(self, snap: _MapSnapshot) -> None:
         from k2pi.cli.process import _write_map
 
-        try:  # the lowest CPU priority for this thread only (Linux: threads have their own)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        try:  # a low CPU priority for this thread only (Linux: threads have their own)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), MAP_NICE)
         except (AttributeError, OSError):
             pass
         t0 = time.monotonic()
