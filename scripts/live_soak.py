@@ -174,8 +174,13 @@ def main(argv: list[str] | None = None) -> int:
         import k2pi
 
         rec_in = out / "lap.mcap"
-        lap_s = k2pi.Simulator("park", seed=args.seed).duration_s
-        passes = max(1, math.ceil(args.stream_s / math.ceil(lap_s)))
+        sim = k2pi.Simulator("park", seed=args.seed)
+        lap_s = sim.duration_s
+        # The recording holds whole revolutions: its span (what --loop shifts each pass by)
+        # is revolutions / rate, the lap's last fraction of a revolution (the vehicle coming
+        # to rest, a few cm) is not in it.
+        span_s = sim.revolutions / sim.config.rotation_rate_hz
+        passes = max(1, math.ceil(args.stream_s / span_s - 1e-9))
         if not rec_in.exists():
             print(f"simulating one park lap ({lap_s:.0f} s) -> {rec_in}", flush=True)
             subprocess.run(k2pi_cmd + ["simulate", "park", "--seed", str(args.seed), "--out",
