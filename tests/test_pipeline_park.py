@@ -1,9 +1,10 @@
 """The full ``park`` evaluation (issue 4 §4) on a seed the pipeline was not tuned on
 (tuning used seed 0; this is seed 2). Slow: one ≈1 km, ≈330 s drive simulated and processed.
 
-What is asserted is what the pipeline achieves today (the loop closes; SLAM beats dead
-reckoning; outputs valid). The issue's stricter targets that are NOT met yet are kept as a
-strict xfail, so that meeting them is noticed (docs/pipeline.md has the measured table)."""
+The issue's targets are asserted as they stand: ATE RMSE ≤ 0.5 m and ≥ 5× below dead
+reckoning, NEES inside the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses, the loop closing
+to ≤ 0.3 % of the distance. They are met on seeds 0 and 2, not on every seed (seed 1: ATE
+≈ 1.5 m; docs/pipeline.md has the table)."""
 
 from __future__ import annotations
 
@@ -37,7 +38,6 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     assert park_report["landmark_frames"] >= 40
 
 
-@pytest.mark.xfail(strict=True, reason="issue 4 §4 targets not met yet (see docs/pipeline.md)")
 def test_park_issue_targets(park_report: dict[str, Any]) -> None:
     m = park_report["metrics"]
     assert m["slam"]["ate"]["rmse_m"] <= 0.5

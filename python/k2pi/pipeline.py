@@ -83,10 +83,13 @@ class ImagingStage:
     width_px: int = 256  # square image, even
     cell_m: float = 0.8
     integrate_scans: int = 10  # scans averaged into a landmark frame's stored image (speckle reduction; paper: 10 over ~10 m)
-    match_scans: int = 3  # scans averaged into the image matched each revolution (fewer: less compass error inside it)
+    match_scans: int = 1  # scans averaged into the image matched each revolution (1: no relative-pose error inside it; measured best on park seed 0)
     gate_min_m: float = 4.0  # nearer cells are dropped (leakage, the vehicle itself)
     target_height_m: float = 1.5  # typical echo height: slant range → ground range with the radar's mount height
     motion_compensation: bool = True  # each azimuth placed with its own pose
+    yaw_profile: str = "radar"  # yaw through a revolution for motion compensation: "radar" (constant rate from the filter) or "compass"
+    turn_change_deg: float = 3.0  # "radar" profile: a compass increment this far from the filter's rate is a turn starting/ending
+    register_with_estimate: bool = True  # integrate scans at the filter's (radar-corrected) poses, not dead reckoning's
     highpass_m: float = 4.0  # subtract a Gaussian blur of this σ (m) from the matched image (0 = off)
     normalise: bool = False  # divide each range ring by its median over azimuth (removes the range law)
     floor_db: float = 0.0  # matched image = max(integrated dB above the ring median, floor_db)
@@ -126,15 +129,22 @@ class EkfStage:
     """``[ekf]``: the trajectory EKF (paper eq. 5) and its motion model."""
 
     gate_mahalanobis2: float = 16.27  # χ²₃ 99.9 %
+    radar_odometry: bool = False  # predict with the scan-to-scan radar increment (yaw) fused with the odometer (translation)
+    odometry_min_yaw_std_deg: float = 0.1  # floor added to the scan-to-scan match's yaw σ
+    odometry_min_translation_std_m: float = 0.05  # floor added to its translation σ
+    state_time: str = "mid"  # the filter's time in a revolution: "mid" (its middle) or "end" (last azimuth)
     odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it
     odometer_noise_m: float = 0.01
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
     yaw_increment_std_deg: float = 0.7  # compass-difference yaw increment per revolution
     initial_position_std_m: float = 0.01
-    initial_yaw_std_deg: float = 4.0  # compass bias + disturbance at the start (seen: 4.7° on park seed 0)
-    compass_update: bool = True  # also use the compass as an absolute heading observation
-    compass_std_deg: float = 7.0  # its σ when used, per revolution (bias + disturbance + noise, inflated for their correlation over ~25 m)
+    initial_yaw_std_deg: float = 2.1  # error of the first compass reading less its constant bias (local disturbance + noise)
+    compass_update: bool = False  # also use the compass as an absolute heading observation (see docs/pipeline.md: off by default)
+    compass_std_deg: float = 2.0  # σ of one heading observation: the local disturbance (+ smoothed noise), bias excluded
+    compass_update_distance_m: float = 50.0  # travel between heading observations, so that their disturbances are ~independent
+    compass_bias_std_deg: float = 2.0  # prior σ of the compass's constant bias: unobservable, reported as a rotation of the whole estimate about the start
     compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
+    interpolate_compass: bool = True  # yaw between compass readings interpolated (the reckoner holds the last reading)
     compass_jump_deg: float = 20.0  # a step between consecutive readings larger than this is a jump
     odometer_timeout_s: float = 0.5  # no odometer message for this long: "odometer silent"
     max_speed_mps: float = 4.5  # motion uncertainty while the odometer is silent
@@ -160,6 +170,8 @@ _STAGES: dict[str, type] = {
 
 _CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("matching", "method"): ("rotation", "fourier_mellin"),
+    ("imaging", "yaw_profile"): ("radar", "compass"),
+    ("ekf", "state_time"): ("mid", "end"),
     ("matching", "mode"): ("phase", "cross"),
     ("range", "window"): ("rect", "hann", "hamming", "blackman", "blackman-harris"),
 }
@@ -177,6 +189,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("imaging", "floor_db"): (-100.0, 100.0),
     ("imaging", "highpass_m"): (0.0, 1000.0),
     ("imaging", "target_height_m"): (-50.0, 50.0),
+    ("imaging", "turn_change_deg"): (0.0, 180.0),
     ("matching", "rotation_range_deg"): (0.0, 45.0),
     ("matching", "rotation_step_deg"): (0.01, 10.0),
     ("matching", "refine_steps"): (0, 10),
@@ -196,6 +209,10 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("ekf", "initial_position_std_m"): (0.0, 1e4),
     ("ekf", "initial_yaw_std_deg"): (0.0, 180.0),
     ("ekf", "compass_std_deg"): (1e-3, 180.0),
+    ("ekf", "compass_update_distance_m"): (0.0, 1e6),
+    ("ekf", "compass_bias_std_deg"): (0.0, 180.0),
+    ("ekf", "odometry_min_yaw_std_deg"): (0.0, 90.0),
+    ("ekf", "odometry_min_translation_std_m"): (0.0, 100.0),
     ("ekf", "compass_jump_deg"): (1.0, 180.0),
     ("ekf", "compass_smoothing"): (0, 50),
     ("ekf", "odometer_timeout_s"): (0.01, 1e3),
@@ -431,6 +448,11 @@ class ScanSlam:
             max_azimuth_gap_rad=math.radians(c.imaging.max_azimuth_gap_deg),
         )
         self._prev_t: float | None = None
+        self._prev_tref = 0.0
+        self._compass_travel_m = 0.0
+        self._start_xy = np.zeros(2)
+        self._prev_image: tuple[np.ndarray, float] | None = None
+        self._odo_searcher: Any = None
         self._prev_dr: np.ndarray | None = None
         self._last_odo_t: float | None = None
         self._last_heading: float | None = None
@@ -444,6 +466,10 @@ class ScanSlam:
         self._half_extent_m = 0.5 * w * c.imaging.cell_m
         self._last_match_ok = True
         self._odo_silent = False
+        self._img_anchor: tuple[float, float, float] | None = None
+        self._yaw_t = np.zeros(0)
+        self._yaw_y = np.zeros(0)
+        self._post_hist: deque[tuple[float, float]] = deque(maxlen=2)  # (t_end, posterior yaw)
 
     # ---- bookkeeping ------------------------------------------------------------------
 
@@ -479,7 +505,17 @@ class ScanSlam:
                 pose[2] = wrap(np.pi / 2 - float(comp["heading_rad"][0]))
         cov = np.diag([c.initial_position_std_m**2, c.initial_position_std_m**2, math.radians(c.initial_yaw_std_deg) ** 2])
         cov = cov + np.eye(3) * 1e-12
-        self.ekf = TrajectoryEkf(tuple(float(v) for v in pose), cov)
+        self._start_xy = np.array(pose[:2], dtype=np.float64)
+        fcov = cov.copy()
+        if not c.compass_update:
+            # Without heading observations the filter runs in its own frame, the one its
+            # initial yaw defines: nothing it observes can see a rotation of the whole
+            # estimate, and a large global-yaw variance inside an EKF makes its linearised
+            # relative updates inconsistent (spurious information; measured on park seed 0:
+            # 3x the ATE, gated matches). The initial yaw error is reported instead, as a
+            # rotation about the start (_reported_covariance).
+            fcov[2, 2] = 1e-12
+        self.ekf = TrajectoryEkf(tuple(float(v) for v in pose), fcov)
         self.ekf.gate_mahalanobis2 = c.gate_mahalanobis2
         self.dr = DeadReckoner(
             t0_s=float(t_first),
@@ -523,6 +559,7 @@ class ScanSlam:
             tc, h = tc[keep], h[keep]
             h = self._dejump(h, tc, index)
             h = self._smooth_compass(tc, h)
+            self._track_yaw(tc, h)
         else:
             tc = h = np.zeros(0)
         coasting = False
@@ -590,11 +627,59 @@ class ScanSlam:
             out[i] = (hi - self._compass_offset) % (2 * np.pi)
         return out
 
-    def _dr_poses(self, t: np.ndarray) -> np.ndarray:
+    def _track_yaw(self, t: np.ndarray, h: np.ndarray) -> None:
+        """Keeps the (filtered) compass yaw readings for :meth:`_yaw_at`."""
+        if len(t) == 0:
+            return
+        y = np.pi / 2 - np.asarray(h, dtype=np.float64)
+        prev = self._yaw_y[-1:] if len(self._yaw_y) else y[:1]
+        y = np.unwrap(np.concatenate([prev, y]))[1:]
+        self._yaw_t = np.concatenate([self._yaw_t, np.asarray(t, dtype=np.float64)])[-64:]
+        self._yaw_y = np.concatenate([self._yaw_y, y])[-64:]
+
+    def _yaw_at(self, t: np.ndarray) -> np.ndarray | None:
+        """The compass yaw at the times ``t``, linearly interpolated between readings and
+        extrapolated (≤ 0.15 s) at the rate of the last two. The reckoner holds the last
+        reading until the next one: at the 24°/s of a tight turn a 10 Hz compass is then up
+        to 2.4° stale, which rotates the scan images and the predicted increment."""
+        ty, yy = self._yaw_t, self._yaw_y
+        if len(ty) == 0:
+            return None
+        t = np.asarray(t, dtype=np.float64)
+        out = np.interp(t, ty, yy)
+        if len(ty) >= 2 and ty[-1] > ty[-2]:
+            rate = (yy[-1] - yy[-2]) / (ty[-1] - ty[-2])
+            late = t > ty[-1]
+            out[late] = yy[-1] + rate * np.minimum(t[late] - ty[-1], 0.15)
+        return wrap(out)
+
+    def _reckoned_poses(self, t: np.ndarray) -> np.ndarray:
+        """Dead-reckoned poses (odometer + compass) at the times ``t`` (clamped to its span),
+        the yaw interpolated between compass readings (:meth:`_yaw_at`)."""
         assert self.dr is not None
         s0, s1 = self.dr.span_s
         tt = np.clip(np.ascontiguousarray(t, dtype=np.float64), s0, s1)
-        return self.dr.poses_at(np.ascontiguousarray(tt))[0]
+        p = self.dr.poses_at(np.ascontiguousarray(tt))[0]
+        if self.config.ekf.interpolate_compass:
+            y = self._yaw_at(np.asarray(t, dtype=np.float64))
+            if y is not None:
+                p = p.copy()
+                p[:, 2] = y
+        return p
+
+    def _dr_poses(self, t: np.ndarray) -> np.ndarray:
+        """The poses the scan images are built with: the dead-reckoned positions, and, when
+        ``imaging.yaw_profile = "radar"``, a yaw that turns at a constant rate through the
+        revolution, anchored at the dead-reckoned yaw at its end. The compass's white noise
+        (0.5° per reading) would otherwise rotate the scan about its mid time relative to the
+        end of the revolution by ≈ 0.5°, an error no later match can see."""
+        p = self._reckoned_poses(t)
+        a = self._img_anchor
+        if a is not None:
+            t_end, yaw_end, rate = a
+            p = p.copy()
+            p[:, 2] = wrap(yaw_end + rate * (np.asarray(t, dtype=np.float64) - t_end))
+        return p
 
     # ---- one revolution ---------------------------------------------------------------
 
@@ -609,8 +694,17 @@ class ScanSlam:
             t_end = (self._prev_t or 0.0) + 1.0 / self.radar.rotation_rate_hz
         else:
             t_end = float(t_az[-1])
+        # The filter's time: the middle of the revolution (default) or its end. At the middle,
+        # an error in the yaw rate used for motion compensation twists the scan symmetrically
+        # instead of rotating it about the end.
+        half = 0.5 / self.radar.rotation_rate_hz
+        if c.ekf.state_time == "mid":
+            t_ref = 0.5 * (float(t_az[0]) + t_end) if t_az.size and np.all(np.isfinite(t_az)) else t_end - half
+        else:
+            t_ref = t_end
         if self.ekf is None:
             self._start(rev, float(t_az[0]) if t_az.size else 0.0)
+            self._prev_tref = float(t_az[0]) if t_az.size else 0.0
         assert self.ekf is not None and self.dr is not None
         if self._prev_t is not None and t_end <= self._prev_t:
             self._event("revolution_out_of_order", index, t_end, f"ends at {t_end:.3f} s, not after {self._prev_t:.3f} s")
@@ -620,6 +714,7 @@ class ScanSlam:
         if self.results and gap > 0.5 / self.radar.rotation_rate_hz:
             self._event("recording_gap", index, t_end, f"{gap:.2f} s of data missing before this revolution: prediction with inflated covariance")
             self._scans.clear()
+            self._prev_image = None
             gap_s = gap
 
         # 1. sensors and prediction
@@ -635,47 +730,72 @@ class ScanSlam:
         if odo_silent:
             self._count("revolutions_odometer_silent")
         self._odo_silent = odo_silent
-        dr_end = self._dr_poses(np.array([t_end]))[0]
+        self._img_anchor = None
+        dr_end = self._reckoned_poses(np.array([t_ref]))[0]
         assert self._prev_dr is not None
         u = compose(inverse(self._prev_dr), dr_end)
-        dt = t_end - (self._prev_t or t_end)
+        dt = max(t_ref - self._prev_tref, 0.0)
         q = self._motion_covariance(u, dt, odo_silent)
         if gap_s > 0:
             # The odometer's increments over the gap are lost with it: any motion up to the
             # top speed is possible.
             q = q + np.diag([(c.ekf.max_speed_mps * gap_s) ** 2, (0.3 * c.ekf.max_speed_mps * gap_s) ** 2, math.radians(5.0) ** 2])
-        try:
-            self.ekf.predict(tuple(float(v) for v in u), q)
-        except K2piError as exc:
-            self._event("prediction_failed", index, t_end, str(exc))
+        x_last = np.array(self.ekf.vehicle_pose)
         self._prev_dr = dr_end
         self._prev_t = t_end
-        if c.ekf.compass_update and len(_structured(rev, "compass")):
-            try:
-                out = self.ekf.update_heading(float(dr_end[2]), math.radians(c.ekf.compass_std_deg) ** 2)
-                self._count("compass_updates" if out.accepted else "compass_updates_gated")
-            except K2piError as exc:
-                self._event("compass_update_failed", index, t_end, str(exc))
+        self._prev_tref = t_ref
+        self._compass_travel_m += float(math.hypot(u[0], u[1]))
+        has_compass = len(_structured(rev, "compass")) > 0
         t0 = self._timed("sensors_predict", t0)
 
         # 2. range processing
         skip = self._check_revolution(rev, t_az)
         if skip is not None:
+            self._predict(u, q, dr_end, has_compass, index, t_end)
+            self._prev_image = None
             self._event("revolution_skipped", index, t_end, skip)
-            return self._result(index, t_end, [], None, skip, dr_end, rev)
+            return self._result(index, t_ref, [], None, skip, dr_end, rev)
         power, az, t_used = self._range_process(rev, t_az)
         t0 = self._timed("range_processing", t0)
         if self._flat(power):
             why = "no signal: every range bin of every azimuth has the same power (dead front end?)"
+            self._predict(u, q, dr_end, has_compass, index, t_end)
+            self._prev_image = None
             self._event("revolution_skipped", index, t_end, why)
-            return self._result(index, t_end, [], None, why, dr_end, rev)
+            return self._result(index, t_ref, [], None, why, dr_end, rev)
 
         # 3. imaging
-        self._scans.append(self._scan_image(t_used, az, power))
-        psi_k = float(self.ekf.vehicle_pose[2])
-        image, valid = self._integrated_image(dr_end, psi_k, c.imaging.match_scans)
+        self._img_anchor = self._yaw_profile(t_ref, dr_end, u, dt)
+        lin, mask, wfr_dr = self._scan_image(t_used, az, power)
+        self._img_anchor = None
+        # The image is built at the dead-reckoned prior; its rotation psi_k is only a label
+        # (the measurement formula uses it), so it need not be the final prior.
+        x_prior = compose(x_last, u)
+        if c.imaging.register_with_estimate:
+            # The scan is placed at the filter's pose (its within-revolution offset from dead
+            # reckoning): older scans then sit at their radar-corrected poses, and the image
+            # is not smeared by the compass error accumulated along the integration length.
+            self._scans.append((lin, mask, compose(x_prior, compose(inverse(dr_end), wfr_dr))))
+            img_ref = x_prior
+        else:
+            self._scans.append((lin, mask, wfr_dr))
+            img_ref = dr_end
+        psi_k = float(x_prior[2])
+        image, valid = self._integrated_image(img_ref, psi_k, c.imaging.match_scans)
         self._last_image, self._last_psi = image, psi_k
         t0 = self._timed("imaging", t0)
+
+        # Prediction: the radar's own increment from the previous revolution's image (scan-to-
+        # scan odometry) when it matches, fused with the odometer's distance; else dead reckoning.
+        if c.ekf.radar_odometry and self._prev_image is not None and valid >= 0.05:
+            u, q = self._radar_increment(image, psi_k, u, q, index, t_end)
+        self._prev_image = (image, psi_k)
+        self._predict(u, q, dr_end, has_compass, index, t_end)
+        if c.imaging.register_with_estimate:
+            x_pred = np.array(self.ekf.vehicle_pose)
+            self._scans[-1] = (lin, mask, compose(x_pred, compose(inverse(x_prior), self._scans[-1][2])))
+            x_prior = x_pred
+        t0 = self._timed("odometry_predict", t0)
 
         # 4-5. matching and updates
         matches = self._match_and_update(image, valid, psi_k, index, t_end)
@@ -683,21 +803,28 @@ class ScanSlam:
         accepted = any(m["accepted"] for m in matches)
         if matches:
             self._last_match_ok = accepted
+        x_post = np.array(self.ekf.vehicle_pose)
+        self._post_hist.append((t_ref, float(x_post[2])))
+        if c.imaging.register_with_estimate:
+            # Re-place this revolution's scan at the updated pose for the later images.
+            self._scans[-1] = (lin, mask, compose(x_post, compose(inverse(x_prior), self._scans[-1][2])))
+            img_ref = x_post
 
         # 6. landmark frames
         new_frame = None
         if self._needs_frame() and (not c.frames.require_match or accepted or not self.frames or not matches):
             try:
-                stored = image
-                if c.imaging.integrate_scans != c.imaging.match_scans:
-                    stored, valid = self._integrated_image(dr_end, psi_k, c.imaging.integrate_scans)
+                stored, psi_j = image, psi_k
+                if c.imaging.integrate_scans != c.imaging.match_scans or c.imaging.register_with_estimate:
+                    psi_j = float(x_post[2]) if c.imaging.register_with_estimate else psi_k
+                    stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans)
                 j = self.ekf.augment()
-                self.frames.append(LandmarkFrame(j, stored, psi_k, t_end, index, valid))
+                self.frames.append(LandmarkFrame(j, stored, psi_j, t_ref, index, valid))
                 new_frame = j
             except K2piError as exc:
                 self._event("augment_failed", index, t_end, str(exc))
         self._timed("frames", t0)
-        return self._result(index, t_end, matches, new_frame, None, dr_end, rev)
+        return self._result(index, t_ref, matches, new_frame, None, dr_end, rev)
 
     def _result(
         self, index: int, t_s: float, matches: list[dict[str, Any]], new_frame: int | None,
@@ -707,13 +834,17 @@ class ScanSlam:
         tp = None
         if rev is not None:
             p = getattr(rev, "true_pose", None)
-            if p is not None and len(p) and np.all(np.isfinite(p[-1])):
-                tp = np.array(p[-1], dtype=np.float64)
+            ta = np.asarray(getattr(rev, "t_s", np.zeros(0)), dtype=np.float64)
+            if p is not None and len(p):
+                # The true pose at the filter's time (the azimuth nearest it).
+                k = int(np.argmin(np.abs(ta - t_s))) if ta.shape == (len(p),) and np.all(np.isfinite(ta)) else len(p) - 1
+                if np.all(np.isfinite(p[k])):
+                    tp = np.array(p[k], dtype=np.float64)
         r = StepResult(
             revolution=index,
             t_s=t_s,
             pose=np.array(self.ekf.vehicle_pose),
-            covariance=np.array(self.ekf.vehicle_covariance),
+            covariance=self._reported_covariance(),
             dead_reckoning=np.array(dr if dr is not None else self._prev_dr),
             true_pose=tp,
             matches=matches,
@@ -723,6 +854,131 @@ class ScanSlam:
         if skipped is None or skipped != "out of order":
             self.results.append(r)
         return r
+
+    def _yaw_profile(self, t_end: float, dr_end: np.ndarray, u: np.ndarray, dt: float) -> tuple[float, float, float] | None:
+        """(t_end, yaw at t_end, yaw rate) of the scan image's yaw profile, or None (the
+        dead-reckoned yaw). The rate is the filter's over the previous revolution (radar-
+        corrected), unless this revolution's compass increment disagrees with it by more
+        than ``imaging.turn_change_deg`` (a turn starts or ends: the compass rate is used)."""
+        ci = self.config.imaging
+        if ci.yaw_profile != "radar" or dt <= 0:
+            return None
+        rate_c = float(u[2]) / dt
+        if len(self._post_hist) < 2:
+            return (t_end, float(dr_end[2]), rate_c)
+        (ta, ya), (tb, yb) = self._post_hist[0], self._post_hist[-1]
+        if tb - ta <= 0 or t_end - tb > 1.5 * dt + 1e-9:
+            return (t_end, float(dr_end[2]), rate_c)
+        rate_r = float(wrap(yb - ya)) / (tb - ta)
+        rate = rate_r if abs(rate_c - rate_r) * dt <= math.radians(ci.turn_change_deg) else rate_c
+        return (t_end, float(dr_end[2]), rate)
+
+    def _predict(self, u: np.ndarray, q: np.ndarray, dr_end: np.ndarray, has_compass: bool, index: int, t_end: float) -> None:
+        """EKF prediction by ``u`` (vehicle frame) with covariance ``q``, then the compass."""
+        assert self.ekf is not None
+        c = self.config
+        try:
+            self.ekf.predict(tuple(float(v) for v in u), q)
+        except K2piError as exc:
+            self._event("prediction_failed", index, t_end, str(exc))
+        if c.ekf.compass_update and has_compass and self._compass_travel_m >= c.ekf.compass_update_distance_m:
+            # The compass error is bias + a disturbance correlated over ~25 m + white noise.
+            # The bias is the same in every reading: the filter runs in the compass's frame
+            # (bias 0) and reports the bias as a rotation of the whole estimate
+            # (_reported_covariance). The disturbance is only independent between readings far
+            # apart: one observation every compass_update_distance_m of travel.
+            self._compass_travel_m = 0.0
+            try:
+                out = self.ekf.update_heading(float(dr_end[2]), math.radians(c.ekf.compass_std_deg) ** 2)
+                self._count("compass_updates" if out.accepted else "compass_updates_gated")
+            except K2piError as exc:
+                self._event("compass_update_failed", index, t_end, str(exc))
+
+    def _radar_increment(self, image: np.ndarray, psi_k: float, u_dr: np.ndarray, q_dr: np.ndarray, index: int, t_end: float) -> tuple[np.ndarray, np.ndarray]:
+        """The increment ``vehicle_prev_from_vehicle`` measured by matching this revolution's
+        image against the previous one's, its yaw from the radar, its translation the
+        inverse-variance mean of the radar's and the odometer's; ``(u_dr, q_dr)`` when the
+        match is rejected or far from dead reckoning (gate ``ekf.gate_mahalanobis2``)."""
+        assert self._prev_image is not None
+        m = self.config.matching
+        cell = self.config.imaging.cell_m
+        prev, psi_p = self._prev_image
+        if self._odo_searcher is None:
+            self._odo_searcher = RotationSearch(
+                prev.shape[0], prev.shape[1], mode=m.mode, window=m.window, min_psr=m.min_psr,
+                covariance_scale=m.covariance_scale, refine_steps=m.refine_steps,
+            )
+        s = self._odo_searcher
+        rho_pred = float(wrap(psi_p + u_dr[2] - psi_k))
+        half = math.radians(m.rotation_range_deg)
+        step = math.radians(m.rotation_step_deg)
+        n = max(1, int(round(2 * half / step)) + 1)
+        cand = [rho_pred + (i - (n - 1) / 2) * step for i in range(n)] if n > 1 else [rho_pred]
+        try:
+            s.set_reference(prev)
+            res = s.match(image, cand)
+            (mx, my, myaw), mcov = res.reference_from_current(cell)
+        except K2piError as exc:
+            self._event("odometry_match_failed", index, t_end, str(exc))
+            return u_dr, q_dr
+        if not res.accepted:
+            self._count("odometry_rejected_psr")
+            return u_dr, q_dr
+        z = compose(compose(np.array([0.0, 0.0, -psi_p]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
+        j = _rot3(-psi_p)
+        r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
+        e = self.config.ekf
+        sy = math.radians(e.odometry_min_yaw_std_deg)
+        r[:2, :2] += np.eye(2) * e.odometry_min_translation_std_m**2
+        r[2, 2] += sy * sy
+        r = 0.5 * (r + r.T)
+        nu = z - u_dr
+        nu[2] = float(wrap(nu[2]))
+        try:
+            d2 = float(nu @ np.linalg.solve(r + q_dr, nu))
+        except np.linalg.LinAlgError:
+            d2 = math.inf
+        if not math.isfinite(d2) or d2 > e.gate_mahalanobis2:
+            self._count("odometry_gated")
+            return u_dr, q_dr
+        # Fuse: the odometer constrains the translation (the DR yaw, a compass increment, is
+        # dropped): information-weighted mean of the two translations.
+        wr = np.linalg.inv(r[:2, :2])
+        wd = np.linalg.inv(q_dr[:2, :2])
+        qt = np.linalg.inv(wr + wd)
+        t = qt @ (wr @ z[:2] + wd @ u_dr[:2])
+        u = np.array([t[0], t[1], z[2]])
+        q = np.zeros((3, 3))
+        q[:2, :2] = qt
+        q[2, 2] = r[2, 2]
+        # The radar's yaw/translation correlation, scaled onto the fused translation.
+        q[:2, 2] = q[2, :2] = qt @ wr @ r[:2, 2]
+        q = 0.5 * (q + q.T) + np.eye(3) * 1e-12
+        self._count("odometry_radar")
+        return u, q
+
+    def _reported_covariance(self) -> np.ndarray:
+        """The vehicle's 3×3 covariance in the world frame: the filter's (in the compass's
+        frame, bias 0) plus the compass bias b ~ N(0, σ_b²) as a "consider" parameter. The
+        bias rotates the whole estimate about the start (whose position is known), which
+        nothing the filter observes can see: ∂pose/∂b = (−(y − y₀), x − x₀, 1)."""
+        assert self.ekf is not None
+        p = np.array(self.ekf.vehicle_covariance)
+        e = self.config.ekf
+        var = math.radians(e.compass_bias_std_deg) ** 2
+        if not e.compass_update:
+            var += math.radians(e.initial_yaw_std_deg) ** 2
+        sb = math.sqrt(var)
+        if sb > 0:
+            x, y, _ = self.ekf.vehicle_pose
+            dx, dy = x - self._start_xy[0], y - self._start_xy[1]
+            # A rotation φ about the start moves the pose by (R(φ) − I)(p − p₀) ≈ Jφ + ½Kφ²:
+            # the second-order (radial) term is not negligible far from the start (0.5 m at
+            # 160 m for 4.6°); for φ ~ N(0, σ²) its variance is ½σ⁴ K Kᵀ.
+            j = np.array([-dy, dx, 1.0])
+            k = np.array([-dx, -dy, 0.0])
+            p = p + sb * sb * np.outer(j, j) + 0.5 * sb**4 * np.outer(k, k)
+        return p
 
     def _radar_speed_mps(self) -> float:
         """Speed of the EKF estimate over the last revolution (radar-corrected)."""
@@ -797,7 +1053,7 @@ class ScanSlam:
         r = self.results[-1] if self.results else None
         if r is None or self._prev_dr is None:
             return 0.0
-        dt = (self._prev_t or 0.0) - r.t_s
+        dt = self._prev_tref - r.t_s
         if dt <= 0:
             return 0.0
         return float(math.hypot(*(self._prev_dr[:2] - r.dead_reckoning[:2])) / dt)
@@ -932,6 +1188,8 @@ class ScanSlam:
             r[2, :2] += dist * sy * sy * perp
             r = 0.5 * (r + r.T)
             rec["z"] = [float(v) for v in z]
+            rec["z_predicted"] = [float(v) for v in zp]
+            rec["r"] = [[float(v) for v in row] for row in r]
             try:
                 if not np.all(np.isfinite(r)) or np.min(np.linalg.eigvalsh(r)) <= 0:
                     raise InvalidInputError(f"match covariance not positive definite: eigenvalues {np.linalg.eigvalsh(r) if np.all(np.isfinite(r)) else 'non-finite'}")

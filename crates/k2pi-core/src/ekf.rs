@@ -253,6 +253,26 @@ impl TrajectoryEkf {
         self.num_frames() - 1
     }
 
+    /// [`Self::augment`], then `registration` (3×3, PSD, in the world frame) added to the new
+    /// frame's own block only: the frame is then the pose its stored scan is registered to,
+    /// which differs from the vehicle pose by an error of that covariance, independent of
+    /// everything else and shared by every later measurement against the frame (e.g. the
+    /// mis-registration of a scan integrated over several revolutions). Without it, many
+    /// matches against one frame would each be taken as independent evidence of that error.
+    pub fn augment_with(&mut self, registration: [[f64; 3]; 3]) -> Result<usize> {
+        let c = mat3(&registration);
+        check_psd3("frame registration covariance", &c)?;
+        let c = (c + c.transpose()) * 0.5;
+        let j = self.augment();
+        let o = 3 + 3 * j;
+        for r in 0..3 {
+            for k in 0..3 {
+                self.p[(o + r, o + k)] += c[(r, k)];
+            }
+        }
+        Ok(j)
+    }
+
     /// The predicted measurement `frame_from_vehicle` of frame `j` and its Jacobians
     /// (w.r.t. the vehicle pose and w.r.t. the frame pose).
     fn h(&self, j: usize) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
@@ -514,6 +534,29 @@ mod tests {
         assert!(f.update_relative(0, Pose2 { x_m: f64::NAN, y_m: 0.0, yaw_rad: 0.0 }, diag3(1.0, 1.0, 1.0)).is_err());
         assert!(f.predict(Pose2::identity(), diag3(-1.0, 0.0, 0.0)).is_err());
         assert!(TrajectoryEkf::from_state(&[0.0; 4], &[0.0; 16]).is_err());
+    }
+
+    #[test]
+    fn augment_with_adds_only_to_the_new_frame_block() {
+        let mut rng = Rng::new(7);
+        let mut f = random_filter(&mut rng, 3);
+        let mut g = f.clone();
+        let reg = [[0.04, 0.001, 0.0], [0.001, 0.09, 0.0], [0.0, 0.0, 1e-4]];
+        let j = f.augment_with(reg).unwrap();
+        let jg = g.augment();
+        assert_eq!(j, jg);
+        let d = f.covariance() - g.covariance();
+        let o = 3 + 3 * j;
+        for r in 0..f.dim() {
+            for c in 0..f.dim() {
+                let want = if r >= o && c >= o { reg[r - o][c - o] } else { 0.0 };
+                assert!((d[(r, c)] - want).abs() < 1e-15, "({r}, {c}): {} vs {want}", d[(r, c)]);
+            }
+        }
+        assert_eq!(f.state(), g.state());
+        assert!(f.augment_with([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
+        assert!(f.augment_with([[f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
+        assert_eq!(f.num_frames(), 5, "a rejected registration covariance adds no frame");
     }
 
     proptest! {

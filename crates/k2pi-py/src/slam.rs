@@ -432,9 +432,18 @@ impl PyTrajectoryEkf {
         let q = mat3_arg(covariance, "covariance")?;
         self.inner.predict(u, q).py()
     }
-    /// Adds a landmark frame at the current pose; returns its index.
-    fn augment(&mut self) -> usize {
-        self.inner.augment()
+    /// Adds a landmark frame at the current pose; returns its index. With
+    /// `registration_covariance` (3×3), that covariance is added to the new frame's own block
+    /// (the error between the frame pose and its stored scan's registration).
+    #[pyo3(signature = (registration_covariance=None))]
+    fn augment(&mut self, registration_covariance: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+        match registration_covariance {
+            None => Ok(self.inner.augment()),
+            Some(c) => {
+                let c = mat3_arg(c, "registration_covariance")?;
+                self.inner.augment_with(c).py()
+            }
+        }
     }
     /// The predicted `frame_from_vehicle` of frame `j`.
     fn predicted_measurement(&self, j: usize) -> PyResult<(f64, f64, f64)> {
