@@ -116,6 +116,10 @@ def ref_integrated(slam: ScanSlam, scans: list[tuple[np.ndarray, np.ndarray, np.
     return img.astype(np.float32), float(ok.mean())
 
 
+def _key(scan: Any) -> bytes:
+    return scan.linear_power().tobytes()
+
+
 class Checked(ScanSlam):
     """The real pipeline, recording the Rust stage's output next to the reference's."""
 
@@ -129,13 +133,15 @@ class Checked(ScanSlam):
     def _scan_image(self, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> Any:
         out = super()._scan_image(t_s, az, power)
         ref = ref_scan_image(self, t_s, az, power)
-        self.ref_scans[id(out)] = ref
+        self.ref_scans[_key(out)] = ref
         self.scan_pairs.append((out, ref))
         return out
 
     def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
         img, valid = super()._integrated_image(dr_end, psi_k, n_scans)
-        refs = [self.ref_scans[id(s)] for s in list(self._scans)[-n_scans:]]
+        # The pipeline re-registers scans (ScanImage.moved): look the reference up by content
+        # and place it at the scan's current pose.
+        refs = [(*self.ref_scans[_key(s)][:2], np.array(s.world_from_radar)) for s in list(self._scans)[-n_scans:]]
         rimg, rvalid = ref_integrated(self, refs, dr_end, psi_k, self.engine)
         self.image_pairs.append((img, valid, rimg, rvalid))
         return img, valid

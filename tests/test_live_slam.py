@@ -36,7 +36,7 @@ def park_run(tmp_path_factory):
     with RecordingWriter(path, sim.config, metadata={"scenario": "park"}) as w:
         for _ in range(N_REV):
             rev = sim.next_revolution()
-            truth.append((rev.true_pose[0].copy(), rev.true_pose[-1].copy()))
+            truth.append((rev.true_pose[0].copy(), rev.true_pose[-1].copy(), rev.true_pose[len(rev.true_pose) // 2].copy()))
             counts["odometer"] += len(rev.odometer)
             counts["compass"] += len(rev.compass)
             counts["gps"] += len(rev.gps)
@@ -146,14 +146,15 @@ def test_every_revolution_is_received_and_tracked_at_10x(park_run, tmp_path, cap
     traj = read_tum(out / "trajectory.tum")
     assert len(traj) == N_REV and np.all(np.diff(traj[:, 0]) == pytest.approx(1.0, abs=0.01))
     # Against the simulator's truth: the live run starts at the origin (no surveyed start),
-    # so compare the distance from the start and the heading change at each revolution end.
+    # so compare the distance from the start and the heading change at each revolution's
+    # middle (the filter's time, the trajectory's timestamps).
     start = truth[0][0]
-    true_d = np.array([np.hypot(*(t[1][:2] - start[:2])) for t in truth])
+    true_d = np.array([np.hypot(*(t[2][:2] - start[:2])) for t in truth])
     est_d = np.hypot(traj[:, 1], traj[:, 2])
     assert true_d[-1] > 10.0  # the drive went somewhere
     np.testing.assert_allclose(est_d, true_d, atol=1.0)
     est_yaw = 2 * np.arctan2(traj[:, 6], traj[:, 7])
-    true_dyaw = np.array([t[1][2] - start[2] for t in truth])
+    true_dyaw = np.array([t[2][2] - start[2] for t in truth])
     d = np.angle(np.exp(1j * ((est_yaw - est_yaw[0]) - (true_dyaw - true_dyaw[0]))))
     assert np.max(np.abs(d)) < np.radians(3.0)
 

@@ -151,3 +151,17 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     assert slam.ekf is not None and slam.ekf.is_positive_definite()
     gm = slam.global_map()
     assert np.isfinite(gm["mean_db"]).mean() > 0.2
+
+
+def test_scan_image_moved_keeps_the_image_and_changes_only_the_pose() -> None:
+    """The pipeline re-registers each scan at the filter's pose (``ScanImage.moved``)."""
+    sim = k2pi.Simulator("park", seed=3)
+    slam = ScanSlam(sim.config)
+    slam.step(next(iter(sim)))
+    scan = slam._scans[-1]
+    moved = scan.moved((1.0, -2.0, 0.3))
+    assert moved.world_from_radar == pytest.approx((1.0, -2.0, 0.3))
+    assert np.array_equal(moved.linear_power(), scan.linear_power())
+    assert moved.valid_cells == scan.valid_cells > 0
+    with pytest.raises((TypeError, ValueError)):
+        scan.moved((1.0, 2.0))

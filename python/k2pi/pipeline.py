@@ -766,7 +766,8 @@ class ScanSlam:
 
         # 3. imaging
         self._img_anchor = self._yaw_profile(t_ref, dr_end, u, dt)
-        lin, mask, wfr_dr = self._scan_image(t_used, az, power)
+        scan = self._scan_image(t_used, az, power)
+        wfr_dr = np.array(scan.world_from_radar)
         self._img_anchor = None
         # The image is built at the dead-reckoned prior; its rotation psi_k is only a label
         # (the measurement formula uses it), so it need not be the final prior.
@@ -775,10 +776,10 @@ class ScanSlam:
             # The scan is placed at the filter's pose (its within-revolution offset from dead
             # reckoning): older scans then sit at their radar-corrected poses, and the image
             # is not smeared by the compass error accumulated along the integration length.
-            self._scans.append((lin, mask, compose(x_prior, compose(inverse(dr_end), wfr_dr))))
+            self._scans.append(scan.moved(compose(x_prior, compose(inverse(dr_end), wfr_dr))))
             img_ref = x_prior
         else:
-            self._scans.append((lin, mask, wfr_dr))
+            self._scans.append(scan)
             img_ref = dr_end
         psi_k = float(x_prior[2])
         image, valid = self._integrated_image(img_ref, psi_k, c.imaging.match_scans)
@@ -793,7 +794,7 @@ class ScanSlam:
         self._predict(u, q, dr_end, has_compass, index, t_end)
         if c.imaging.register_with_estimate:
             x_pred = np.array(self.ekf.vehicle_pose)
-            self._scans[-1] = (lin, mask, compose(x_pred, compose(inverse(x_prior), self._scans[-1][2])))
+            self._scans[-1] = scan.moved(compose(x_pred, compose(inverse(x_prior), np.array(self._scans[-1].world_from_radar))))
             x_prior = x_pred
         t0 = self._timed("odometry_predict", t0)
 
@@ -807,7 +808,7 @@ class ScanSlam:
         self._post_hist.append((t_ref, float(x_post[2])))
         if c.imaging.register_with_estimate:
             # Re-place this revolution's scan at the updated pose for the later images.
-            self._scans[-1] = (lin, mask, compose(x_post, compose(inverse(x_prior), self._scans[-1][2])))
+            self._scans[-1] = scan.moved(compose(x_post, compose(inverse(x_prior), np.array(self._scans[-1].world_from_radar))))
             img_ref = x_post
 
         # 6. landmark frames

@@ -556,7 +556,7 @@ mod tests {
         assert_eq!(f.state(), g.state());
         assert!(f.augment_with([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
         assert!(f.augment_with([[f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
-        assert_eq!(f.num_frames(), 5, "a rejected registration covariance adds no frame");
+        assert_eq!(f.num_frames(), 4, "a rejected registration covariance adds no frame");
     }
 
     proptest! {

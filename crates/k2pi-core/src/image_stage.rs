@@ -159,6 +159,12 @@ impl ScanImage {
         self.world_from_radar
     }
 
+    /// The same image with its frame at another pose (`world_from_radar`): for a caller
+    /// that re-registers scans (e.g. at a filter's corrected pose) after they were made.
+    pub fn moved(&self, world_from_radar: Pose2) -> Self {
+        Self { world_from_radar, ..self.clone() }
+    }
+
     /// Number of cells holding data.
     pub fn valid_cells(&self) -> usize {
         self.valid_cells

@@ -178,6 +178,11 @@ impl PyScanImage {
         let p = self.inner.world_from_radar();
         (p.x_m, p.y_m, p.yaw_rad)
     }
+    /// A copy of this scan with its frame at `world_from_radar` (x_m, y_m, yaw_rad).
+    fn moved(&self, world_from_radar: &Bound<'_, PyAny>) -> PyResult<PyScanImage> {
+        let p = pose_arg(world_from_radar, "world_from_radar")?;
+        Ok(PyScanImage { inner: self.inner.moved(p) })
+    }
     /// Number of cells holding data.
     #[getter]
     fn valid_cells(&self) -> usize {
