@@ -205,7 +205,7 @@ def test_a_slow_pipeline_skips_revolutions_and_the_recording_keeps_everything(
     assert "recording_gap" not in report["counts"]  # no sensor data was lost with them
     # Dead reckoning across the skipped ones keeps the track (distance from the start).
     start = truth[0][0]
-    true_d = np.array([np.hypot(*(t[1][:2] - start[:2])) for t in truth])
+    true_d = np.array([np.hypot(*(t[2][:2] - start[:2])) for t in truth])
     np.testing.assert_allclose(np.hypot(traj[:, 1], traj[:, 2]), true_d, atol=1.5)
     err = capsys.readouterr().err
     assert f"{live['revolutions_skipped']} skipped" in err and "processing fell behind" in err
