@@ -139,6 +139,7 @@ def test_every_revolution_is_received_and_tracked_at_10x(park_run, tmp_path, cap
     assert 0 < lat["p50_ms"] <= lat["p99_ms"] <= lat["max_ms"]
     assert live["processing"]["max_ms"] <= lat["max_ms"]
     assert live["maps_written"] >= 1 and (out / "map.png").is_file() and (out / "map.yaml").is_file()
+    assert live["map_errors"] == 0 and live["map_writer"] == "forked child"
     err = capsys.readouterr().err
     assert f"{N_REV} revolutions received, {N_REV} processed, 0 skipped" in err
     assert "latency p50" in err

@@ -25,10 +25,11 @@ has its own connections to the radar and the sensor stream, in a child process
 (:class:`~k2pi.link.recorder.RecorderProcess`) or a thread, so it receives every message
 whatever the pipeline does.
 
-The map is written by a background thread at a low CPU priority (nice 10) from a
-snapshot of the pipeline's state taken between two revolutions, so a map write (hundreds of
-milliseconds) never holds up the revolution being processed; if a map write is still running
-when the next one is due, that one is postponed.
+The map is written in the background at a low CPU priority (nice 10): by a child process
+forked between two revolutions (it sees the pipeline's state frozen, copy-on-write, and
+shares no GIL with it), or where there is no ``fork`` by a thread working from a snapshot. A
+map write (0.3–1.5 s of CPU with 15–60 landmark frames) never holds up the revolution being
+processed; if one is still running when the next is due, that one is postponed.
 
 Memory: the backlog, the skipped stubs, the sensor queue and the latency figures (the last
 ``log_size`` revolutions) are bounded; the per-revolution lines go to disk. What grows is the
@@ -158,9 +159,9 @@ class _MapSnapshot:
         return ScanSlam.global_map(self)  # type: ignore[arg-type]
 
 
-# The map thread's niceness: below the pipeline (sharing a core with a busy pipeline thread it
-# gets ~1/10 of it: weights 110 vs 1024) but not 19, at which a loaded machine (load 8 on 2
-# cores) starved one map write for 51 s.
+# The map writer's niceness: below the pipeline (sharing a core with a busy pipeline it gets
+# ~1/10 of it: weights 110 vs 1024) but not 19, at which a loaded machine (load 8 on 2 cores)
+# starved one map write for 51 s.
 MAP_NICE = 10
 
 CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,skipped,"
@@ -170,7 +171,8 @@ CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,s
 class LiveSlam:
     """Run a :class:`~k2pi.pipeline.ScanSlam` on a :class:`~k2pi.link.live.LiveLink` (module doc).
 
-    ``recorder``: an optional :class:`~k2pi.link.recorder.RecorderProcess` (a child process,
+    ``map_in_child``: write the map from a forked child process (default, where ``fork``
+    exists) rather than a thread. ``recorder``: an optional :class:`~k2pi.link.recorder.RecorderProcess` (a child process,
     started and connected before the pipeline's own link, what ``k2pi live --record`` uses) or
     :class:`~k2pi.link.recorder.LinkRecorder` (run in a thread of this process). ``on_revolution(log)`` is called after each processed revolution
     (the CLI prints it). ``log_size``: how many revolutions the latency figures cover (the
@@ -180,8 +182,9 @@ class LiveSlam:
     def __init__(self, link: Any, slam: Any, out_dir: str | Path, *, recorder: Any = None,
                  map_interval_s: float = 5.0,
                  on_revolution: Callable[[RevolutionLog], None] | None = None,
-                 log_size: int = 100_000) -> None:
+                 log_size: int = 100_000, map_in_child: bool = True) -> None:
         self.link = link
+        self.map_in_child = bool(map_in_child)
         self.slam = slam
         self.out = Path(out_dir)
         self.recorder = recorder
@@ -209,7 +212,10 @@ class LiveSlam:
         self._stop = threading.Event()
         self._rec_thread: threading.Thread | None = None
         self._map_thread: threading.Thread | None = None
+        self._map_pid: int | None = None
+        self._map_started = 0.0
         self._map_cpu_s = 0.0
+        self.map_errors = 0
         self._csv: Any = None
         self.recording: dict[str, Any] = {}
         self.recording_ready = False
@@ -267,6 +273,7 @@ class LiveSlam:
             watch.join(1.0)
             if self._map_thread is not None:
                 self._map_thread.join()
+            self._reap_map(block=True)
             self._finish_recorder(stop_when_radar_closes)
         if self.stop_reason is None:
             self.stop_reason = ("max_revolutions" if max_revolutions is not None
@@ -278,7 +285,7 @@ class LiveSlam:
                       "pipeline_thread": round(time.thread_time() - thread_cpu0, 3),
                       "radar_receive_thread": round(ls.radar_cpu_s, 3),
                       "sensor_receive_thread": round(ls.sensor_cpu_s, 3),
-                      "map_thread": round(self._map_cpu_s, 3)}
+                      "map": round(self._map_cpu_s, 3)}
         return self._final_outputs()
 
     def _spectra(self, bundle: Any) -> np.ndarray:
@@ -349,8 +356,11 @@ class LiveSlam:
 
     # -- the map, in the background
     def _start_map(self) -> bool:
-        """Snapshot the pipeline and write the map in a background thread; False if the
-        previous map write is still running."""
+        """Write the map in the background: in a forked child process where ``fork`` exists
+        (the default), else in a thread from a snapshot; False if the previous map write is
+        still running."""
+        if self.map_in_child and hasattr(os, "fork"):
+            return self._fork_map()
         if self._map_thread is not None and self._map_thread.is_alive():
             return False
         t0 = time.monotonic()
@@ -359,6 +369,68 @@ class LiveSlam:
         self._map_thread = threading.Thread(target=self._write_map, args=(snap,), daemon=True,
                                             name="k2pi-live-map")
         self._map_thread.start()
+        return True
+
+    def _fork_map(self) -> bool:
+        """A child forked between two revolutions sees the pipeline's state frozen as it was
+        (copy-on-write): it computes and writes the map at nice ``MAP_NICE`` and exits. It
+        shares no GIL with the pipeline, so a map write never makes the pipeline wait (a
+        nice'd thread holding the GIL while descheduled did, up to ~100 ms under load)."""
+        if self._map_pid is not None and not self._reap_map(block=False):
+            return False
+        t0 = time.monotonic()
+        pid = os.fork()
+        if pid == 0:  # the child: only this thread exists; never return into the caller
+            code = 1
+            try:
+                os.nice(MAP_NICE)
+                from k2pi.cli.process import _write_map
+
+                _write_map(self.out, self.slam.global_map())
+                code = 0
+            except BaseException:  # noqa: BLE001 - report, never unwind into the parent's code
+                try:
+                    import traceback
+
+                    traceback.print_exc()
+                except BaseException:  # noqa: BLE001
+                    pass
+            finally:
+                os._exit(code)  # no atexit handlers, no flushing of the parent's buffers
+        self.snapshot_s += time.monotonic() - t0
+        self._map_pid, self._map_started = pid, t0
+        return True
+
+    def _reap_map(self, *, block: bool, timeout_s: float = 120.0) -> bool:
+        """Collect the map child (True once it is gone). ``block``: wait up to
+        ``timeout_s``, then kill it (a child stuck on a lock another thread held at fork)."""
+        if self._map_pid is None:
+            return True
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                pid, status, ru = os.wait4(self._map_pid, os.WNOHANG)
+            except ChildProcessError:
+                self._map_pid = None
+                return True
+            if pid != 0:
+                break
+            if not block:
+                return False
+            if time.monotonic() > deadline:
+                os.kill(self._map_pid, 9)
+                self.error = self.error or "map: the map process hung and was killed"
+                block = False  # collect it on the next pass
+                time.sleep(0.1)
+                continue
+            time.sleep(0.02)
+        self.map_s += time.monotonic() - self._map_started
+        self._map_cpu_s += ru.ru_utime + ru.ru_stime
+        if os.waitstatus_to_exitcode(status) == 0:
+            self.maps_written += 1
+        else:
+            self.map_errors += 1
+        self._map_pid = None
         return True
 
     def _write_map(self, snap: _MapSnapshot) -> None:
@@ -374,6 +446,7 @@ class LiveSlam:
             _write_map(self.out, snap.global_map())
             self.maps_written += 1
         except Exception as exc:  # noqa: BLE001 - a map is not worth losing the run
+            self.map_errors += 1
             self.error = self.error or f"map: {type(exc).__name__}: {exc}"
         self.map_s += time.monotonic() - t0
         self._map_cpu_s += time.thread_time() - c0
@@ -469,6 +542,9 @@ class LiveSlam:
             "run_time_covered_s": round(run_s, 3),
             "maps_written": self.maps_written,
             "maps_postponed": self.maps_postponed,
+            "map_errors": self.map_errors,
+            "map_writer": "forked child" if self.map_in_child and hasattr(os, "fork")
+                          else "thread",
             "map_time_s": round(self.map_s, 3),
             "map_snapshot_time_s": round(self.snapshot_s, 3),
             "cpu_s": self.cpu_s,
