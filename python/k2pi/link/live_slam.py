@@ -28,8 +28,9 @@ whatever the pipeline does.
 The map is written in the background at a low CPU priority (nice 10): by a child process
 forked between two revolutions (it sees the pipeline's state frozen, copy-on-write, and
 shares no GIL with it), or where there is no ``fork`` by a thread working from a snapshot. A
-map write (0.3–1.5 s of CPU with 15–60 landmark frames) never holds up the revolution being
-processed; if one is still running when the next is due, that one is postponed.
+map write (0.3–1.8 s of CPU with 15–60 landmark frames) never holds up the revolution being
+processed; if one is still running when the next is due, that one is postponed; and the
+interval stretches so that the map costs at most 5 % of a core on average.
 
 Memory: the backlog, the skipped stubs, the sensor queue and the latency figures (the last
 ``log_size`` revolutions) are bounded; the per-revolution lines go to disk. What grows is the
@@ -163,6 +164,8 @@ class _MapSnapshot:
 # ~1/10 of it: weights 110 vs 1024) but not 19, at which a loaded machine (load 8 on 2 cores)
 # starved one map write for 51 s.
 MAP_NICE = 10
+# The map writer's average share of one core at most (the interval stretches beyond it).
+MAP_CPU_FRACTION = 0.05
 
 CSV_HEADER = ("index,t_s,x_m,y_m,yaw_rad,latency_ms,process_ms,glue_ms,backlog,skipped,"
               "pipeline_skipped\n")
@@ -252,14 +255,17 @@ class LiveSlam:
         self._csv = open(self.out / "live_revolutions.csv", "w", encoding="utf-8")  # noqa: SIM115
         self._csv.write(CSV_HEADER)
         next_map = time.monotonic() + self.map_interval_s
+        postponed = False
         try:
             for bundle in self.link.revolutions(max_revolutions=max_revolutions):
                 self._process(bundle, traj)
                 if time.monotonic() >= next_map:
                     if self._start_map():
-                        next_map = time.monotonic() + self.map_interval_s
-                    else:
-                        self.maps_postponed += 1
+                        next_map = time.monotonic() + self._map_period_s()
+                        postponed = False
+                    elif not postponed:
+                        self.maps_postponed += 1  # once per map that comes due while busy
+                        postponed = True
         except KeyboardInterrupt:
             self.stop("interrupted")
         except Exception as exc:  # noqa: BLE001 - the outputs and the recording must survive
@@ -371,11 +377,21 @@ class LiveSlam:
         self._map_thread.start()
         return True
 
+    def _map_period_s(self) -> float:
+        """``map_interval_s``, or longer when maps are expensive: the map writer's CPU stays
+        ≤ ``MAP_CPU_FRACTION`` of the wall clock on average (a map of 60 frames costs ~1.8 s of
+        CPU: every 36 s instead of 5 s), so that on one core it cannot push the pipeline past
+        its budget."""
+        done = self.maps_written + self.map_errors
+        if done == 0:
+            return self.map_interval_s
+        return max(self.map_interval_s, self._map_cpu_s / done / MAP_CPU_FRACTION)
+
     def _fork_map(self) -> bool:
         """A child forked between two revolutions sees the pipeline's state frozen as it was
         (copy-on-write): it computes and writes the map at nice ``MAP_NICE`` and exits. It
         shares no GIL with the pipeline, so a map write never makes the pipeline wait (a
-        nice'd thread holding the GIL while descheduled did, up to ~100 ms under load)."""
+        nice'd thread holding the GIL while descheduled can: a priority inversion)."""
         if self._map_pid is not None and not self._reap_map(block=False):
             return False
         t0 = time.monotonic()
