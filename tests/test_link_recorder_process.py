@@ -12,7 +12,6 @@ import sys
 import time
 
 import numpy as np
-
 from k2pi.link.onboard import Onboard, RadarRow, colossus_configuration
 from k2pi.link.recorder import RecorderProcess
 from k2pi.link.server import ColossusServer
@@ -58,11 +57,11 @@ def test_the_child_stops_when_its_parent_dies(tmp_path):
     with ColossusServer(CFG, port=0, keepalive_interval_s=0.2) as radar:
         parent = subprocess.Popen(
             [sys.executable, "-c",
-             "import sys, time\n"
-             "from k2pi.link.recorder import RecorderProcess\n"
-             f"r = RecorderProcess({str(path)!r}, '127.0.0.1:{radar.address[1]}')\n"
-             "print(r.pid if r.start(ready_timeout_s=30.0) else -1, flush=True)\n"
-             "time.sleep(120)\n"],
+             ("import sys, time\n"
+              "from k2pi.link.recorder import RecorderProcess\n"
+              f"r = RecorderProcess({str(path)!r}, '127.0.0.1:{radar.address[1]}')\n"
+              "print(r.pid if r.start(ready_timeout_s=30.0) else -1, flush=True)\n"
+              "time.sleep(120)\n")],
             stdout=subprocess.PIPE, text=True)
         try:
             child = int(parent.stdout.readline())

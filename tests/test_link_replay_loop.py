@@ -5,10 +5,9 @@ every pass is the recording itself, shifted; times keep increasing; the odometer
 
 from __future__ import annotations
 
+import k2pi
 import numpy as np
 import pytest
-
-import k2pi
 from k2pi.cli import main
 from k2pi.link.replay import looped_revolutions, open_replay, recording_events
 from k2pi.link.sensors_server import SimSensorEncoder

@@ -7,9 +7,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import pytest
-
 import k2pi
+import pytest
 
 pytestmark = pytest.mark.skipif(not hasattr(k2pi, "Simulator"), reason="needs the simulator")
 
