@@ -235,6 +235,7 @@ pub struct ImageStage {
     image: Vec<f32>,
     acc: Vec<f32>,
     cnt: Vec<f32>,
+    maps: Vec<AffineMap>,
     blur: Option<Blur>,
 }
 
@@ -266,6 +267,7 @@ impl ImageStage {
             image: vec![0.0; cells],
             acc: vec![0.0; cells],
             cnt: vec![0.0; cells],
+            maps: Vec::with_capacity(16),
             blur,
         })
     }
@@ -400,34 +402,33 @@ impl ImageStage {
                 return Err(K2piError::shape(format!("scans[{k}]"), format!("a {w}x{w} scan image"), format!("{}x{}", s.width, s.width)));
             }
         }
-        self.acc.fill(0.0);
-        self.cnt.fill(0.0);
+        self.maps.clear();
         for s in scans {
             let b_from_a = image_from_world.compose(&s.world_from_radar);
-            let m = AffineMap::new(w, self.cfg.cell_m, &b_from_a);
-            warp_accumulate(&s.linear, w, &m, &mut self.acc, &mut self.cnt);
+            self.maps.push(AffineMap::new(w, self.cfg.cell_m, &b_from_a));
         }
+        // Row by row: every scan's contribution to one output row in two L1-resident row
+        // buffers, then the mean in dB straight into the output row.
         let mut valid = 0usize;
-        for ((o, &a), &c) in out.iter_mut().zip(&self.acc).zip(&self.cnt) {
-            let ok = c > 0.5;
-            valid += ok as usize;
-            let db = fast_db(a.max(1e-30) / c.max(1e-6));
-            *o = if ok { db } else { f32::NAN };
+        let (Some(acc), Some(cnt)) = (self.acc.get_mut(..w), self.cnt.get_mut(..w)) else {
+            return Err(K2piError::shape("scratch", format!("{w}"), "fewer"));
+        };
+        for (i, o_row) in out.chunks_exact_mut(w).enumerate() {
+            acc.fill(0.0);
+            cnt.fill(0.0);
+            for (s, m) in scans.iter().zip(&self.maps) {
+                warp_row(&s.linear, w, m, i, acc, cnt);
+            }
+            for ((o, &a), &c) in o_row.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
+                let ok = c > 0.5;
+                valid += ok as usize;
+                let db = fast_db(a.max(1e-30) / c.max(1e-6));
+                *o = if ok { db } else { f32::NAN };
+            }
         }
         let floor = self.cfg.floor_db;
         if let Some(blur) = self.blur.as_mut() {
-            // Normalised convolution of the valid cells: acc ← image·valid, cnt ← valid.
-            for ((f, wt), &v) in self.acc.iter_mut().zip(self.cnt.iter_mut()).zip(out.iter()) {
-                let ok = !v.is_nan();
-                *f = if ok { v } else { 0.0 };
-                *wt = if ok { 1.0 } else { 0.0 };
-            }
-            blur.apply(&mut self.acc, &mut self.cnt);
-            for ((o, &bf), &bw) in out.iter_mut().zip(&self.acc).zip(&self.cnt) {
-                if !o.is_nan() {
-                    *o = (*o - bf / bw.max(1e-6)).max(floor);
-                }
-            }
+            blur.highpass(out, &mut self.acc, &mut self.cnt, floor);
         } else if self.cfg.normalise {
             for o in out.iter_mut() {
                 if !o.is_nan() {
@@ -503,6 +504,9 @@ impl AffineMap {
 /// taps) where a tap is valid when its value is > 0.
 #[inline(always)]
 fn bilinear_zero(src: &[f32], w: usize, x: f64, y: f64) -> (f32, f32) {
+    if !(x > -1.0 && y > -1.0 && x < w as f64 && y < w as f64) {
+        return (0.0, 0.0);
+    }
     let (xf, yf) = (x.floor(), y.floor());
     if !(xf >= -1.0 && yf >= -1.0 && xf < w as f64 && yf < w as f64) {
         return (0.0, 0.0);
@@ -528,12 +532,19 @@ fn bilinear_zero(src: &[f32], w: usize, x: f64, y: f64) -> (f32, f32) {
 /// Adds the warped `src` (linear power, 0 = empty) into `acc` and its warped valid mask into
 /// `cnt`. Each output row's interior span (all four taps inside) runs without border checks.
 fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &mut [f32]) {
+    for (i, (acc_row, cnt_row)) in acc.chunks_exact_mut(w).zip(cnt.chunks_exact_mut(w)).enumerate() {
+        warp_row(src, w, m, i, acc_row, cnt_row);
+    }
+}
+
+/// Output row `i` of [`warp_accumulate`] into the row buffers `acc_row`, `cnt_row` (W each).
+fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32], cnt_row: &mut [f32]) {
     let hi = (w - 1) as f64;
     let len = src.len();
-    for i in 0..w {
-        let (Some(acc_row), Some(cnt_row)) = (acc.get_mut(i * w..(i + 1) * w), cnt.get_mut(i * w..(i + 1) * w)) else {
-            return;
-        };
+    if acc_row.len() < w || cnt_row.len() < w || len != w * w {
+        return;
+    }
+    {
         let (x0, y0) = m.at(i, 0);
         // Columns where 0 <= x < w−1 and 0 <= y < w−1, shrunk by one cell each side for safety.
         let (mut lo, mut up) = (0.0f64, w as f64 - 1.0);
@@ -559,24 +570,41 @@ fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &
             acc_row[j] += v;
             cnt_row[j] += c;
         }
-        for j in j_lo..j_hi {
-            let (x, y) = m.at(i, j);
-            // Interior: 0 <= x, y < w−1, so truncation is the floor and all taps exist; the
-            // min() clamps are no-ops that let the compiler drop the bounds checks.
-            let (xi, yi) = (x as usize, y as usize);
-            let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
-            let k = (yi * w + xi).min(len - w - 2);
-            let (p00, p01, p10, p11) = (src[k], src[k + 1], src[k + w], src[k + w + 1]);
+        if j_lo >= j_hi {
+            return;
+        }
+        // Interior: 0 <= x, y < w−1, so all four taps exist. Coordinates in 32.32 fixed point,
+        // advanced by an integer add per cell (exact to < 1e-6 px over a row).
+        const ONE: f64 = 4_294_967_296.0; // 2^32
+        let (xs, ys) = m.at(i, j_lo);
+        let (mut xf, mut yf) = ((xs * ONE).round() as i64, (ys * ONE).round() as i64);
+        let (dxf, dyf) = ((m.a00 * ONE).round() as i64, (m.a10 * ONE).round() as i64);
+        let frac = |v: i64| ((v as u64 & 0xffff_ffff) >> 8) as f32 * (1.0 / 16_777_216.0);
+        let (Some(acc_in), Some(cnt_in)) = (acc_row.get_mut(j_lo..j_hi), cnt_row.get_mut(j_lo..j_hi)) else {
+            return;
+        };
+        for (a, c) in acc_in.iter_mut().zip(cnt_in.iter_mut()) {
+            let (xi, yi) = (((xf >> 32) as usize).min(w - 2), ((yf >> 32) as usize).min(w - 2));
+            let (fx, fy) = (frac(xf), frac(yf));
+            xf += dxf;
+            yf += dyf;
+            // One bounds check for the four taps (always inside for the interior span).
+            let Some(q) = src.get(yi * w + xi..yi * w + xi + w + 2) else { continue };
+            let (p00, p01, p10, p11) = (q[0], q[1], q[w], q[w + 1]);
             let top = p00 + fx * (p01 - p00);
             let bot = p10 + fx * (p11 - p10);
-            let m00 = (p00 > 0.0) as u32 as f32;
-            let m01 = (p01 > 0.0) as u32 as f32;
-            let m10 = (p10 > 0.0) as u32 as f32;
-            let m11 = (p11 > 0.0) as u32 as f32;
-            let mt = m00 + fx * (m01 - m00);
-            let mb = m10 + fx * (m11 - m10);
-            acc_row[j] += top + fy * (bot - top);
-            cnt_row[j] += mt + fy * (mb - mt);
+            *a += top + fy * (bot - top);
+            if p00.min(p01).min(p10.min(p11)) > 0.0 {
+                *c += 1.0;
+            } else {
+                let m00 = (p00 > 0.0) as u32 as f32;
+                let m01 = (p01 > 0.0) as u32 as f32;
+                let m10 = (p10 > 0.0) as u32 as f32;
+                let m11 = (p11 > 0.0) as u32 as f32;
+                let mt = m00 + fx * (m01 - m00);
+                let mb = m10 + fx * (m11 - m10);
+                *c += mt + fy * (mb - mt);
+            }
         }
     }
 }
@@ -585,10 +613,11 @@ fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &
 /// (row n ≡ row 0), `gf` in [0, bins−1]. NaN neighbours propagate.
 #[inline(always)]
 fn sample_polar(full: &[f32], n: usize, bins: usize, af: f64, gf: f64) -> f32 {
-    let a0f = af.floor();
-    let wa = (af - a0f) as f32;
-    let a0 = (a0f as usize) % n;
-    let a1 = (a0 + 1) % n;
+    // af in [0, n] (n ≡ 0): truncation is the floor.
+    let a0f = af.max(0.0) as usize;
+    let wa = (af - a0f as f64) as f32;
+    let a0 = if a0f >= n { a0f - n } else { a0f };
+    let a1 = if a0 + 1 == n { 0 } else { a0 + 1 };
     let g0 = (gf as usize).min(bins - 2);
     let wr = (gf - g0 as f64) as f32;
     let v = |a: usize, g: usize| full.get(a * bins + g).copied().unwrap_or(f32::NAN);
@@ -680,7 +709,8 @@ fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
     }
 }
 
-/// The high-pass's Gaussian blur of two images at once (see the module docs).
+/// The high-pass: the normalised Gaussian blur of an image's valid cells, subtracted
+/// (see the module docs). Exact separable FIR up to σ = 8 cells, else on a decimated grid.
 #[derive(Debug, Clone)]
 struct Blur {
     width: usize,
@@ -688,12 +718,17 @@ struct Blur {
     k: usize,
     /// Normalised kernel taps (2r+1).
     taps: Vec<f32>,
-    /// Coarse images (k > 1) and the FIR scratch.
+    /// Coarse images (k > 1), the FIR scratch and its padded row.
     coarse_a: Vec<f32>,
     coarse_b: Vec<f32>,
     tmp_a: Vec<f32>,
     tmp_b: Vec<f32>,
     pad: Vec<f32>,
+    /// Coarse rows upsampled along x (k > 1): (W/k, W) each.
+    hup_a: Vec<f32>,
+    hup_b: Vec<f32>,
+    /// Bilinear upsampling table (k > 1): for fine index i, coarse (i0, i1, weight of i1).
+    up: Vec<(u32, u32, f32)>,
 }
 
 /// Above this σ (cells) the blur runs on a decimated grid.
@@ -727,34 +762,107 @@ impl Blur {
         let sum: f32 = taps.iter().sum();
         taps.iter_mut().for_each(|t| *t /= sum);
         let cells_c = wc * wc;
+        let dec = k > 1;
+        // Coarse sample I sits at fine coordinate I·k + (k−1)/2; clamped at the border.
+        let off = (k as f64 - 1.0) / 2.0;
+        let up = if dec {
+            (0..width)
+                .map(|i| {
+                    let u = ((i as f64 - off) / k as f64).clamp(0.0, (wc - 1) as f64);
+                    let u0 = (u as usize).min(wc.saturating_sub(2));
+                    let u1 = (u0 + 1).min(wc - 1);
+                    (u0 as u32, u1 as u32, (u - u0 as f64) as f32)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         Ok(Self {
             width,
             k,
             taps,
-            coarse_a: vec![0.0; if k > 1 { cells_c } else { 0 }],
-            coarse_b: vec![0.0; if k > 1 { cells_c } else { 0 }],
+            coarse_a: vec![0.0; if dec { cells_c } else { 0 }],
+            coarse_b: vec![0.0; if dec { cells_c } else { 0 }],
             tmp_a: vec![0.0; cells_c],
             tmp_b: vec![0.0; cells_c],
             pad: vec![0.0; wc + 2 * r],
+            hup_a: vec![0.0; if dec { wc * width } else { 0 }],
+            hup_b: vec![0.0; if dec { wc * width } else { 0 }],
+            up,
         })
     }
 
-    /// Blurs `a` and `b` (W², row-major) in place.
-    fn apply(&mut self, a: &mut [f32], b: &mut [f32]) {
+    /// `img` (W², dB, NaN = empty) ← `max(img − blur(img·valid)/blur(valid), floor)` on the
+    /// valid cells. `fa`, `fb`: W² scratch.
+    fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
-            fir2(a, &mut self.tmp_a, w, &self.taps, &mut self.pad);
-            fir2(b, &mut self.tmp_b, w, &self.taps, &mut self.pad);
+            for ((f, wt), &v) in fa.iter_mut().zip(fb.iter_mut()).zip(img.iter()) {
+                let ok = !v.is_nan();
+                *f = if ok { v } else { 0.0 };
+                *wt = if ok { 1.0 } else { 0.0 };
+            }
+            fir2(fa, &mut self.tmp_a, w, &self.taps, &mut self.pad);
+            fir2(fb, &mut self.tmp_b, w, &self.taps, &mut self.pad);
+            for ((o, &bf), &bw) in img.iter_mut().zip(fa.iter()).zip(fb.iter()) {
+                if !o.is_nan() {
+                    *o = (*o - bf / bw.max(1e-6)).max(floor);
+                }
+            }
             return;
         }
         let wc = w / k;
-        decimate(a, w, k, &mut self.coarse_a);
-        decimate(b, w, k, &mut self.coarse_b);
+        decimate_valid(img, w, k, &mut self.coarse_a, &mut self.coarse_b);
         fir2(&mut self.coarse_a, &mut self.tmp_a, wc, &self.taps, &mut self.pad);
         fir2(&mut self.coarse_b, &mut self.tmp_b, wc, &self.taps, &mut self.pad);
-        upsample(&self.coarse_a, wc, k, a);
-        upsample(&self.coarse_b, wc, k, b);
+        // Upsample along x once per coarse row, then along y per fine row, fused with the
+        // subtraction.
+        for (coarse, hup) in [(&self.coarse_a, &mut self.hup_a), (&self.coarse_b, &mut self.hup_b)] {
+            for (c_row, h_row) in coarse.chunks_exact(wc).zip(hup.chunks_exact_mut(w)) {
+                for (h, &(q0, q1, fx)) in h_row.iter_mut().zip(&self.up) {
+                    let (a, b) = (c_row.get(q0 as usize).copied().unwrap_or(0.0), c_row.get(q1 as usize).copied().unwrap_or(0.0));
+                    *h = a + fx * (b - a);
+                }
+            }
+        }
+        for (i, o_row) in img.chunks_exact_mut(w).enumerate() {
+            let Some(&(r0, r1, fy)) = self.up.get(i) else { return };
+            let (r0, r1) = (r0 as usize * w, r1 as usize * w);
+            let (Some(a0), Some(a1), Some(b0), Some(b1)) =
+                (self.hup_a.get(r0..r0 + w), self.hup_a.get(r1..r1 + w), self.hup_b.get(r0..r0 + w), self.hup_b.get(r1..r1 + w))
+            else {
+                return;
+            };
+            for ((((o, &a0), &a1), &b0), &b1) in o_row.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
+                let bf = a0 + fy * (a1 - a0);
+                let bw = b0 + fy * (b1 - b0);
+                let v = (*o - bf / bw.max(1e-6)).max(floor);
+                *o = if o.is_nan() { *o } else { v };
+            }
+        }
     }
+}
+
+/// k×k block means of the valid values (NaN = 0) and of the valid mask of the (w, w) image
+/// into the (w/k, w/k) `sum` and `count`.
+fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut [f32]) {
+    let wc = w / k;
+    sum.fill(0.0);
+    count.fill(0.0);
+    for i in 0..wc * k {
+        let Some(row) = img.get(i * w..i * w + wc * k) else { return };
+        let (Some(s), Some(c)) = (sum.get_mut((i / k) * wc..(i / k + 1) * wc), count.get_mut((i / k) * wc..(i / k + 1) * wc)) else { return };
+        for ((s, c), blk) in s.iter_mut().zip(c.iter_mut()).zip(row.chunks_exact(k)) {
+            for &v in blk {
+                let ok = !v.is_nan();
+                *s += if ok { v } else { 0.0 };
+                *c += ok as u32 as f32;
+            }
+        }
+    }
+    let inv = 1.0 / (k * k) as f32;
+    sum.iter_mut().for_each(|v| *v *= inv);
+    count.iter_mut().for_each(|v| *v *= inv);
 }
 
 /// Mirror index (scipy `reflect`: … 1 0 | 0 1 … n−1 | n−1 n−2 …).
@@ -793,45 +901,6 @@ fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32
             for (o, &v) in out.iter_mut().zip(&pad[t..t + w]) {
                 *o += c * v;
             }
-        }
-    }
-}
-
-/// k×k block means of the (w, w) image into the (w/k, w/k) `out`.
-fn decimate(img: &[f32], w: usize, k: usize, out: &mut [f32]) {
-    let wc = w / k;
-    out.fill(0.0);
-    for i in 0..wc * k {
-        let Some(row) = img.get(i * w..i * w + wc * k) else { return };
-        let Some(o) = out.get_mut((i / k) * wc..(i / k + 1) * wc) else { return };
-        for (o, blk) in o.iter_mut().zip(row.chunks_exact(k)) {
-            *o += blk.iter().sum::<f32>();
-        }
-    }
-    let s = 1.0 / (k * k) as f32;
-    out.iter_mut().for_each(|v| *v *= s);
-}
-
-/// Bilinear upsampling of the (wc, wc) block-centre grid back to (wc·k)², clamped at the
-/// border (coarse sample I sits at fine coordinate I·k + (k−1)/2).
-fn upsample(coarse: &[f32], wc: usize, k: usize, out: &mut [f32]) {
-    let w = wc * k;
-    let off = (k as f64 - 1.0) / 2.0;
-    let coord = |i: usize| -> (usize, usize, f32) {
-        let u = ((i as f64 - off) / k as f64).clamp(0.0, (wc - 1) as f64);
-        let u0 = (u as usize).min(wc.saturating_sub(2));
-        let u1 = (u0 + 1).min(wc - 1);
-        (u0, u1, (u - u0 as f64) as f32)
-    };
-    for i in 0..w {
-        let (r0, r1, fy) = coord(i);
-        let Some(out_row) = out.get_mut(i * w..(i + 1) * w) else { return };
-        let (Some(c0), Some(c1)) = (coarse.get(r0 * wc..(r0 + 1) * wc), coarse.get(r1 * wc..(r1 + 1) * wc)) else { return };
-        for (j, o) in out_row.iter_mut().enumerate() {
-            let (q0, q1, fx) = coord(j);
-            let top = c0[q0] + fx * (c0[q1] - c0[q0]);
-            let bot = c1[q0] + fx * (c1[q1] - c1[q0]);
-            *o = top + fy * (bot - top);
         }
     }
 }
@@ -949,29 +1018,44 @@ mod tests {
     }
 
     #[test]
-    fn blur_exact_and_decimated_against_naive() {
+    fn highpass_exact_and_decimated_against_naive() {
         let w = 64;
         let mut rng = Rng::new(9);
-        // A smooth background plus speckle-like noise, like the dB images.
+        // A smooth background plus speckle-like noise, like the dB images, with an empty
+        // corner (NaN) as outside a radar disc.
         let img: Vec<f32> = (0..w * w)
             .map(|k| {
                 let (i, j) = ((k / w) as f64, (k % w) as f64);
-                (20.0 + 10.0 * ((i - 30.0).hypot(j - 20.0) / 15.0).cos() + 5.0 * rng.normal()) as f32
+                if i + j < 20.0 {
+                    f32::NAN
+                } else {
+                    (20.0 + 10.0 * ((i - 30.0).hypot(j - 20.0) / 15.0).cos() + 5.0 * rng.normal()) as f32
+                }
             })
             .collect();
-        for (sigma, tol) in [(2.5, 1e-4), (6.0, 1e-4), (9.0, 0.01), (12.0, 0.01)] {
-            let want = naive_blur(&img, w, sigma);
+        let filled: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { *v }).collect();
+        let wts: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { 1.0 }).collect();
+        for (sigma, tol_db) in [(2.5, 1e-4), (6.0, 1e-4), (9.0, 0.05), (12.0, 0.05)] {
+            let (bf, bw) = (naive_blur(&filled, w, sigma), naive_blur(&wts, w, sigma));
             let mut blur = Blur::new(w, sigma).unwrap();
             assert_eq!(blur.k > 1, sigma > EXACT_SIGMA_MAX);
-            let (mut a, mut b) = (img.clone(), img.clone());
-            blur.apply(&mut a, &mut b);
-            let span = want.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - want.iter().cloned().fold(f64::INFINITY, f64::min);
-            let amax = img.iter().map(|v| v.abs() as f64).fold(0.0, f64::max);
+            let mut got = img.clone();
+            let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
+            blur.highpass(&mut got, &mut fa, &mut fb, -1e9);
+            let mut worst = 0.0f64;
             for k in 0..w * w {
-                let err = (a[k] as f64 - want[k]).abs();
-                assert!(err <= tol * amax.max(span) + 1e-4, "σ={sigma} cell {k}: {} vs {} (span {span})", a[k], want[k]);
-                assert_eq!(a[k], b[k]);
+                if img[k].is_nan() {
+                    assert!(got[k].is_nan());
+                    continue;
+                }
+                let want = img[k] as f64 - bf[k] / bw[k].max(1e-6);
+                worst = worst.max((got[k] as f64 - want).abs());
             }
+            // The blurred background spans ≈20 dB: 0.05 dB is 0.25 % of it (seen: 0.027).
+            assert!(worst <= tol_db, "σ={sigma}: worst error {worst} dB");
+            let mut floored = img.clone();
+            blur.highpass(&mut floored, &mut fa, &mut fb, 0.0);
+            assert!(floored.iter().all(|v| v.is_nan() || *v >= 0.0));
         }
     }
 
