@@ -189,6 +189,7 @@ class PeerStep:
         cfg = inp.cfg
         n = cfg.samples_per_ramp
         self.lo, self.hi = inp.rp.gate_lo, inp.rp.gate_lo + inp.rp.bins
+        self.cal_db = np.float32(inp.rp.calibration_db())  # k2pi's absolute power scale
         self.win = (0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)).astype(np.float32)
         self.fin = pyfftw.empty_aligned((2 * inp.n_az, n), dtype="float32")
         self.fout = pyfftw.empty_aligned((2 * inp.n_az, n // 2 + 1), dtype="complex64")
@@ -225,7 +226,7 @@ class PeerStep:
         self.fft()
         s = self.fout[:, self.lo : self.hi]
         p = (s.real**2 + s.imag**2).reshape(self.inp.n_az, 2, -1).mean(axis=1)
-        return 10 * np.log10(p + 1e-12)
+        return (10 * np.log10(p + 1e-12) + self.cal_db).astype(np.float32)
 
     def scan_image(self, k: int, power: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cv2, inp = self.cv2, self.inp
@@ -298,7 +299,8 @@ class PeerStep:
         cands = [rho + (i - 2) * math.radians(0.5) for i in range(5)]
         peaks = []
         for th in cands:
-            rot = cv2.warpAffine(z, cv2.getRotationMatrix2D(c, -math.degrees(th), 1.0), (W, W), flags=cv2.INTER_LINEAR)
+            # derotate by θ (k2pi convention: θ > 0 = clockwise on screen; cv2: counter-clockwise)
+            rot = cv2.warpAffine(z, cv2.getRotationMatrix2D(c, math.degrees(th), 1.0), (W, W), flags=cv2.INTER_LINEAR)
             self.src[:] = (rot - rot.mean()) * self.hann2
             self.fwd2()
             np.multiply(self.spec, self.ref_conj, out=self.spec)
@@ -387,11 +389,12 @@ def main() -> None:
     # Checks: the scan images agree; both matches find the same shift (px) and rotation.
     k_lin = k_cur.linear_power()
     both = (k_lin > 0) & (p_cur[1] > 0.5)
-    scan_err = float(np.median(np.abs(10 * np.log10(k_lin[both]) - 10 * np.log10(p_cur[0][both]))))
+    d_db = 10 * np.log10(k_lin[both]) - 10 * np.log10(p_cur[0][both])
+    scan_err = float(np.median(np.abs(d_db)))
     km = (math.degrees(k_m.theta_rad), k_m.dy_px, k_m.dx_px)
     bf = (math.degrees(p_bf[0]), p_bf[1], p_bf[2])
     print(f"\npipeline N=1024, 1024² × {CELL_M} m, k={K}: park seed 1, revolution {TIMED} against the frame of revolution {STORED}")
-    print(f"scan image k2pi vs peer: median |Δ| {scan_err:.3f} dB over {both.mean() * 100:.0f} % of the cells (peer: cv2 fixed-point weights)")
+    print(f"scan image k2pi vs peer: median |Δ| {scan_err:.3f} dB over {both.mean() * 100:.0f} % of the cells (peer: no Doppler correction, cv2 fixed-point weights)")
     print(f"match k2pi (θ°, dy, dx) = ({km[0]:.2f}, {km[1]:.2f}, {km[2]:.2f}) PSR {k_m.psr:.0f} accepted {k_m.accepted}; "
           f"peer brute force ({bf[0]:.2f}, {bf[1]:.2f}, {bf[2]:.2f}); cv2 Fourier–Mellin θ = {p_fm[0]:.2f}°")
     rows = [

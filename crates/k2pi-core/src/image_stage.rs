@@ -877,29 +877,39 @@ fn reflect(i: isize, n: usize) -> usize {
 /// Separable FIR of the (w, w) image `img` in place (`tmp`: w² scratch, `pad`: ≥ w + 2r).
 fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32]) {
     let r = taps.len() / 2;
-    // Vertical: tmp row i = Σ_t taps[t]·img row reflect(i + t − r).
+    let c0 = taps.get(r).copied().unwrap_or(1.0);
+    // Vertical: tmp row i = Σ_t taps[t]·img row reflect(i + t − r); the kernel is symmetric,
+    // so each pair of rows at ±d shares one multiply.
     for i in 0..w {
-        let Some(out) = tmp.get_mut(i * w..(i + 1) * w) else { return };
-        out.fill(0.0);
-        for (t, &c) in taps.iter().enumerate() {
-            let src = reflect(i as isize + t as isize - r as isize, w);
-            let Some(row) = img.get(src * w..(src + 1) * w) else { return };
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o += c * v;
+        let (Some(out), Some(mid)) = (tmp.get_mut(i * w..(i + 1) * w), img.get(i * w..(i + 1) * w)) else { return };
+        for (o, &v) in out.iter_mut().zip(mid) {
+            *o = c0 * v;
+        }
+        for d in 1..=r {
+            let c = taps[r + d];
+            let (up, dn) = (reflect(i as isize - d as isize, w), reflect(i as isize + d as isize, w));
+            let (Some(ru), Some(rd)) = (img.get(up * w..(up + 1) * w), img.get(dn * w..(dn + 1) * w)) else { return };
+            for ((o, &a), &b) in out.iter_mut().zip(ru).zip(rd) {
+                *o += c * (a + b);
             }
         }
     }
-    // Horizontal, each row through a reflected, padded copy.
+    // Horizontal, each row through a reflected, padded copy (only the 2r edge cells need
+    // the reflection).
     let Some(pad) = pad.get_mut(..w + 2 * r) else { return };
     for i in 0..w {
         let (Some(row), Some(out)) = (tmp.get(i * w..(i + 1) * w), img.get_mut(i * w..(i + 1) * w)) else { return };
-        for (p, v) in pad.iter_mut().enumerate() {
-            *v = row[reflect(p as isize - r as isize, w)];
+        pad[r..r + w].copy_from_slice(row);
+        for p in (0..r).chain(r + w..w + 2 * r) {
+            pad[p] = row[reflect(p as isize - r as isize, w)];
         }
-        out.fill(0.0);
-        for (t, &c) in taps.iter().enumerate() {
-            for (o, &v) in out.iter_mut().zip(&pad[t..t + w]) {
-                *o += c * v;
+        for (o, &v) in out.iter_mut().zip(&pad[r..r + w]) {
+            *o = c0 * v;
+        }
+        for d in 1..=r {
+            let c = taps[r + d];
+            for ((o, &a), &b) in out.iter_mut().zip(&pad[r - d..r - d + w]).zip(&pad[r + d..r + d + w]) {
+                *o += c * (a + b);
             }
         }
     }
