@@ -583,28 +583,60 @@ fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32],
         let (Some(acc_in), Some(cnt_in)) = (acc_row.get_mut(j_lo..j_hi), cnt_row.get_mut(j_lo..j_hi)) else {
             return;
         };
-        for (a, c) in acc_in.iter_mut().zip(cnt_in.iter_mut()) {
+        // Four cells at a time: scalar gathers, then the blends as 4-lane array arithmetic
+        // (the compiler vectorises it); the mask's weights branch-free.
+        let mut a4s = acc_in.chunks_exact_mut(4);
+        let mut c4s = cnt_in.chunks_exact_mut(4);
+        for (a4, c4) in (&mut a4s).zip(&mut c4s) {
+            let mut p = [[0.0f32; 4]; 4];
+            let (mut fx, mut fy) = ([0.0f32; 4], [0.0f32; 4]);
+            for l in 0..4 {
+                let (xi, yi) = (((xf >> 32) as usize).min(w - 2), ((yf >> 32) as usize).min(w - 2));
+                fx[l] = frac(xf);
+                fy[l] = frac(yf);
+                xf += dxf;
+                yf += dyf;
+                // One bounds check for the four taps (always inside for the interior span).
+                if let Some(q) = src.get(yi * w + xi..yi * w + xi + w + 2) {
+                    p[0][l] = q[0];
+                    p[1][l] = q[1];
+                    p[2][l] = q[w];
+                    p[3][l] = q[w + 1];
+                }
+            }
+            let mut v = [0.0f32; 4];
+            let mut m = [0.0f32; 4];
+            for l in 0..4 {
+                let top = p[0][l] + fx[l] * (p[1][l] - p[0][l]);
+                let bot = p[2][l] + fx[l] * (p[3][l] - p[2][l]);
+                v[l] = top + fy[l] * (bot - top);
+                let m00 = if p[0][l] > 0.0 { 1.0 } else { 0.0 };
+                let m01 = if p[1][l] > 0.0 { 1.0 } else { 0.0 };
+                let m10 = if p[2][l] > 0.0 { 1.0 } else { 0.0 };
+                let m11 = if p[3][l] > 0.0 { 1.0 } else { 0.0 };
+                let mt = m00 + fx[l] * (m01 - m00);
+                let mb = m10 + fx[l] * (m11 - m10);
+                m[l] = mt + fy[l] * (mb - mt);
+            }
+            for l in 0..4 {
+                a4[l] += v[l];
+                c4[l] += m[l];
+            }
+        }
+        for (a, c) in a4s.into_remainder().iter_mut().zip(c4s.into_remainder().iter_mut()) {
             let (xi, yi) = (((xf >> 32) as usize).min(w - 2), ((yf >> 32) as usize).min(w - 2));
             let (fx, fy) = (frac(xf), frac(yf));
             xf += dxf;
             yf += dyf;
-            // One bounds check for the four taps (always inside for the interior span).
             let Some(q) = src.get(yi * w + xi..yi * w + xi + w + 2) else { continue };
             let (p00, p01, p10, p11) = (q[0], q[1], q[w], q[w + 1]);
             let top = p00 + fx * (p01 - p00);
             let bot = p10 + fx * (p11 - p10);
             *a += top + fy * (bot - top);
-            if p00.min(p01).min(p10.min(p11)) > 0.0 {
-                *c += 1.0;
-            } else {
-                let m00 = (p00 > 0.0) as u32 as f32;
-                let m01 = (p01 > 0.0) as u32 as f32;
-                let m10 = (p10 > 0.0) as u32 as f32;
-                let m11 = (p11 > 0.0) as u32 as f32;
-                let mt = m00 + fx * (m01 - m00);
-                let mb = m10 + fx * (m11 - m10);
-                *c += mt + fy * (mb - mt);
-            }
+            let mk = |v: f32| if v > 0.0 { 1.0f32 } else { 0.0 };
+            let mt = mk(p00) + fx * (mk(p01) - mk(p00));
+            let mb = mk(p10) + fx * (mk(p11) - mk(p10));
+            *c += mt + fy * (mb - mt);
         }
     }
 }
