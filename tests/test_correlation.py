@@ -164,3 +164,33 @@ def test_bad_input_is_a_clear_error() -> None:
         k2pi.Correlator(32, 32, mode="bogus")
     with pytest.raises(k2pi.InvalidInputError):
         k2pi.FourierMellin(5)
+
+
+def test_windowed_match_equals_the_full_search_and_misses_outside_the_box() -> None:
+    a, b, t = si.phasecorr_pair(256, t=(9.35, -14.62), offset=2)
+    c = k2pi.Correlator(256, 256)
+    c.set_reference(a)
+    full = c.match(b)
+    near = c.match(b, prior_shift_px=(8.0, -13.0), max_shift_px=4)
+    assert (near.dy_px, near.dx_px) == pytest.approx((full.dy_px, full.dx_px), abs=1e-9)
+    assert near.psr == pytest.approx(full.psr, rel=1e-6) and near.accepted
+    assert np.isnan(c.surface()).any()  # only the searched rows were computed
+    # A box that does not contain the true shift: no match (the PSR says so).
+    off = c.match(b, prior_shift_px=(-40.0, 30.0), max_shift_px=6)
+    assert not off.accepted, off
+    with pytest.raises(k2pi.InvalidInputError, match="max_shift_px"):
+        c.match(b, prior_shift_px=(1.0, 2.0))
+
+
+def test_downsampled_rotation_search_on_the_rotsearch_workload() -> None:
+    a, b, th, t = si.rotsearch_pair(512)
+    cands = list(np.deg2rad(np.arange(-10, 11)))
+    rs = k2pi.RotationSearch(512, 512, downsample=4)
+    assert rs.downsample == 4
+    rs.set_reference(a)
+    m = rs.match(b, cands)
+    assert np.rad2deg(m.theta_rad) == pytest.approx(th, abs=0.15), m
+    assert m.dy_px == pytest.approx(t[0], abs=0.3) and m.dx_px == pytest.approx(t[1], abs=0.3), m
+    assert m.accepted
+    with pytest.raises(k2pi.InvalidInputError, match="divisible"):
+        k2pi.RotationSearch(510, 510, downsample=4)

@@ -1,6 +1,6 @@
-//! Scan matching by FFT correlation: a 2-D real FFT plan, a [`Correlator`] with a cached
-//! reference spectrum, sub-cell peak interpolation, a peak-shape covariance and a
-//! peak-to-sidelobe quality; and a brute-force rotation search ([`RotationSearch`]).
+//! Scan matching by FFT correlation: a [`Correlator`] with a cached reference spectrum,
+//! sub-cell peak interpolation, a peak-shape covariance and a peak-to-sidelobe quality; and
+//! a brute-force rotation search ([`RotationSearch`]). The 2-D FFT is [`crate::fft2`].
 //!
 //! Conventions (fixed here; `docs/slam.md` repeats them):
 //! - Images are row-major `f32` (rows = `height`, columns = `width`). Pixel coordinates are
@@ -15,170 +15,19 @@
 //!   of the valid cells is removed. ±∞ is an error.
 //! - The FFT is unnormalised forward, and the inverse is divided by `H·W`, so a correlation
 //!   surface value is `Σ_p a(p)·b(p + t)` (cross) and ≤ 1 (phase).
-
-use std::sync::Arc;
+//!
+//! Speed (one match = one forward and one inverse FFT): the mean removal and window are
+//! applied while each row is loaded into the row FFT; the column FFT of the current image,
+//! the cross-power spectrum and the inverse column FFT run column by column while the
+//! column is in cache; the peak-to-sidelobe statistics take the surface's sum and sum of
+//! squares from the spectrum (Parseval), so a **windowed search**
+//! ([`Correlator::match_image_near`]) inverts only the rows it searches.
 
 use nalgebra::{Matrix2, Matrix3};
 use realfft::num_complex::Complex32;
-use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
-use rustfft::{Fft, FftPlanner};
 
 use crate::error::{K2piError, Result};
-
-/// A planned 2-D real FFT of `height × width` `f32` images, built once and reused.
-///
-/// The spectrum is stored **transposed**: `spec[kx * height + ky]` for `kx` in
-/// `0..width/2+1` and `ky` in `0..height`, so that column FFTs are contiguous.
-pub struct Fft2Plan {
-    height: usize,
-    width: usize,
-    wc: usize,
-    row_fwd: Arc<dyn RealToComplex<f32>>,
-    row_inv: Arc<dyn ComplexToReal<f32>>,
-    col_fwd: Arc<dyn Fft<f32>>,
-    col_inv: Arc<dyn Fft<f32>>,
-    rows_spec: Vec<Complex32>,
-    row_scratch: Vec<Complex32>,
-    col_scratch: Vec<Complex32>,
-}
-
-impl std::fmt::Debug for Fft2Plan {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Fft2Plan")
-            .field("height", &self.height)
-            .field("width", &self.width)
-            .finish()
-    }
-}
-
-/// Blocked out-of-place transpose: `dst[c * rows + r] = src[r * cols + c]`.
-fn transpose(src: &[Complex32], dst: &mut [Complex32], rows: usize, cols: usize) {
-    const B: usize = 32;
-    let mut r0 = 0;
-    while r0 < rows {
-        let r1 = (r0 + B).min(rows);
-        let mut c0 = 0;
-        while c0 < cols {
-            let c1 = (c0 + B).min(cols);
-            for r in r0..r1 {
-                let srow = &src[r * cols..r * cols + cols];
-                for c in c0..c1 {
-                    dst[c * rows + r] = srow[c];
-                }
-            }
-            c0 = c1;
-        }
-        r0 = r1;
-    }
-}
-
-impl Fft2Plan {
-    /// Plans the FFTs; `height`, `width` ≥ 4 and `width` even.
-    pub fn new(height: usize, width: usize) -> Result<Self> {
-        if height < 4 || width < 4 || width % 2 != 0 {
-            return Err(K2piError::invalid(
-                "image size",
-                format!("height and width must be ≥ 4 and width even, got {height}×{width}"),
-            ));
-        }
-        let mut rp = RealFftPlanner::<f32>::new();
-        let row_fwd = rp.plan_fft_forward(width);
-        let row_inv = rp.plan_fft_inverse(width);
-        let mut cp = FftPlanner::<f32>::new();
-        let col_fwd = cp.plan_fft_forward(height);
-        let col_inv = cp.plan_fft_inverse(height);
-        let wc = width / 2 + 1;
-        let row_scratch_len = row_fwd.get_scratch_len().max(row_inv.get_scratch_len());
-        let col_scratch_len = col_fwd
-            .get_inplace_scratch_len()
-            .max(col_inv.get_inplace_scratch_len());
-        Ok(Self {
-            height,
-            width,
-            wc,
-            row_fwd,
-            row_inv,
-            col_fwd,
-            col_inv,
-            rows_spec: vec![Complex32::default(); height * wc],
-            row_scratch: vec![Complex32::default(); row_scratch_len],
-            col_scratch: vec![Complex32::default(); col_scratch_len],
-        })
-    }
-
-    /// Image height (rows).
-    pub fn height(&self) -> usize {
-        self.height
-    }
-
-    /// Image width (columns).
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    /// Number of stored spectrum values: `(width/2 + 1) · height`.
-    pub fn spectrum_len(&self) -> usize {
-        self.wc * self.height
-    }
-
-    /// Forward transform. `image` (H·W) is used as scratch and destroyed; `spec` receives
-    /// the transposed half spectrum.
-    pub fn forward(&mut self, image: &mut [f32], spec: &mut [Complex32]) -> Result<()> {
-        let (h, w, wc) = (self.height, self.width, self.wc);
-        if image.len() != h * w || spec.len() != h * wc {
-            return Err(K2piError::shape(
-                "fft2 buffers",
-                format!("{} and {}", h * w, h * wc),
-                format!("{} and {}", image.len(), spec.len()),
-            ));
-        }
-        for (row, out) in image.chunks_exact_mut(w).zip(self.rows_spec.chunks_exact_mut(wc)) {
-            self.row_fwd
-                .process_with_scratch(row, out, &mut self.row_scratch)
-                .map_err(|e| K2piError::numerical("row rfft", e.to_string()))?;
-        }
-        transpose(&self.rows_spec, spec, h, wc);
-        self.col_fwd.process_with_scratch(spec, &mut self.col_scratch);
-        Ok(())
-    }
-
-    /// Inverse transform, normalised by `1/(H·W)`. `spec` is destroyed.
-    pub fn inverse(&mut self, spec: &mut [Complex32], image: &mut [f32]) -> Result<()> {
-        self.inverse_scaled(spec, image, 1.0 / (self.height * self.width) as f32)
-    }
-
-    /// Inverse transform without normalisation (the caller folded `1/(H·W)` into `spec`).
-    pub fn inverse_unnormalised(&mut self, spec: &mut [Complex32], image: &mut [f32]) -> Result<()> {
-        self.inverse_scaled(spec, image, 1.0)
-    }
-
-    fn inverse_scaled(&mut self, spec: &mut [Complex32], image: &mut [f32], norm: f32) -> Result<()> {
-        let (h, w, wc) = (self.height, self.width, self.wc);
-        if image.len() != h * w || spec.len() != h * wc {
-            return Err(K2piError::shape(
-                "ifft2 buffers",
-                format!("{} and {}", h * w, h * wc),
-                format!("{} and {}", image.len(), spec.len()),
-            ));
-        }
-        self.col_inv.process_with_scratch(spec, &mut self.col_scratch);
-        transpose(spec, &mut self.rows_spec, wc, h);
-        for (row_spec, out) in self.rows_spec.chunks_exact_mut(wc).zip(image.chunks_exact_mut(w)) {
-            // A real signal has real DC and Nyquist bins; rounding leaves a tiny imaginary part.
-            row_spec[0].im = 0.0;
-            row_spec[wc - 1].im = 0.0;
-            self.row_inv
-                .process_with_scratch(row_spec, out, &mut self.row_scratch)
-                .map_err(|e| K2piError::numerical("row irfft", e.to_string()))?;
-            if norm != 1.0 {
-                for v in out.iter_mut() {
-                    *v *= norm;
-                }
-            }
-        }
-        Ok(())
-    }
-}
+pub use crate::fft2::Fft2Plan;
 
 /// Which correlation surface is searched for the peak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -260,6 +109,23 @@ pub struct TranslationMatch {
     pub covariance_px2: [[f64; 2]; 2],
 }
 
+/// Where the peak is searched: the whole surface, or a box of shifts around a prior.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SearchRegion {
+    /// Every shift (the surface is periodic: shifts up to ±H/2, ±W/2).
+    Full,
+    /// Integer shifts within `±max_shift_px` of the rounded prior `(dy_px, dx_px)`; only the
+    /// surface rows this needs are computed.
+    Near {
+        /// Prior row shift (px).
+        dy_px: f64,
+        /// Prior column shift (px).
+        dx_px: f64,
+        /// Half-size of the searched box (px).
+        max_shift_px: usize,
+    },
+}
+
 /// FFT correlation of a current image against a stored reference whose spectrum is cached.
 /// Plans and buffers are allocated once in [`Correlator::new`]; `match_image` allocates nothing.
 pub struct Correlator {
@@ -267,7 +133,6 @@ pub struct Correlator {
     plan: Fft2Plan,
     win_rows: Vec<f32>,
     win_cols: Vec<f32>,
-    image_buf: Vec<f32>,
     ref_spec: Vec<Complex32>,
     ref_energy: f64,
     ref_valid: usize,
@@ -275,11 +140,21 @@ pub struct Correlator {
     cur_spec: Vec<Complex32>,
     cur_energy: f64,
     cur_valid: usize,
+    /// The (whitened) cross-power spectrum, inverse-transformed along the columns in place.
     work_spec: Vec<Complex32>,
-    /// `conj(ref)·cur` of the last match (for the sub-cell Taylor expansion).
-    cross_spec: Vec<Complex32>,
+    /// `conj(ref)·cur` of the last match, real and imaginary parts (for the sub-cell Taylor
+    /// expansion; split so that its reduction vectorises).
+    cross_re: Vec<f32>,
+    cross_im: Vec<f32>,
+    /// Sum and sum of squares of the whole correlation surface of the last match (from the
+    /// spectrum, Parseval).
+    surface_sum: f64,
+    surface_sum2: f64,
     surface: Vec<f32>,
-    phasor_y: Vec<(f32, f32)>,
+    /// Which rows of `surface` hold the last match's values (the others are NaN).
+    row_valid: Vec<bool>,
+    row_want: Vec<bool>,
+    rows: Vec<usize>,
     phasor_x: Vec<(f32, f32)>,
     omega_y: Vec<f32>,
     phasor_y_re: Vec<f32>,
@@ -289,8 +164,8 @@ pub struct Correlator {
 impl std::fmt::Debug for Correlator {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Correlator")
-            .field("height", &self.plan.height)
-            .field("width", &self.plan.width)
+            .field("height", &self.plan.height())
+            .field("width", &self.plan.width())
             .field("cfg", &self.cfg)
             .field("has_reference", &self.has_reference)
             .finish()
@@ -312,6 +187,51 @@ fn signed_bin(k: usize, n: usize) -> f64 {
     if k <= n / 2 { k as f64 } else { k as f64 - n as f64 }
 }
 
+/// `dst[c] = (src[c] − mean)·wr·wcol[c]`, 0 where `src` is NaN; returns `Σ dst²`.
+fn fill_row(src: &[f32], wr: f32, wcol: &[f32], mean: f32, dst: &mut [f32]) -> f64 {
+    const L: usize = 8;
+    let mut acc = [0.0f32; L];
+    let n = dst.len().min(src.len()).min(wcol.len());
+    let (src, wcol, dst) = (&src[..n], &wcol[..n], &mut dst[..n]);
+    let mut dch = dst.chunks_exact_mut(L);
+    let mut sch = src.chunks_exact(L);
+    let mut wch = wcol.chunks_exact(L);
+    for ((d, s), w) in (&mut dch).zip(&mut sch).zip(&mut wch) {
+        for l in 0..L {
+            let v = s[l];
+            let o = (v - mean) * (wr * w[l]);
+            let o = if v.is_nan() { 0.0 } else { o };
+            d[l] = o;
+            acc[l] += o * o;
+        }
+    }
+    let mut e: f64 = acc.iter().map(|&v| v as f64).sum();
+    for ((d, &v), &w) in dch.into_remainder().iter_mut().zip(sch.remainder()).zip(wch.remainder()) {
+        let o = if v.is_nan() { 0.0 } else { (v - mean) * (wr * w) };
+        *d = o;
+        e += (o as f64) * (o as f64);
+    }
+    e
+}
+
+/// Maximum of a slice (−∞ for an empty one; NaN values are skipped).
+fn slice_max(v: &[f32]) -> f32 {
+    const L: usize = 8;
+    let mut mx = [f32::NEG_INFINITY; L];
+    let ch = v.chunks_exact(L);
+    let rem = ch.remainder();
+    for c in ch {
+        for l in 0..L {
+            mx[l] = if c[l] > mx[l] { c[l] } else { mx[l] };
+        }
+    }
+    let mut m = mx.iter().fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+    for &x in rem {
+        m = if x > m { x } else { m };
+    }
+    m
+}
+
 impl Correlator {
     /// A correlator for `height × width` images.
     pub fn new(height: usize, width: usize, cfg: CorrelatorConfig) -> Result<Self> {
@@ -328,7 +248,6 @@ impl Correlator {
             cfg,
             win_rows,
             win_cols,
-            image_buf: vec![0.0; n],
             ref_spec: vec![Complex32::default(); ns],
             ref_energy: 0.0,
             ref_valid: 0,
@@ -337,9 +256,14 @@ impl Correlator {
             cur_energy: 0.0,
             cur_valid: 0,
             work_spec: vec![Complex32::default(); ns],
-            cross_spec: vec![Complex32::default(); ns],
-            surface: vec![0.0; n],
-            phasor_y: vec![(0.0, 0.0); height],
+            cross_re: vec![0.0; ns],
+            cross_im: vec![0.0; ns],
+            surface_sum: 0.0,
+            surface_sum2: 0.0,
+            surface: vec![f32::NAN; n],
+            row_valid: vec![false; height],
+            row_want: vec![false; height],
+            rows: Vec::with_capacity(height),
             phasor_x: vec![(0.0, 0.0); width / 2 + 1],
             phasor_y_re: vec![0.0; height],
             phasor_y_im: vec![0.0; height],
@@ -352,12 +276,12 @@ impl Correlator {
 
     /// Image height.
     pub fn height(&self) -> usize {
-        self.plan.height
+        self.plan.height()
     }
 
     /// Image width.
     pub fn width(&self) -> usize {
-        self.plan.width
+        self.plan.width()
     }
 
     /// The settings.
@@ -371,37 +295,43 @@ impl Correlator {
     }
 
     /// The last correlation surface (H·W, row-major, unshifted: index 0 is shift (0, 0)).
+    /// After a windowed match ([`Self::match_image_near`]) only the searched rows hold values;
+    /// the others are NaN.
     pub fn surface(&self) -> &[f32] {
         &self.surface
     }
 
-    /// Mean removal over valid cells, NaN → 0, window; into `image_buf`. Returns
+    /// Mean removal over valid cells, NaN → 0 and the window, fused into the row FFTs;
+    /// `spec` receives the rows' spectra (columns not transformed yet). Returns
     /// (energy Σ v², number of valid cells).
-    fn preprocess(&mut self, image: &[f32], what: &str) -> Result<(f64, usize)> {
-        let (h, w) = (self.plan.height, self.plan.width);
+    fn load_rows(
+        plan: &mut Fft2Plan,
+        win_rows: &[f32],
+        win_cols: &[f32],
+        image: &[f32],
+        what: &str,
+        spec: &mut [Complex32],
+    ) -> Result<(f64, usize)> {
+        let (h, w) = (plan.height(), plan.width());
         if image.len() != h * w {
             return Err(K2piError::shape(what, format!("{h}×{w} = {} values", h * w), image.len().to_string()));
         }
         let (mean, valid) = valid_mean(image, what)?;
         let mut energy = 0.0f64;
-        for r in 0..h {
-            let wr = self.win_rows[r];
-            let src = &image[r * w..(r + 1) * w];
-            let dst = &mut self.image_buf[r * w..(r + 1) * w];
-            for c in 0..w {
-                let v = src[c];
-                let o = if v.is_nan() { 0.0 } else { (v - mean) * wr * self.win_cols[c] };
-                dst[c] = o;
-                energy += (o as f64) * (o as f64);
-            }
-        }
+        plan.forward_rows(
+            |r, row| {
+                let wr = win_rows.get(r).copied().unwrap_or(0.0);
+                energy += fill_row(&image[r * w..(r + 1) * w], wr, win_cols, mean, row);
+            },
+            spec,
+        )?;
         Ok((energy, valid))
     }
 
     /// Stores `image` as the reference and caches its spectrum.
     pub fn set_reference(&mut self, image: &[f32]) -> Result<()> {
-        let (e, v) = self.preprocess(image, "reference")?;
-        self.plan.forward(&mut self.image_buf, &mut self.ref_spec)?;
+        let (e, v) = Self::load_rows(&mut self.plan, &self.win_rows, &self.win_cols, image, "reference", &mut self.ref_spec)?;
+        self.plan.forward_columns(&mut self.ref_spec)?;
         self.ref_energy = e;
         self.ref_valid = v;
         self.has_reference = true;
@@ -416,93 +346,225 @@ impl Correlator {
         std::mem::swap(&mut self.ref_spec, &mut self.cur_spec);
         self.ref_energy = self.cur_energy;
         self.ref_valid = self.cur_valid;
+        self.cur_valid = 0;
         self.has_reference = true;
         Ok(())
     }
 
-    /// Matches `image` against the stored reference.
+    /// Matches `image` against the stored reference, searching every shift.
     pub fn match_image(&mut self, image: &[f32]) -> Result<TranslationMatch> {
+        self.match_image_in(image, SearchRegion::Full)
+    }
+
+    /// Matches `image` searching only integer shifts within `±max_shift_px` of the prior
+    /// `(prior_dy_px, prior_dx_px)` (rounded): the fast path when the motion is bounded. Only
+    /// the surface rows of that box (plus the sidelobe exclusion margin) are inverse
+    /// transformed; the PSR statistics are those of the whole surface (from the spectrum),
+    /// so the result equals [`Self::match_image`]'s whenever the full-surface peak lies in the
+    /// box. A true peak outside the box is not seen: the box's own maximum is returned and
+    /// its PSR is what says whether it is a match.
+    pub fn match_image_near(&mut self, image: &[f32], prior_dy_px: f64, prior_dx_px: f64, max_shift_px: usize) -> Result<TranslationMatch> {
+        self.match_image_in(image, SearchRegion::Near { dy_px: prior_dy_px, dx_px: prior_dx_px, max_shift_px })
+    }
+
+    /// Matches `image` against the stored reference in a [`SearchRegion`].
+    pub fn match_image_in(&mut self, image: &[f32], region: SearchRegion) -> Result<TranslationMatch> {
+        self.match_internal(image, region, true)
+    }
+
+    /// The match; `full` = false stops after the integer peak and its 3-point fit (no Newton
+    /// step, no covariance): the candidate score of a rotation search in phase mode.
+    pub(crate) fn match_internal(&mut self, image: &[f32], region: SearchRegion, full: bool) -> Result<TranslationMatch> {
         if !self.has_reference {
             return Err(K2piError::invalid("Correlator.match", "no reference image is set"));
         }
-        let (e, v) = self.preprocess(image, "current")?;
-        self.plan.forward(&mut self.image_buf, &mut self.cur_spec)?;
+        if let SearchRegion::Near { dy_px, dx_px, .. } = region {
+            if !(dy_px.is_finite() && dx_px.is_finite()) {
+                return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
+            }
+        }
+        let (e, v) = Self::load_rows(&mut self.plan, &self.win_rows, &self.win_cols, image, "current", &mut self.cur_spec)?;
         self.cur_energy = e;
         self.cur_valid = v;
-        self.correlate_spectra()
+        self.correlate_columns()?;
+        let (py, px, rect) = self.invert_rows(region)?;
+        self.analyse_surface(py, px, rect, full)
     }
 
-    fn correlate_spectra(&mut self) -> Result<TranslationMatch> {
+    /// Column FFT of the current spectrum, cross-power spectrum and inverse column FFT, one
+    /// column at a time; also the surface's sum and sum of squares (Parseval).
+    fn correlate_columns(&mut self) -> Result<()> {
         let phase = self.cfg.mode == CorrelationMode::Phase;
-        let inv_n = 1.0 / (self.plan.height * self.plan.width) as f32;
-        for (((o, xs), a), b) in self.work_spec.iter_mut().zip(self.cross_spec.iter_mut()).zip(&self.ref_spec).zip(&self.cur_spec) {
-            let x = a.conj() * b;
-            *xs = x;
-            *o = if phase {
-                let m2 = x.re * x.re + x.im * x.im;
-                if m2 > 1e-30 { x * (inv_n / m2.sqrt()) } else { Complex32::default() }
-            } else {
-                x * inv_n
+        let (h, w) = (self.plan.height(), self.plan.width());
+        let wc = self.plan.spectrum_width();
+        let inv_n = 1.0 / (h * w) as f32;
+        let mut sum2 = 0.0f64;
+        let mut dc = 0.0f64;
+        for kx in 0..wc {
+            let span = kx * h..(kx + 1) * h;
+            let cur = &mut self.cur_spec[span.clone()];
+            self.plan.forward_column(cur)?;
+            let cur = &self.cur_spec[span.clone()];
+            let refc = &self.ref_spec[span.clone()];
+            let work = &mut self.work_spec[span.clone()];
+            let xr = &mut self.cross_re[span.clone()];
+            let xi = &mut self.cross_im[span.clone()];
+            // In lanes of L so that the loop vectorises (sqrt and a select, no branch).
+            const L: usize = 8;
+            let mut lanes = [0.0f32; L];
+            let n8 = h / L * L;
+            let whiten = |re: f32, im: f32| -> f32 {
+                let m2 = re * re + im * im;
+                if phase {
+                    let s = inv_n / m2.sqrt();
+                    if m2 > 1e-30 { s } else { 0.0 }
+                } else {
+                    inv_n
+                }
             };
+            for ((((a8, b8), w8), xr8), xi8) in refc[..n8]
+                .chunks_exact(L)
+                .zip(cur[..n8].chunks_exact(L))
+                .zip(work[..n8].chunks_exact_mut(L))
+                .zip(xr[..n8].chunks_exact_mut(L))
+                .zip(xi[..n8].chunks_exact_mut(L))
+            {
+                for l in 0..L {
+                    let (a, b) = (a8[l], b8[l]);
+                    // conj(a)·b
+                    let re = a.re * b.re + a.im * b.im;
+                    let im = a.re * b.im - a.im * b.re;
+                    xr8[l] = re;
+                    xi8[l] = im;
+                    let s = whiten(re, im);
+                    let (or, oi) = (re * s, im * s);
+                    lanes[l] += or * or + oi * oi;
+                    w8[l] = Complex32::new(or, oi);
+                }
+            }
+            let mut acc: f32 = lanes.iter().sum();
+            for i in n8..h {
+                let (a, b) = (refc[i], cur[i]);
+                let re = a.re * b.re + a.im * b.im;
+                let im = a.re * b.im - a.im * b.re;
+                xr[i] = re;
+                xi[i] = im;
+                let s = whiten(re, im);
+                let o = Complex32::new(re * s, im * s);
+                acc += o.re * o.re + o.im * o.im;
+                work[i] = o;
+            }
+            if kx == 0 {
+                dc = work[0].re as f64;
+            }
+            let weight = if kx == 0 || kx == w / 2 { 1.0 } else { 2.0 };
+            sum2 += weight * acc as f64;
+            self.plan.inverse_column(&mut self.work_spec[span])?;
         }
-        self.plan.inverse_unnormalised(&mut self.work_spec, &mut self.surface)?;
-        self.analyse_surface()
+        let n = (h * w) as f64;
+        self.surface_sum = n * dc;
+        self.surface_sum2 = n * sum2;
+        Ok(())
     }
 
-    fn analyse_surface(&mut self) -> Result<TranslationMatch> {
-        let (h, w) = (self.plan.height, self.plan.width);
-        let s = &self.surface;
-        let mut best = 0usize;
+    /// The row inverse for the rows `region` needs, into `surface`; returns the integer
+    /// argmax (row, column) and the searched box (rows, columns as (start, length), wrapped).
+    #[allow(clippy::type_complexity)]
+    fn invert_rows(&mut self, region: SearchRegion) -> Result<(usize, usize, ((usize, usize), (usize, usize)))> {
+        let (h, w) = (self.plan.height(), self.plan.width());
+        let e = self.cfg.sidelobe_exclusion_px.min(h / 4).min(w / 4) + 1;
+        // Searched box: rows/columns as (start, length) modulo the size.
+        let (rs, cs) = match region {
+            SearchRegion::Full => ((0usize, h), (0usize, w)),
+            SearchRegion::Near { dy_px, dx_px, max_shift_px } => {
+                let s = max_shift_px;
+                let span = |prior: f64, n: usize| -> (usize, usize) {
+                    let len = 2 * s + 1;
+                    if len + 2 * e >= n {
+                        (0, n)
+                    } else {
+                        let c = (prior.round() as i64).rem_euclid(n as i64) as usize;
+                        ((c + n - s % n) % n, len)
+                    }
+                };
+                (span(dy_px, h), span(dx_px, w))
+            }
+        };
+        self.rows.clear();
+        if rs.1 == h {
+            self.rows.extend(0..h);
+        } else {
+            // The box rows and the exclusion margin around them.
+            let start = (rs.0 + h - e) % h;
+            self.rows.extend((0..rs.1 + 2 * e).map(|i| (start + i) % h));
+        }
+        // Rows computed by the previous match but not now become NaN.
+        let mut want = std::mem::take(&mut self.row_want);
+        want.fill(false);
+        for &r in &self.rows {
+            want[r] = true;
+        }
+        for r in 0..h {
+            if self.row_valid[r] && !want[r] {
+                self.surface[r * w..(r + 1) * w].fill(f32::NAN);
+            }
+        }
+        self.row_want = std::mem::replace(&mut self.row_valid, want);
+        let surface = &mut self.surface;
+        self.plan.inverse_rows(&self.work_spec, &self.rows, |r, row| {
+            surface[r * w..(r + 1) * w].copy_from_slice(row);
+        })?;
+        // Arg-max over the box.
         let mut best_v = f32::NEG_INFINITY;
-        let mut sum = 0.0f64;
-        let mut sum2 = 0.0f64;
-        const L: usize = 8;
-        for (r, row) in s.chunks_exact(w).enumerate() {
-            // Lane-wise max and sums (vectorised); the arg-max is located only in a row whose
-            // maximum beats the best so far.
-            let mut mx = [f32::NEG_INFINITY; L];
-            let mut s1 = [0.0f32; L];
-            let mut s2 = [0.0f32; L];
-            let chunks = row.chunks_exact(L);
-            let rem = chunks.remainder();
-            for ch in chunks {
-                for l in 0..L {
-                    let v = ch[l];
-                    mx[l] = if v > mx[l] { v } else { mx[l] };
-                    s1[l] += v;
-                    s2[l] += v * v;
+        let mut best = (0usize, 0usize);
+        let mut finite = true;
+        for i in 0..rs.1 {
+            let r = (rs.0 + i) % h;
+            let row = &self.surface[r * w..(r + 1) * w];
+            let segs: [(usize, usize); 2] = if cs.0 + cs.1 <= w {
+                [(cs.0, cs.1), (0, 0)]
+            } else {
+                [(cs.0, w - cs.0), (0, cs.0 + cs.1 - w)]
+            };
+            for (c0, len) in segs {
+                if len == 0 {
+                    continue;
                 }
-            }
-            let mut row_max = mx.iter().fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
-            let mut rs1: f64 = s1.iter().map(|&v| v as f64).sum();
-            let mut rs2: f64 = s2.iter().map(|&v| v as f64).sum();
-            for &v in rem {
-                row_max = if v > row_max { v } else { row_max };
-                rs1 += v as f64;
-                rs2 += (v as f64) * (v as f64);
-            }
-            sum += rs1;
-            sum2 += rs2;
-            if row_max > best_v {
-                if let Some(c) = row.iter().position(|&v| v == row_max) {
-                    best_v = row_max;
-                    best = r * w + c;
+                let seg = &row[c0..c0 + len];
+                let m = slice_max(seg);
+                if m > best_v {
+                    // Located only in a row whose maximum beats the best so far.
+                    if let Some(j) = seg.iter().position(|&x| x == m) {
+                        best_v = m;
+                        best = (r, c0 + j);
+                    }
+                } else if !(m > f32::NEG_INFINITY) {
+                    finite = false;
                 }
             }
         }
-        if !(sum.is_finite() && sum2.is_finite()) {
+        if !finite || !best_v.is_finite() || !(self.surface_sum.is_finite() && self.surface_sum2.is_finite()) {
             return Err(K2piError::numerical("correlation", "the correlation surface is not finite"));
         }
-        if !best_v.is_finite() {
-            return Err(K2piError::numerical("correlation", "the correlation surface is not finite"));
-        }
-        let (py, px) = (best / w, best % w);
+        Ok((best.0, best.1, (rs, cs)))
+    }
+
+    fn analyse_surface(
+        &mut self,
+        py: usize,
+        px: usize,
+        _rect: ((usize, usize), (usize, usize)),
+        full: bool,
+    ) -> Result<TranslationMatch> {
+        let (h, w) = (self.plan.height(), self.plan.width());
+        let s = &self.surface;
+        let best_v = s[py * w + px];
         let at = |r: isize, c: isize| -> f64 {
             let rr = r.rem_euclid(h as isize) as usize;
             let cc = c.rem_euclid(w as isize) as usize;
             s[rr * w + cc] as f64
         };
-        // Sidelobe statistics outside the exclusion box.
+        // Sidelobe statistics outside the exclusion box (whole-surface sums from Parseval).
         let e = self.cfg.sidelobe_exclusion_px.min(h / 4).min(w / 4) as isize;
         let mut box_sum = 0.0;
         let mut box_sum2 = 0.0;
@@ -516,14 +578,15 @@ impl Correlator {
             }
         }
         let n_side = (h * w - box_n) as f64;
-        let mean = (sum - box_sum) / n_side;
-        let var = ((sum2 - box_sum2) / n_side - mean * mean).max(1e-30);
+        let mean = (self.surface_sum - box_sum) / n_side;
+        let var = ((self.surface_sum2 - box_sum2) / n_side - mean * mean).max(1e-30);
         let psr = (best_v as f64 - mean) / var.sqrt();
 
         // Sub-cell peak, one axis at a time.
         let c0 = best_v as f64;
+        let phase = self.cfg.mode == CorrelationMode::Phase;
         let sub = |m1: f64, p1: f64| -> f64 {
-            if self.cfg.mode == CorrelationMode::Phase {
+            if phase {
                 // Sign-aware ratio fit of a Dirichlet-kernel peak (Foroosh et al.).
                 if p1 >= m1 {
                     let d = p1 / (p1 + c0);
@@ -541,6 +604,19 @@ impl Correlator {
         let fx = sub(at(py as isize, px as isize - 1), at(py as isize, px as isize + 1));
         let mut dy = signed_bin(py, h) + fy;
         let mut dx = signed_bin(px, w) + fx;
+        if !full {
+            return Ok(TranslationMatch {
+                dy_px: dy,
+                dx_px: dx,
+                peak: c0,
+                psr,
+                accepted: psr >= self.cfg.min_psr,
+                cross_at_peak: f64::NAN,
+                residual_var: f64::NAN,
+                information: [[f64::NAN; 2]; 2],
+                covariance_px2: [[f64::NAN; 2]; 2],
+            });
+        }
 
         // Newton steps on the cross-correlation c(t) (evaluated exactly from the spectra):
         // the sub-cell maximum of the likelihood, free of the interpolation bias of a 3-point fit.
@@ -605,21 +681,18 @@ impl Correlator {
 
     /// `c(t)`, its gradient (∂/∂dy, ∂/∂dx) and its second derivatives (yy, xx, yx).
     fn spectral_taylor(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64, f64, f64) {
-        let (h, w) = (self.plan.height, self.plan.width);
+        let (h, w) = (self.plan.height(), self.plan.width());
         let wc = w / 2 + 1;
         let ty = std::f64::consts::TAU / h as f64;
         let tx = std::f64::consts::TAU / w as f64;
-        for (k, p) in self.phasor_y.iter_mut().enumerate() {
+        for k in 0..h {
             let (s, c) = (ty * signed_bin(k, h) * dy).sin_cos();
-            *p = (c as f32, s as f32);
+            self.phasor_y_re[k] = c as f32;
+            self.phasor_y_im[k] = s as f32;
         }
         for (k, p) in self.phasor_x.iter_mut().enumerate() {
             let (s, c) = (tx * k as f64 * dx).sin_cos();
             *p = (c as f32, s as f32);
-        }
-        for (k, &(c, s)) in self.phasor_y.iter().enumerate() {
-            self.phasor_y_re[k] = c;
-            self.phasor_y_im[k] = s;
         }
         let mut c_sum = 0.0f64;
         let mut hyy = 0.0f64;
@@ -628,32 +701,38 @@ impl Correlator {
         let mut gy = 0.0f64;
         let mut gx = 0.0f64;
         const L: usize = 8;
+        let chunks = h / L;
+        let (pr_all, pi_all, om_all) = (&self.phasor_y_re[..chunks * L], &self.phasor_y_im[..chunks * L], &self.omega_y[..chunks * L]);
         for kx in 0..wc {
             // Hermitian weight: bins 1..W/2 (exclusive of Nyquist) stand for two bins.
             let weight = if kx == 0 || (w % 2 == 0 && kx == w / 2) { 1.0 } else { 2.0 };
             let ox = tx * kx as f64;
             let (pxr, pxi) = self.phasor_x[kx];
-            let xc = &self.cross_spec[kx * h..(kx + 1) * h];
+            let xr_col = &self.cross_re[kx * h..(kx + 1) * h];
+            let xi_col = &self.cross_im[kx * h..(kx + 1) * h];
             // Column sums Z_m = Σ_ky ω_yᵐ · X · e^{iω_y t_y} (m = 0, 1, 2), in L lanes so that
             // the reduction vectorises; the column's e^{iω_x t_x} is applied once afterwards.
             let mut acc = [[0.0f32; L]; 6];
-            let chunks = h / L;
-            for ch in 0..chunks {
-                let o = ch * L;
-                let xx = &xc[o..o + L];
-                let (pr, pi) = (&self.phasor_y_re[o..o + L], &self.phasor_y_im[o..o + L]);
-                let om = &self.omega_y[o..o + L];
+            for ((((xr8, xi8), pr8), pi8), om8) in xr_col[..chunks * L]
+                .chunks_exact(L)
+                .zip(xi_col[..chunks * L].chunks_exact(L))
+                .zip(pr_all.chunks_exact(L))
+                .zip(pi_all.chunks_exact(L))
+                .zip(om_all.chunks_exact(L))
+            {
                 for l in 0..L {
-                    let (xr, xi) = (xx[l].re, xx[l].im);
-                    let ur = xr * pr[l] - xi * pi[l];
-                    let ui = xr * pi[l] + xi * pr[l];
-                    let oy = om[l];
+                    let (xr, xi) = (xr8[l], xi8[l]);
+                    let ur = xr * pr8[l] - xi * pi8[l];
+                    let ui = xr * pi8[l] + xi * pr8[l];
+                    let oy = om8[l];
+                    let our = oy * ur;
+                    let oui = oy * ui;
                     acc[0][l] += ur;
                     acc[1][l] += ui;
-                    acc[2][l] += oy * ur;
-                    acc[3][l] += oy * ui;
-                    acc[4][l] += oy * oy * ur;
-                    acc[5][l] += oy * oy * ui;
+                    acc[2][l] += our;
+                    acc[3][l] += oui;
+                    acc[4][l] += oy * our;
+                    acc[5][l] += oy * oui;
                 }
             }
             let mut z = [0.0f64; 6];
@@ -661,10 +740,10 @@ impl Correlator {
                 *zi = lanes.iter().map(|&v| v as f64).sum();
             }
             for ky in chunks * L..h {
-                let x = xc[ky];
+                let (xr, xi) = (xr_col[ky], xi_col[ky]);
                 let (pyr, pyi) = (self.phasor_y_re[ky], self.phasor_y_im[ky]);
-                let ur = (x.re * pyr - x.im * pyi) as f64;
-                let ui = (x.re * pyi + x.im * pyr) as f64;
+                let ur = (xr * pyr - xi * pyi) as f64;
+                let ui = (xr * pyi + xi * pyr) as f64;
                 let oy = self.omega_y[ky] as f64;
                 z[0] += ur;
                 z[1] += ui;
@@ -697,6 +776,30 @@ impl Correlator {
 /// point `p` moves to `c + R(θ)(p − c)`), bilinear; cells that fall outside are NaN (empty).
 /// NaN input cells propagate as NaN. `dst` must have the same size.
 pub fn rotate_bilinear(src: &[f32], height: usize, width: usize, theta_rad: f64, dst: &mut [f32]) -> Result<()> {
+    let mut taps = RotateScratch::default();
+    rotate_bilinear_with(src, height, width, theta_rad, dst, &mut taps)
+}
+
+/// Per-row scratch of [`rotate_bilinear_with`] (reused so that a search allocates nothing).
+#[derive(Debug, Default, Clone)]
+pub struct RotateScratch {
+    idx: Vec<u32>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+    ok: Vec<bool>,
+}
+
+/// [`rotate_bilinear`] with caller-owned scratch. The source coordinates of a row are
+/// computed in one vectorised f32 pass (floor and cell index by the 2²³ rounding trick, exact
+/// below 2²³ cells; larger images take an f64 path), the bilinear taps in a second.
+pub fn rotate_bilinear_with(
+    src: &[f32],
+    height: usize,
+    width: usize,
+    theta_rad: f64,
+    dst: &mut [f32],
+    scratch: &mut RotateScratch,
+) -> Result<()> {
     if src.len() != height * width || dst.len() != height * width {
         return Err(K2piError::shape(
             "rotate buffers",
@@ -704,14 +807,83 @@ pub fn rotate_bilinear(src: &[f32], height: usize, width: usize, theta_rad: f64,
             format!("{} and {}", src.len(), dst.len()),
         ));
     }
+    if height < 2 || width < 2 {
+        return Err(K2piError::invalid("rotate", format!("need at least 2×2 cells, got {height}×{width}")));
+    }
+    if !theta_rad.is_finite() {
+        return Err(K2piError::NonFinite { what: "theta_rad".into(), index: 0 });
+    }
+    if height * width >= 1 << 23 || height.max(width) >= 1 << 20 {
+        rotate_bilinear_f64(src, height, width, theta_rad, dst);
+        return Ok(());
+    }
     let cx = (width as f64 - 1.0) / 2.0;
     let cy = (height as f64 - 1.0) / 2.0;
     // dst(q) = src(c + R(−θ)(q − c))
     let (s, c) = theta_rad.sin_cos();
+    let (hm, wm) = ((height - 1) as f32, (width - 1) as f32);
+    let (xmax, ymax) = ((width - 2) as f32, (height - 2) as f32);
+    let wf = width as f32;
+    // x + ROUND − ROUND rounds x to an integer (|x| < 2²²); the low 23 mantissa bits of
+    // n + 2²³ are the integer n (0 ≤ n < 2²³).
+    const ROUND: f32 = 12_582_912.0; // 1.5·2²³
+    const TWO23: f32 = 8_388_608.0;
+    scratch.fx.resize(width, 0.0);
+    scratch.fy.resize(width, 0.0);
+    scratch.idx.resize(width, 0);
+    scratch.ok.resize(width, false);
+    let (cf, sf) = (c as f32, s as f32);
+    for r in 0..height {
+        let qy = r as f64 - cy;
+        // src x = cx + c·qx + s·qy ; src y = cy − s·qx + c·qy, with qx = col − cx
+        let base_x = (cx + s * qy - c * cx) as f32;
+        let base_y = (cy + c * qy + s * cx) as f32;
+        for (col, (((ix, fx), fy), ok)) in scratch
+            .idx
+            .iter_mut()
+            .zip(scratch.fx.iter_mut())
+            .zip(scratch.fy.iter_mut())
+            .zip(scratch.ok.iter_mut())
+            .enumerate()
+        {
+            let colf = col as f32;
+            let sx = base_x + cf * colf;
+            let sy = base_y - sf * colf;
+            *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
+            // floor (an integer coordinate may round down by one: then the weight is 1),
+            // clamped into the image so that every tap index is valid.
+            let x0 = ((sx - 0.5) + ROUND) - ROUND;
+            let y0 = ((sy - 0.5) + ROUND) - ROUND;
+            let x0 = if x0 > 0.0 { x0 } else { 0.0 };
+            let x0 = if x0 < xmax { x0 } else { xmax };
+            let y0 = if y0 > 0.0 { y0 } else { 0.0 };
+            let y0 = if y0 < ymax { y0 } else { ymax };
+            *fx = sx - x0;
+            *fy = sy - y0;
+            *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
+        }
+        let row = &mut dst[r * width..(r + 1) * width];
+        for ((((out, &i), &fx), &fy), &ok) in row.iter_mut().zip(&scratch.idx).zip(&scratch.fx).zip(&scratch.fy).zip(&scratch.ok) {
+            let i = i as usize;
+            let (v00, v01) = (src[i], src[i + 1]);
+            let (v10, v11) = (src[i + width], src[i + width + 1]);
+            let top = v00 + fx * (v01 - v00);
+            let bot = v10 + fx * (v11 - v10);
+            let v = top + fy * (bot - top);
+            *out = if ok { v } else { f32::NAN };
+        }
+    }
+    Ok(())
+}
+
+/// The f64 path of [`rotate_bilinear_with`] for images of 2²⁴ cells or more.
+fn rotate_bilinear_f64(src: &[f32], height: usize, width: usize, theta_rad: f64, dst: &mut [f32]) {
+    let cx = (width as f64 - 1.0) / 2.0;
+    let cy = (height as f64 - 1.0) / 2.0;
+    let (s, c) = theta_rad.sin_cos();
     let (hm, wm) = (height as f64 - 1.0, width as f64 - 1.0);
     for r in 0..height {
         let qy = r as f64 - cy;
-        // src x = cx + c·qx + s·qy ; src y = cy − s·qx + c·qy
         let base_x = cx + s * qy;
         let base_y = cy + c * qy;
         let row = &mut dst[r * width..(r + 1) * width];
@@ -723,21 +895,16 @@ pub fn rotate_bilinear(src: &[f32], height: usize, width: usize, theta_rad: f64,
                 *out = f32::NAN;
                 continue;
             }
-            let x0 = (sx.floor() as usize).min(width - 2);
-            let y0 = (sy.floor() as usize).min(height - 2);
+            let x0 = (sx as usize).min(width - 2);
+            let y0 = (sy as usize).min(height - 2);
             let fx = (sx - x0 as f64) as f32;
             let fy = (sy - y0 as f64) as f32;
             let i = y0 * width + x0;
-            let v00 = src[i];
-            let v01 = src[i + 1];
-            let v10 = src[i + width];
-            let v11 = src[i + width + 1];
-            let top = v00 + fx * (v01 - v00);
-            let bot = v10 + fx * (v11 - v10);
+            let top = src[i] + fx * (src[i + 1] - src[i]);
+            let bot = src[i + width] + fx * (src[i + width + 1] - src[i + width]);
             *out = top + fy * (bot - top);
         }
     }
-    Ok(())
 }
 
 /// How an image's axes relate to the frame it is drawn in (the frame origin at the centre).
@@ -834,13 +1001,25 @@ impl RigidMatch {
 }
 
 /// Rotation by brute force: for each candidate angle, derotate the current image and
-/// phase-correlate it with the cached reference; keep the candidate whose cross-correlation
-/// at the peak is the largest (the likelihood, see [`TranslationMatch::cross_at_peak`]),
-/// then refine on a finer grid around it and fit a parabola. The rotation variance is
-/// `scale · σ² / (−∂²c/∂θ²)` from that parabola.
+/// phase-correlate it with the cached reference; keep the candidate whose score (phase peak
+/// height; the cross-correlation at the peak in cross mode) is the largest, then refine on a
+/// finer grid around it and fit a parabola. The rotation variance is
+/// `scale · σ² / (−∂²s/∂θ²)` from that parabola.
+///
+/// Speed: candidate scores in phase mode stop at the integer peak (no Newton step, no
+/// covariance); the coarse candidates search every shift, the refinement and the final
+/// evaluation only shifts within [`RotationSearch::refine_window_px`] of the best coarse
+/// candidate's peak (the peak moves by `|t|·Δθ` between nearby angles); all buffers are
+/// reused. With [`RotationSearch::with_downsample`] the angle search runs on images averaged
+/// over `f × f` blocks and only the final translation at full resolution.
 pub struct RotationSearch {
     correlator: Correlator,
     rotated: Vec<f32>,
+    rot_scratch: RotateScratch,
+    /// The angle search on block-averaged images (`downsample` > 1), and the averaged image.
+    coarse: Option<Box<RotationSearch>>,
+    small: Vec<f32>,
+    downsample: usize,
     /// Refinement iterations (three-point fits with a step shrinking by 3) after the coarse
     /// search (0 = a single fit).
     pub refine_steps: usize,
@@ -850,6 +1029,9 @@ pub struct RotationSearch {
     pub rotation_variance_scale: f64,
     /// The same for the translation measured on the derotated (interpolated) image.
     pub derotated_translation_scale: f64,
+    /// Half-size (px) of the shift box searched around the best coarse candidate's peak by
+    /// the refinement and final evaluations (default 8; `usize::MAX` = every shift).
+    pub refine_window_px: usize,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -857,7 +1039,35 @@ impl std::fmt::Debug for RotationSearch {
         f.debug_struct("RotationSearch")
             .field("correlator", &self.correlator)
             .field("refine_steps", &self.refine_steps)
+            .field("downsample", &self.downsample)
             .finish()
+    }
+}
+
+/// Result of the angle search on one level.
+struct ThetaFit {
+    theta: f64,
+    var_theta: f64,
+    /// The full evaluation (Newton step, covariance) at `theta`.
+    m: TranslationMatch,
+}
+
+/// Averages `src` (H×W) over `f × f` blocks into `dst` ((H/f)×(W/f)); a block with an empty
+/// (NaN) cell is empty.
+fn block_average(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
+    let (hs, ws) = (height / f, width / f);
+    let norm = 1.0 / (f * f) as f32;
+    for (rs, out_row) in dst.chunks_exact_mut(ws).enumerate().take(hs) {
+        out_row.fill(0.0);
+        for r in rs * f..rs * f + f {
+            let row = &src[r * width..r * width + ws * f];
+            for (o, blk) in out_row.iter_mut().zip(row.chunks_exact(f)) {
+                *o += blk.iter().sum::<f32>();
+            }
+        }
+        for o in out_row.iter_mut() {
+            *o *= norm;
+        }
     }
 }
 
@@ -867,20 +1077,60 @@ impl RotationSearch {
         Ok(Self {
             correlator: Correlator::new(height, width, cfg)?,
             rotated: vec![0.0; height * width],
+            rot_scratch: RotateScratch::default(),
+            coarse: None,
+            small: Vec::new(),
+            downsample: 1,
             refine_steps: 2,
             rotation_variance_scale: 10.0,
             derotated_translation_scale: 5.0,
+            refine_window_px: 8,
         })
     }
 
-    /// The inner translation correlator.
+    /// A search whose angle search runs on images averaged over `factor × factor` blocks
+    /// (`height`, `width` divisible by `factor`, `width/factor` even and ≥ 4); the final
+    /// translation is matched at full resolution within `2·factor + 4` px of the coarse
+    /// estimate. `factor` = 1 is [`Self::new`]. The rotation variance is the coarse level's
+    /// (its calibration factors are those of [`Self::new`]; see `docs/slam.md`).
+    pub fn with_downsample(height: usize, width: usize, cfg: CorrelatorConfig, factor: usize) -> Result<Self> {
+        if factor == 0 {
+            return Err(K2piError::out_of_range("downsample", factor, "≥ 1"));
+        }
+        let mut s = Self::new(height, width, cfg)?;
+        if factor > 1 {
+            if height % factor != 0 || width % factor != 0 {
+                return Err(K2piError::invalid(
+                    "downsample",
+                    format!("the image size {height}×{width} must be divisible by the factor {factor}"),
+                ));
+            }
+            let coarse = Self::new(height / factor, width / factor, cfg)?;
+            s.small = vec![0.0; (height / factor) * (width / factor)];
+            s.coarse = Some(Box::new(coarse));
+            s.downsample = factor;
+        }
+        Ok(s)
+    }
+
+    /// The inner translation correlator (full resolution).
     pub fn correlator(&self) -> &Correlator {
         &self.correlator
     }
 
-    /// Stores the reference (spectrum cached).
+    /// The block-averaging factor of the angle search (1 = full resolution).
+    pub fn downsample(&self) -> usize {
+        self.downsample
+    }
+
+    /// Stores the reference (spectrum cached; also its block average with a downsample).
     pub fn set_reference(&mut self, image: &[f32]) -> Result<()> {
-        self.correlator.set_reference(image)
+        self.correlator.set_reference(image)?;
+        if let Some(c) = self.coarse.as_mut() {
+            block_average(image, self.correlator.height(), self.correlator.width(), self.downsample, &mut self.small);
+            c.correlator.set_reference(&self.small)?;
+        }
+        Ok(())
     }
 
     /// The likelihood proxy of a candidate: the phase-correlation peak height in phase mode
@@ -904,36 +1154,43 @@ impl RotationSearch {
         }
     }
 
-    fn eval(&mut self, image: &[f32], theta: f64) -> Result<TranslationMatch> {
+    /// Derotates `image` by `theta` and matches it; `full` = false is a score-only evaluation
+    /// (phase mode only: cross mode needs the Newton step for its score).
+    fn eval(&mut self, image: &[f32], theta: f64, region: SearchRegion, full: bool) -> Result<TranslationMatch> {
         let (h, w) = (self.correlator.height(), self.correlator.width());
-        rotate_bilinear(image, h, w, -theta, &mut self.rotated)?;
+        rotate_bilinear_with(image, h, w, -theta, &mut self.rotated, &mut self.rot_scratch)?;
+        let full = full || self.correlator.cfg.mode == CorrelationMode::Cross;
         let rotated = std::mem::take(&mut self.rotated);
-        let r = self.correlator.match_image(&rotated);
+        let r = self.correlator.match_internal(&rotated, region, full);
         self.rotated = rotated;
         r
     }
 
-    /// Searches `candidates_rad` (sorted, uniformly spaced, ≥ 1 value) for the rotation of
-    /// `image` relative to the reference.
-    pub fn match_image(&mut self, image: &[f32], candidates_rad: &[f64]) -> Result<RigidMatch> {
+    fn check_candidates(candidates_rad: &[f64]) -> Result<()> {
         if candidates_rad.is_empty() {
             return Err(K2piError::Empty { what: "candidates_rad".into() });
         }
         if let Some(i) = candidates_rad.iter().position(|v| !v.is_finite()) {
             return Err(K2piError::NonFinite { what: "candidates_rad".into(), index: i });
         }
+        Ok(())
+    }
+
+    /// The angle search on this level's images.
+    fn search_theta(&mut self, image: &[f32], candidates_rad: &[f64]) -> Result<ThetaFit> {
         let mut best_i = 0;
         let mut best_score = f64::NEG_INFINITY;
-        let mut scores = Vec::with_capacity(candidates_rad.len());
+        let mut best_peak = (0.0, 0.0);
         for (i, &th) in candidates_rad.iter().enumerate() {
-            let m = self.eval(image, th)?;
+            let m = self.eval(image, th, SearchRegion::Full, false)?;
             let sc = self.score(&m);
-            scores.push(sc);
             if sc > best_score {
                 best_score = sc;
                 best_i = i;
+                best_peak = (m.dy_px, m.dx_px);
             }
         }
+        let near = SearchRegion::Near { dy_px: best_peak.0, dx_px: best_peak.1, max_shift_px: self.refine_window_px.min(1 << 20) };
         let step = if candidates_rad.len() > 1 {
             (candidates_rad[candidates_rad.len() - 1] - candidates_rad[0]) / (candidates_rad.len() - 1) as f64
         } else {
@@ -948,9 +1205,9 @@ impl RotationSearch {
         let mut iters = 0;
         while h > 0.0 && iters < self.refine_steps + 4 {
             iters += 1;
-            let mm = self.eval(image, theta - h)?;
+            let mm = self.eval(image, theta - h, near, false)?;
             let sm = self.score(&mm);
-            let mp = self.eval(image, theta + h)?;
+            let mp = self.eval(image, theta + h, near, false)?;
             let sp = self.score(&mp);
             if sm > s0 || sp > s0 {
                 // Not bracketed: move towards the better side, keep the step.
@@ -978,15 +1235,12 @@ impl RotationSearch {
             if iters > self.refine_steps {
                 break;
             }
-            let mc = self.eval(image, theta)?;
+            let mc = self.eval(image, theta, near, false)?;
             s0 = self.score(&mc);
             h /= 3.0;
         }
         let grid = [candidates_rad[0], candidates_rad[candidates_rad.len() - 1]];
-        let m = self.eval(image, theta)?;
-        // Translation measured after derotation: t' = R(−θ)·t  →  t = R(θ)·t'.
-        let (s, c) = theta.sin_cos();
-        let (tx, ty) = (c * m.dx_px - s * m.dy_px, s * m.dx_px + c * m.dy_px);
+        let m = self.eval(image, theta, near, true)?;
         let var_theta = if curvature.is_finite() && curvature < 0.0 {
             self.rotation_variance_scale * self.correlator.cfg.covariance_scale * self.score_noise(&m) / (-curvature)
         } else {
@@ -994,6 +1248,32 @@ impl RotationSearch {
             let span = (grid[1] - grid[0]).abs().max(step.abs()).max(1e-3);
             span * span
         };
+        Ok(ThetaFit { theta, var_theta, m })
+    }
+
+    /// Searches `candidates_rad` (sorted, uniformly spaced, ≥ 1 value) for the rotation of
+    /// `image` relative to the reference.
+    pub fn match_image(&mut self, image: &[f32], candidates_rad: &[f64]) -> Result<RigidMatch> {
+        Self::check_candidates(candidates_rad)?;
+        let (h, w) = (self.correlator.height(), self.correlator.width());
+        if image.len() != h * w {
+            return Err(K2piError::shape("current", format!("{h}×{w} = {} values", h * w), image.len().to_string()));
+        }
+        let (theta, var_theta, m) = if let Some(coarse) = self.coarse.as_mut() {
+            let f = self.downsample;
+            block_average(image, h, w, f, &mut self.small);
+            let fit = coarse.search_theta(&self.small, candidates_rad)?;
+            let ff = f as f64;
+            let near = SearchRegion::Near { dy_px: fit.m.dy_px * ff, dx_px: fit.m.dx_px * ff, max_shift_px: 2 * f + 4 };
+            let m = self.eval(image, fit.theta, near, true)?;
+            (fit.theta, fit.var_theta, m)
+        } else {
+            let fit = self.search_theta(image, candidates_rad)?;
+            (fit.theta, fit.var_theta, fit.m)
+        };
+        // Translation measured after derotation: t' = R(−θ)·t  →  t = R(θ)·t'.
+        let (s, c) = theta.sin_cos();
+        let (tx, ty) = (c * m.dx_px - s * m.dy_px, s * m.dx_px + c * m.dy_px);
         // Translation covariance rotated into the un-derotated axes (dy, dx order).
         let rt = Matrix2::new(c, s, -s, c); // maps (dy', dx') → (dy, dx)
         let cp = Matrix2::new(
@@ -1022,17 +1302,43 @@ impl RotationSearch {
 /// cell; an infinity is an error naming its index, and an image with no valid cell is
 /// `Empty`. Shared by the correlator and the Fourier–Mellin estimator.
 pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
+    // f32 lanes within blocks of 1024 values (vectorised), f64 across blocks.
+    const L: usize = 8;
     let mut sum = 0.0f64;
     let mut valid = 0usize;
-    for (i, &v) in image.iter().enumerate() {
-        if v.is_nan() {
-            continue;
+    let mut any_inf = false;
+    for block in image.chunks(1024) {
+        let mut s = [0.0f32; L];
+        let mut n = [0u32; L];
+        let mut mx = [0.0f32; L];
+        let ch = block.chunks_exact(L);
+        let rem = ch.remainder();
+        for c in ch {
+            for l in 0..L {
+                let v = c[l];
+                let ok = !v.is_nan();
+                s[l] += if ok { v } else { 0.0 };
+                n[l] += ok as u32;
+                let a = if ok { v.abs() } else { 0.0 };
+                mx[l] = if a > mx[l] { a } else { mx[l] };
+            }
         }
-        if v.is_infinite() {
-            return Err(K2piError::NonFinite { what: what.to_string(), index: i });
+        let mut bs: f64 = s.iter().map(|&v| v as f64).sum();
+        let mut bn: usize = n.iter().map(|&v| v as usize).sum();
+        for &v in rem {
+            if !v.is_nan() {
+                bs += v as f64;
+                bn += 1;
+                any_inf |= v.is_infinite();
+            }
         }
-        sum += v as f64;
-        valid += 1;
+        any_inf |= mx.iter().any(|v| v.is_infinite());
+        sum += bs;
+        valid += bn;
+    }
+    if any_inf {
+        let i = image.iter().position(|v| v.is_infinite()).unwrap_or(0);
+        return Err(K2piError::NonFinite { what: what.to_string(), index: i });
     }
     if valid == 0 {
         return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
@@ -1177,6 +1483,103 @@ mod tests {
         let m = rs.match_image(&b, &cands).unwrap();
         assert!((m.theta_rad - theta).abs() < 0.3f64.to_radians(), "{m:?}");
         assert!((m.dy_px - 2.0).abs() < 0.5 && (m.dx_px + 3.0).abs() < 0.5, "{m:?}");
+    }
+
+    #[test]
+    fn fast_rotation_matches_the_f64_reference() {
+        let (h, w) = (70, 96);
+        let mut rng = Rng::new(8);
+        let img: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
+        let mut fast = vec![0.0f32; h * w];
+        let mut slow = vec![0.0f32; h * w];
+        let mut scratch = RotateScratch::default();
+        for &th in &[0.0f64, 0.013, -0.4, 1.3, std::f64::consts::PI / 2.0, 3.0] {
+            rotate_bilinear_with(&img, h, w, th, &mut fast, &mut scratch).unwrap();
+            rotate_bilinear_f64(&img, h, w, th, &mut slow);
+            let mut n_valid = 0;
+            for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                if b.is_nan() || a.is_nan() {
+                    // Only cells exactly on the image border may differ in validity (f32 vs f64).
+                    if a.is_nan() != b.is_nan() {
+                        let (r, c) = (i / w, i % w);
+                        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+                        let (sn, cs) = th.sin_cos();
+                        let (qx, qy) = (c as f64 - cx, r as f64 - cy);
+                        let (sx, sy) = (cx + cs * qx + sn * qy, cy - sn * qx + cs * qy);
+                        let d = sx.min(sy).abs().min((sx - (w - 1) as f64).abs()).min((sy - (h - 1) as f64).abs());
+                        assert!(d < 1e-3, "{th} ({r},{c}) {a} {b}");
+                    }
+                    continue;
+                }
+                n_valid += 1;
+                assert!((a - b).abs() < 2e-4, "{th}: {a} vs {b} at {i}");
+            }
+            assert!(n_valid > h * w / 3);
+        }
+        assert!(rotate_bilinear(&img, h, w, f64::NAN, &mut fast).is_err());
+        assert!(rotate_bilinear(&img[..10], h, w, 0.1, &mut fast).is_err());
+    }
+
+    #[test]
+    fn windowed_search_equals_the_full_search_near_the_peak() {
+        let (h, w) = (96, 128);
+        let mut rng = Rng::new(12);
+        let bl = blobs(&mut rng, 200, h, w);
+        let a = scene(h, w, &bl, 0.0, 0.0);
+        let b = scene(h, w, &bl, 7.3, -11.6);
+        let mut c = Correlator::new(h, w, CorrelatorConfig::default()).unwrap();
+        c.set_reference(&a).unwrap();
+        let full = c.match_image(&b).unwrap();
+        // Direct surface statistics of the full search agree with the Parseval ones.
+        let s = c.surface();
+        let sum: f64 = s.iter().map(|&v| v as f64).sum();
+        let sum2: f64 = s.iter().map(|&v| (v as f64) * (v as f64)).sum();
+        assert!((sum - c.surface_sum).abs() < 1e-4 && (sum2 - c.surface_sum2).abs() < 1e-4 * sum2, "{sum} {sum2}");
+        for &(py, px, r) in &[(6.0, -10.0, 4usize), (8.6, -12.2, 2), (0.0, 0.0, 20)] {
+            let near = c.match_image_near(&b, py, px, r).unwrap();
+            assert!((near.dy_px - full.dy_px).abs() < 1e-9 && (near.dx_px - full.dx_px).abs() < 1e-9, "{near:?} {full:?}");
+            assert!((near.psr - full.psr).abs() < 1e-6 * full.psr);
+            assert_eq!(near.accepted, full.accepted);
+            let nan_rows = c.surface().chunks_exact(w).filter(|row| row[0].is_nan()).count();
+            assert!(nan_rows > 0, "a windowed search computes only some rows");
+        }
+        // A window that misses the true peak finds no match.
+        let off = c.match_image_near(&b, -30.0, 40.0, 5).unwrap();
+        assert!(!off.accepted, "{off:?}");
+        assert!(c.match_image_near(&b, f64::NAN, 0.0, 5).is_err());
+        // Back to a full search: every row is valid again.
+        c.match_image(&b).unwrap();
+        assert!(c.surface().iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn downsampled_rotation_search_recovers_rotation() {
+        let (h, w) = (256, 256);
+        let mut rng = Rng::new(22);
+        let bl = blobs(&mut rng, 1200, h, w);
+        let a = scene(h, w, &bl, 0.0, 0.0);
+        let theta = -1.7f64.to_radians();
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let (s, c) = theta.sin_cos();
+        let moved: Vec<(f64, f64, f64)> = bl
+            .iter()
+            .map(|&(y, x, amp)| {
+                let (px, py) = (x - cx, y - cy);
+                (cy + s * px + c * py - 5.0, cx + c * px - s * py + 7.5, amp)
+            })
+            .collect();
+        let b = scene(h, w, &moved, 0.0, 0.0);
+        let cands: Vec<f64> = (-6..=6).map(|d| (d as f64 * 0.5).to_radians()).collect();
+        for f in [1usize, 2, 4] {
+            let mut rs = RotationSearch::with_downsample(h, w, CorrelatorConfig::default(), f).unwrap();
+            rs.set_reference(&a).unwrap();
+            let m = rs.match_image(&b, &cands).unwrap();
+            assert!((m.theta_rad - theta).abs() < 0.15f64.to_radians(), "f={f} {m:?}");
+            assert!((m.dy_px + 5.0).abs() < 0.3 && (m.dx_px - 7.5).abs() < 0.3, "f={f} {m:?}");
+            assert!(m.accepted && m.covariance[0][0] > 0.0);
+        }
+        assert!(RotationSearch::with_downsample(h, w, CorrelatorConfig::default(), 3).is_err());
+        assert!(RotationSearch::with_downsample(h, w, CorrelatorConfig::default(), 0).is_err());
     }
 
     #[test]

@@ -26,6 +26,7 @@ pub mod scan;
 pub mod image_stage;
 
 pub mod correlate;
+pub mod fft2;
 pub mod ekf;
 pub mod fourier_mellin;
 

@@ -3,8 +3,8 @@
 
 use k2pi_core::Pose2;
 use k2pi_core::correlate::{
-    CorrelationMode, Correlator, CorrelatorConfig, ImageLayout, RigidMatch, RotationSearch, TranslationMatch,
-    rotate_bilinear,
+    CorrelationMode, Correlator, CorrelatorConfig, ImageLayout, RigidMatch, RotationSearch, SearchRegion,
+    TranslationMatch, rotate_bilinear,
 };
 use k2pi_core::ekf::{TrajectoryEkf, UpdateOutcome};
 use k2pi_core::fourier_mellin::{FourierMellin, FourierMellinConfig};
@@ -214,13 +214,25 @@ impl PyCorrelator {
         let inner = &mut self.inner;
         py.detach(|| inner.set_reference(s)).py()
     }
-    /// Matches `image` against the reference.
-    #[pyo3(name = "match")]
-    fn match_(&mut self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<PyTranslationMatch> {
+    /// Matches `image` against the reference. With `max_shift_px`, only integer shifts within
+    /// `±max_shift_px` of `prior_shift_px = (dy, dx)` (default (0, 0)) are searched (faster:
+    /// only those surface rows are computed; a true peak outside the box is not seen).
+    #[pyo3(name = "match", signature = (image, prior_shift_px = None, max_shift_px = None))]
+    fn match_(&mut self, py: Python<'_>, image: &Bound<'_, PyAny>, prior_shift_px: Option<(f64, f64)>, max_shift_px: Option<usize>) -> PyResult<PyTranslationMatch> {
         let a = image_arg(image, "image", self.inner.height(), self.inner.width())?;
         let s = a.as_slice()?;
+        let region = match (prior_shift_px, max_shift_px) {
+            (_, Some(r)) => {
+                let (dy, dx) = prior_shift_px.unwrap_or((0.0, 0.0));
+                SearchRegion::Near { dy_px: dy, dx_px: dx, max_shift_px: r }
+            }
+            (Some(_), None) => {
+                return Err(crate::errors::InvalidInputError::new_err("prior_shift_px needs max_shift_px (the half-size of the searched box)"));
+            }
+            (None, None) => SearchRegion::Full,
+        };
         let inner = &mut self.inner;
-        Ok(PyTranslationMatch { inner: py.detach(|| inner.match_image(s)).py()? })
+        Ok(PyTranslationMatch { inner: py.detach(|| inner.match_image_in(s, region)).py()? })
     }
     /// Makes the last matched image the reference (no FFT).
     fn promote_current(&mut self) -> PyResult<()> {
@@ -247,12 +259,29 @@ pub struct PyRotationSearch {
 #[pymethods]
 impl PyRotationSearch {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2))]
-    fn new(height: usize, width: usize, mode: &str, window: bool, min_psr: f64, covariance_scale: f64, refine_steps: usize) -> PyResult<Self> {
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        height: usize,
+        width: usize,
+        mode: &str,
+        window: bool,
+        min_psr: f64,
+        covariance_scale: f64,
+        refine_steps: usize,
+        downsample: usize,
+        refine_window_px: usize,
+    ) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, 5)?;
-        let mut inner = RotationSearch::new(height, width, cfg).py()?;
+        let mut inner = RotationSearch::with_downsample(height, width, cfg, downsample).py()?;
         inner.refine_steps = refine_steps;
+        inner.refine_window_px = refine_window_px;
         Ok(Self { inner, h: height, w: width })
+    }
+    /// The block-averaging factor of the angle search (1 = full resolution).
+    #[getter]
+    fn downsample(&self) -> usize {
+        self.inner.downsample()
     }
     fn set_reference(&mut self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<()> {
         let a = image_arg(image, "image", self.h, self.w)?;
