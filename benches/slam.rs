@@ -67,6 +67,18 @@ fn scene(w: usize, theta_rad: f64, t: (f64, f64), seed: u64) -> (Vec<f32>, Vec<f
 }
 
 fn bench_matching(c: &mut Criterion) {
+    {
+        // The pipeline's images are 256²: the same rotation search at full resolution.
+        let w = 256;
+        let theta = 3.7f64.to_radians();
+        let (a, b) = scene(w, theta, (4.4, -6.2), 20240612);
+        let cands: Vec<f64> = (-2..=2).map(|d| (3.5 + 0.5 * d as f64).to_radians()).collect();
+        let mut rs = RotationSearch::new(w, w, CorrelatorConfig::default()).unwrap();
+        rs.set_reference(&a).unwrap();
+        let m = rs.match_image(&b, &cands).unwrap();
+        assert!((m.theta_rad - theta).abs() < 0.1f64.to_radians(), "{m:?}");
+        c.bench_function("slam/rotsearch_pipeline5/W=256", |bch| bch.iter(|| black_box(rs.match_image(black_box(&b), &cands).unwrap())));
+    }
     for w in [512usize, 1024] {
         let (a, b) = scene(w, 0.0, (9.35, -14.62), 20240611);
         let mut plan = Fft2Plan::new(w, w).unwrap();
@@ -84,6 +96,12 @@ fn bench_matching(c: &mut Criterion) {
         let m = corr.match_image(&b).unwrap();
         assert!((m.dy_px - 9.35).abs() < 0.25 && (m.dx_px + 14.62).abs() < 0.25, "{m:?}");
         c.bench_function(&format!("slam/phasecorr/W={w}"), |bch| bch.iter(|| black_box(corr.match_image(black_box(&b)).unwrap())));
+        // The fast path for a bounded motion: shifts within ±64 px of a prior 3 px off.
+        let m = corr.match_image_near(&b, 12.0, -12.0, 64).unwrap();
+        assert!((m.dy_px - 9.35).abs() < 0.25 && (m.dx_px + 14.62).abs() < 0.25, "{m:?}");
+        c.bench_function(&format!("slam/phasecorr_near64/W={w}"), |bch| {
+            bch.iter(|| black_box(corr.match_image_near(black_box(&b), 12.0, -12.0, 64).unwrap()))
+        });
 
         let theta = 3.7f64.to_radians();
         let (a, b) = scene(w, theta, (4.4, -6.2), 20240612);
@@ -93,6 +111,17 @@ fn bench_matching(c: &mut Criterion) {
         assert!((m.theta_rad - theta).abs() < 0.6f64.to_radians(), "{m:?}");
         c.bench_function(&format!("slam/rotsearch_fourier_mellin/W={w}"), |bch| {
             bch.iter(|| black_box(fm.match_image(black_box(&b), 0.0).unwrap()))
+        });
+        // The pipeline's call: ±1° at 0.5° steps around the prior, refine_steps = 2; at 1024²
+        // the angle search on 4×4 block averages (256²) and the translation at full size.
+        let cands: Vec<f64> = (-2..=2).map(|d| (3.5 + 0.5 * d as f64).to_radians()).collect();
+        let factor = w / 256;
+        let mut rs = RotationSearch::with_downsample(w, w, CorrelatorConfig::default(), factor).unwrap();
+        rs.set_reference(&a).unwrap();
+        let m = rs.match_image(&b, &cands).unwrap();
+        assert!((m.theta_rad - theta).abs() < 0.1f64.to_radians() && (m.dy_px - 4.4).abs() < 0.5, "{m:?}");
+        c.bench_function(&format!("slam/rotsearch_pipeline5_ds{factor}/W={w}"), |bch| {
+            bch.iter(|| black_box(rs.match_image(black_box(&b), &cands).unwrap()))
         });
         if w == 512 {
             let cands: Vec<f64> = (-10..=10).map(|d| (d as f64).to_radians()).collect();

@@ -1054,7 +1054,7 @@ struct ThetaFit {
 
 /// Averages `src` (H×W) over `f × f` blocks into `dst` ((H/f)×(W/f)); a block with an empty
 /// (NaN) cell is empty.
-fn block_average(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
+pub(crate) fn block_average(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
     let (hs, ws) = (height / f, width / f);
     let norm = 1.0 / (f * f) as f32;
     for (rs, out_row) in dst.chunks_exact_mut(ws).enumerate().take(hs) {

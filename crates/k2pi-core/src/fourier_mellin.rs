@@ -11,7 +11,7 @@
 use realfft::num_complex::Complex32;
 
 use crate::correlate::{
-    CorrelationMode, Correlator, CorrelatorConfig, Fft2Plan, RigidMatch, rotate_bilinear,
+    CorrelationMode, Correlator, CorrelatorConfig, Fft2Plan, RigidMatch, RotateScratch, rotate_bilinear_with,
 };
 use crate::error::{K2piError, Result};
 use crate::pose::wrap_angle;
@@ -21,12 +21,19 @@ use crate::pose::wrap_angle;
 pub struct FourierMellinConfig {
     /// Angle samples over [0, π) (even, ≥ 8). Default 360 (0.5°).
     pub n_angles: usize,
-    /// Log-spaced radius samples (even, ≥ 8). Default: width / 2.
+    /// Log-spaced radius samples (even, ≥ 8). Default: half the width of the (block-averaged)
+    /// image whose spectrum is resampled.
     pub n_radii: usize,
     /// Smallest radius, as a fraction of the Nyquist radius (skips the windowed DC blob).
     pub min_radius_frac: f64,
     /// Largest radius, as a fraction of the Nyquist radius.
     pub max_radius_frac: f64,
+    /// The rotation is estimated from the spectrum of the image averaged over
+    /// `downsample × downsample` blocks (a rotation does not depend on scale; the block
+    /// average keeps the low frequencies, where most of the image's energy is). Default: the
+    /// largest power of two that brings the width to ≥ 256 and divides it. The translation is
+    /// always matched at full resolution.
+    pub downsample: usize,
     /// Settings of the final translation correlator.
     pub translation: CorrelatorConfig,
 }
@@ -34,31 +41,53 @@ pub struct FourierMellinConfig {
 impl FourierMellinConfig {
     /// Defaults for an image `width` wide.
     pub fn for_width(width: usize) -> Self {
+        let mut f = 1;
+        while width % (2 * f) == 0 && width / (2 * f) >= 256 && (width / (2 * f)) % 2 == 0 {
+            f *= 2;
+        }
         Self {
             n_angles: 360,
-            n_radii: (width / 2).max(8) & !1,
+            n_radii: (width / f / 2).max(8) & !1,
             min_radius_frac: 0.02,
             max_radius_frac: 0.9,
+            downsample: f,
             translation: CorrelatorConfig::default(),
         }
     }
+}
+
+/// `ln(y)` for finite `y ≥ 1`, to ≈ 2·10⁻⁵ (exponent bits + the atanh series of the
+/// mantissa); branch-free, so a loop over it vectorises.
+fn ln_ge1(y: f32) -> f32 {
+    let bits = y.to_bits();
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
+    let t = (m - 1.0) / (m + 1.0); // [0, 1/3)
+    let t2 = t * t;
+    let series = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (0.2 + t2 * (1.0 / 7.0 + t2 * (1.0 / 9.0)))));
+    e as f32 * std::f32::consts::LN_2 + series
 }
 
 /// A planned Fourier–Mellin matcher for `size × size` images (square).
 pub struct FourierMellin {
     size: usize,
     cfg: FourierMellinConfig,
+    /// Side of the block-averaged image whose spectrum is resampled.
+    small_n: usize,
     plan: Fft2Plan,
-    window: Vec<f32>,
-    img_buf: Vec<f32>,
+    hann: Vec<f32>,
+    small: Vec<f32>,
     spec: Vec<Complex32>,
     mag: Vec<f32>,
+    /// The spectrum bins the taps read (sorted, unique): only those magnitudes are computed.
+    bins: Vec<u32>,
     /// Per log-polar sample: 4 spectrum indices and bilinear weights.
     taps: Vec<([u32; 4], [f32; 4])>,
     lp_buf: Vec<f32>,
     lp_corr: Correlator,
     translation: Correlator,
     rotated: Vec<f32>,
+    rot_scratch: RotateScratch,
 }
 
 impl std::fmt::Debug for FourierMellin {
@@ -79,17 +108,18 @@ impl FourierMellin {
         if !(cfg.min_radius_frac > 0.0 && cfg.min_radius_frac < cfg.max_radius_frac && cfg.max_radius_frac <= 1.0) {
             return Err(K2piError::invalid("FourierMellinConfig", "need 0 < min_radius_frac < max_radius_frac ≤ 1"));
         }
-        let n = width;
+        let f = cfg.downsample;
+        if f == 0 || width % f != 0 || (width / f) % 2 != 0 || width / f < 8 {
+            return Err(K2piError::invalid(
+                "FourierMellinConfig.downsample",
+                format!("{f} must divide the size {width} into an even side ≥ 8"),
+            ));
+        }
+        let n = width / f;
         let plan = Fft2Plan::new(n, n)?;
         let hann: Vec<f32> = (0..n)
             .map(|i| (0.5 - 0.5 * (std::f64::consts::TAU * (i as f64 + 0.5) / n as f64).cos()) as f32)
             .collect();
-        let mut window = vec![0.0f32; n * n];
-        for r in 0..n {
-            for c in 0..n {
-                window[r * n + c] = hann[r] * hann[c];
-            }
-        }
         let nyq = n as f64 / 2.0;
         let (r0, r1) = (cfg.min_radius_frac * nyq, cfg.max_radius_frac * nyq);
         let mut taps = Vec::with_capacity(cfg.n_angles * cfg.n_radii);
@@ -117,21 +147,32 @@ impl FourierMellin {
                 ));
             }
         }
+        let mut bins: Vec<u32> = taps.iter().flat_map(|(i, _)| i.iter().copied()).collect();
+        bins.sort_unstable();
+        bins.dedup();
         let lp_cfg = CorrelatorConfig { mode: CorrelationMode::Phase, window: false, ..CorrelatorConfig::default() };
         Ok(Self {
-            size: n,
+            size: width,
+            small_n: n,
             lp_corr: Correlator::new(cfg.n_angles, cfg.n_radii, lp_cfg)?,
-            translation: Correlator::new(n, n, cfg.translation)?,
+            translation: Correlator::new(width, width, cfg.translation)?,
             cfg,
-            img_buf: vec![0.0; n * n],
+            small: vec![0.0; n * n],
             spec: vec![Complex32::default(); plan.spectrum_len()],
             mag: vec![0.0; plan.spectrum_len()],
             plan,
-            window,
+            hann,
+            bins,
             taps,
             lp_buf: vec![0.0; cfg.n_angles * cfg.n_radii],
-            rotated: vec![0.0; n * n],
+            rotated: vec![0.0; width * width],
+            rot_scratch: RotateScratch::default(),
         })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &FourierMellinConfig {
+        &self.cfg
     }
 
     /// The log-polar magnitude spectrum of `image` into `lp_buf`.
@@ -140,13 +181,40 @@ impl FourierMellin {
         if image.len() != n * n {
             return Err(K2piError::shape(what, format!("{n}×{n} = {} values", n * n), image.len().to_string()));
         }
-        let (mean, _valid) = crate::correlate::valid_mean(image, what)?;
-        for ((o, &v), &w) in self.img_buf.iter_mut().zip(image).zip(&self.window) {
-            *o = if v.is_nan() { 0.0 } else { (v - mean) * w };
-        }
-        self.plan.forward(&mut self.img_buf, &mut self.spec)?;
-        for (m, s) in self.mag.iter_mut().zip(&self.spec) {
-            *m = (s.re * s.re + s.im * s.im).sqrt().ln_1p();
+        // Checks the full image (±∞ is an error, all-empty is an error) before averaging.
+        let (mean_full, _valid) = crate::correlate::valid_mean(image, what)?;
+        let f = self.cfg.downsample;
+        let ns = self.small_n;
+        let mean = if f > 1 {
+            crate::correlate::block_average(image, n, n, f, &mut self.small);
+            // Blocks with an empty cell are empty; if every block is, use the full mean.
+            match crate::correlate::valid_mean(&self.small, what) {
+                Ok((m, _)) => m,
+                Err(_) => {
+                    self.small.copy_from_slice(&vec![mean_full; ns * ns]);
+                    mean_full
+                }
+            }
+        } else {
+            mean_full
+        };
+        let src: &[f32] = if f > 1 { &self.small } else { image };
+        let hann = &self.hann;
+        self.plan.forward_rows(
+            |r, row| {
+                let wr = hann[r];
+                for ((o, &v), &wc) in row.iter_mut().zip(&src[r * ns..(r + 1) * ns]).zip(hann) {
+                    let x = (v - mean) * (wr * wc);
+                    *o = if v.is_nan() { 0.0 } else { x };
+                }
+            },
+            &mut self.spec,
+        )?;
+        self.plan.forward_columns(&mut self.spec)?;
+        for &b in &self.bins {
+            let s = self.spec[b as usize];
+            let m = (s.re * s.re + s.im * s.im).sqrt();
+            self.mag[b as usize] = if m.is_finite() { ln_ge1(1.0 + m) } else { f32::INFINITY };
         }
         for (o, (idx, wt)) in self.lp_buf.iter_mut().zip(&self.taps) {
             *o = self.mag[idx[0] as usize] * wt[0]
@@ -189,7 +257,7 @@ impl FourierMellin {
             wrap_angle(theta0 + std::f64::consts::PI)
         };
         let n = self.size;
-        rotate_bilinear(image, n, n, -theta, &mut self.rotated)?;
+        rotate_bilinear_with(image, n, n, -theta, &mut self.rotated, &mut self.rot_scratch)?;
         let rot = std::mem::take(&mut self.rotated);
         let m = self.translation.match_image(&rot);
         self.rotated = rot;
@@ -258,5 +326,38 @@ mod tests {
         assert!((m.dy_px - 4.4).abs() < 0.6 && (m.dx_px + 6.2).abs() < 0.6, "{m:?}");
         assert!(m.accepted);
         assert!(FourierMellin::new(10, 12, FourierMellinConfig::for_width(12)).is_err());
+        // The same on a 2×2 block average (the rotation from a coarser spectrum).
+        let mut cfg = FourierMellinConfig::for_width(n);
+        cfg.downsample = 2;
+        cfg.n_radii = n / 4;
+        let mut fm = FourierMellin::new(n, n, cfg).unwrap();
+        fm.set_reference(&a).unwrap();
+        let m = fm.match_image(&b, 0.0).unwrap();
+        assert!((m.theta_rad - theta).abs() < 0.3f64.to_radians(), "{m:?}");
+        assert!((m.dy_px - 4.4).abs() < 0.6 && (m.dx_px + 6.2).abs() < 0.6, "{m:?}");
+        cfg.downsample = 3;
+        assert!(FourierMellin::new(n, n, cfg).is_err());
+    }
+
+    #[test]
+    fn fast_log_matches_libm() {
+        let mut y = 1.0f32;
+        while y < 1e30 {
+            let got = ln_ge1(y) as f64;
+            let want = (y as f64).ln();
+            assert!((got - want).abs() < 3e-5 * (1.0 + want.abs() * 1e-1), "{y}: {got} vs {want}");
+            y *= 1.0137;
+        }
+        assert_eq!(ln_ge1(1.0), 0.0);
+    }
+
+    #[test]
+    fn default_downsample_brings_the_spectrum_to_about_256() {
+        assert_eq!(FourierMellinConfig::for_width(256).downsample, 1);
+        assert_eq!(FourierMellinConfig::for_width(512).downsample, 2);
+        assert_eq!(FourierMellinConfig::for_width(1024).downsample, 4);
+        assert_eq!(FourierMellinConfig::for_width(1000).downsample, 2);
+        assert_eq!(FourierMellinConfig::for_width(300).downsample, 1);
+        assert_eq!(FourierMellinConfig::for_width(1024).n_radii, 128);
     }
 }
