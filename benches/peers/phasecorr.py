@@ -5,7 +5,11 @@ Inputs exactly as WORKLOADS.md defines them (`slam_inputs.phasecorr_pair`,
 All "cached" variants reuse A's spectrum (one forward + one inverse FFT per call). Single
 thread, medians, one run.
 
-    python benches/peers/phasecorr.py [--sizes 512 1024] [--repeats 15]
+    python benches/peers/phasecorr.py [--sizes 512 1024] [--repeats 15] [--clock cpu]
+
+The k2pi rows: the full search (every shift, as the peers), and the windowed search
+(`max_shift_px=64` around a prior 3 px off the truth: the fast path when the motion is
+bounded; only those surface rows are inverse-transformed).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
-from _timing import median_ms, table
+from _timing import median_ms, set_clock, table
 from slam_inputs import phasecorr_pair
 
 
@@ -77,7 +81,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall", help="wall time or thread CPU time")
     args = ap.parse_args()
+    print(set_clock(args.clock))
     import cv2
 
     import k2pi
@@ -94,6 +100,9 @@ def main() -> None:
         corr.set_reference(a)
         k_ms, m = median_ms(lambda: corr.match(b), args.repeats)
         rows = [("k2pi Correlator (phase, cached ref, Newton sub-cell)", k_ms, check(m.dy_px, m.dx_px))]
+        prior = (round(t[0]) + 3.0, round(t[1]) + 3.0)
+        ms, m = median_ms(lambda: corr.match(b, prior_shift_px=prior, max_shift_px=64), args.repeats)
+        rows.append(("k2pi Correlator, windowed ±64 px", ms, check(m.dy_px, m.dx_px)))
         f = pyfftw_recipe(a)
         ms, (dy, dx) = median_ms(lambda: f(b), args.repeats)
         rows.append(("pyFFTW recipe, cached ref spectrum", ms, check(dy, dx)))

@@ -5,7 +5,11 @@ Inputs exactly as WORKLOADS.md defines them (`slam_inputs.rotsearch_pair`,
 (clockwise on screen), t = (dy, dx) = (4.4, −6.2) px; candidates −10…10° (21). Check:
 |Δθ| ≤ 0.6°, |Δt| ≤ 1.5 px. Single thread, medians, one run.
 
-    python benches/peers/rotsearch.py [--sizes 512 1024] [--repeats 7]
+    python benches/peers/rotsearch.py [--sizes 512 1024] [--repeats 7] [--clock cpu]
+
+Extra k2pi rows: `RotationSearch(downsample=W/256)` over the 21 candidates (the angle search
+on block averages, the translation at full size), and the pipeline's call (5 candidates
+±1° around a prior 0.2° off, refine_steps=2) at full size and with `downsample=W/256`.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
-from _timing import median_ms, table
+from _timing import median_ms, set_clock, table
 from slam_inputs import rotsearch_pair
 
 
@@ -70,7 +74,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[512, 1024])
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall", help="wall time or thread CPU time")
     args = ap.parse_args()
+    print(set_clock(args.clock))
     import cv2
 
     import k2pi
@@ -94,6 +100,17 @@ def main() -> None:
         cr = list(np.deg2rad(cands))
         ms, m = median_ms(lambda: rs.match(b, cr), 1, 1)
         rows.append(("k2pi RotationSearch (21 cand. + refinement)", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
+        f = max(1, w // 256)
+        rs = k2pi.RotationSearch(w, w, downsample=f)
+        rs.set_reference(a)
+        ms, m = median_ms(lambda: rs.match(b, cr), 3, 1)
+        rows.append((f"k2pi RotationSearch downsample={f} (21 cand.)", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
+        c5 = list(np.deg2rad(th - 0.2 + np.arange(-1.0, 1.01, 0.5)))
+        for ds in sorted({1, f}):
+            rs = k2pi.RotationSearch(w, w, downsample=ds, refine_steps=2)
+            rs.set_reference(a)
+            ms, m = median_ms(lambda: rs.match(b, c5), max(3, args.repeats // 2), 1)
+            rows.append((f"k2pi RotationSearch pipeline call, downsample={ds}", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
         ms, r = median_ms(lambda: cv2_fourier_mellin(a, b), args.repeats)
         rows.append(("cv2 Fourier–Mellin (warpPolar + phaseCorrelate)", ms, check(*r)))
         ms, r = median_ms(lambda: cv2_bruteforce(a, b, cands), 1, 1)
