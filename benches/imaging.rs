@@ -70,7 +70,7 @@ fn polar2cart(c: &mut Criterion) {
     }
     let grid = CartesianGrid::square(512, 0.4, ImageFrame::World);
     c.bench_function("polar2cart/plan_build/W=512,c=0.4", |b| {
-        b.iter(|| CartesianPlan::new(black_box(&geo), &grid, &[Pose2::identity()]))
+        b.iter_custom(|it| cpu_iter(it, || { black_box(CartesianPlan::new(black_box(&geo), &grid, &[Pose2::identity()])).ok(); }))
     });
 }
 
@@ -115,17 +115,19 @@ fn integration(c: &mut Criterion) {
     let mut integ = SpatialIntegrator::new(grid).expect("integrator");
     let mut out = vec![0.0f32; grid.cells()];
     c.bench_function("integrate/10_scans_1024,c=0.2", |b| {
-        b.iter(|| {
-            integ.reset();
-            for (plan, scan) in plans.iter().zip(&scans) {
-                integ.add(plan, scan, PowerScale::Log { db_per_unit: 1.0 }).expect("add");
-            }
-            integ.mean_db_into(&mut out).expect("mean");
+        b.iter_custom(|it| {
+            cpu_iter(it, || {
+                integ.reset();
+                for (plan, scan) in plans.iter().zip(&scans) {
+                    integ.add(plan, scan, PowerScale::Log { db_per_unit: 1.0 }).expect("add");
+                }
+                integ.mean_db_into(&mut out).expect("mean");
+            })
         })
     });
     let poses: Vec<Pose2> = (0..360).map(|a| Pose2::new(a as f64 / 90.0, 0.0, 0.0)).collect();
     c.bench_function("integrate/plan_build_motion_compensated/1024,c=0.2", |b| {
-        b.iter(|| CartesianPlan::new(black_box(&geo), &grid, &poses))
+        b.iter_custom(|it| cpu_iter(it, || { black_box(CartesianPlan::new(black_box(&geo), &grid, &poses)).ok(); }))
     });
 }
 

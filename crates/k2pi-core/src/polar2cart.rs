@@ -426,6 +426,222 @@ impl<'a> Setup<'a> {
     }
 }
 
+/// The disc a scan can reach: the bounding circle of its radar positions grown by the
+/// gate. Cells outside it are empty whatever the pose, so the build skips them.
+struct Reach {
+    centre: (f64, f64),
+    radius_m: f64,
+}
+
+impl Reach {
+    fn new(setup: &Setup<'_>) -> Self {
+        let k = setup.poses.len().max(1) as f64;
+        let cx = setup.poses.iter().map(|p| p.x_m).sum::<f64>() / k;
+        let cy = setup.poses.iter().map(|p| p.y_m).sum::<f64>() / k;
+        let rho = setup.poses.iter().map(|p| (p.x_m - cx).hypot(p.y_m - cy)).fold(0.0, f64::max);
+        // One cell of margin keeps every cell the per-cell test could accept.
+        Self {
+            centre: (cx, cy),
+            radius_m: setup.gate_max + rho + setup.grid.cell_m,
+        }
+    }
+
+    /// The columns `j_lo..j_hi` of image row `i` whose centres may lie inside the disc.
+    fn columns(&self, grid: &CartesianGrid, i: usize) -> (usize, usize) {
+        let w = grid.width;
+        // Along an image row the cell centre moves by one cell per column, in the frame
+        // direction of "right"; find the chord of the disc on that line.
+        let (x0, y0) = grid.cell_centre(i, 0);
+        let (x1, y1) = grid.cell_centre(i, w.saturating_sub(1).max(1).min(w - 1));
+        let steps = (w.saturating_sub(1)).max(1) as f64;
+        let (dx, dy) = ((x1 - x0) / steps, (y1 - y0) / steps);
+        let (ex, ey) = (x0 - self.centre.0, y0 - self.centre.1);
+        let a = dx * dx + dy * dy;
+        if w < 2 || a <= 0.0 {
+            return (0, w);
+        }
+        // |e + t·d|² = R²  →  a t² + 2 b t + c = 0
+        let b = ex * dx + ey * dy;
+        let c = ex * ex + ey * ey - self.radius_m * self.radius_m;
+        let disc = b * b - a * c;
+        if disc < 0.0 {
+            return (0, 0);
+        }
+        let sq = disc.sqrt();
+        let t_lo = ((-b - sq) / a).floor().max(0.0);
+        let t_hi = ((-b + sq) / a).ceil() + 1.0;
+        let lo = (t_lo as usize).min(w);
+        let hi = (t_hi.max(0.0) as usize).min(w);
+        (lo, hi.max(lo))
+    }
+}
+
+/// Per-row data of a motion-compensated plan: each row's pose (with its cosine and sine),
+/// the yaw step to the next row, the row's direction in the radar frame and its angular
+/// width. The solver finds, per cell, the fractional row `f = row + w` at which the cell,
+/// seen from the pose interpolated at `f`, lies at the angle of `f` — the same fixed point
+/// as [`Setup::hit_of_cell`], solved by a warm-started iteration with a small-angle
+/// arctangent relative to the current row instead of `atan2` and a binary search.
+struct MovingRows {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    /// The position one row later: row k+1's, and for the last row its own extrapolated
+    /// by one more step (the next row in time is the start of the *next* revolution, not
+    /// row 0 of this one, which was a whole turn earlier).
+    next_x: Vec<f64>,
+    next_y: Vec<f64>,
+    yaw: Vec<f64>,
+    cos: Vec<f64>,
+    sin: Vec<f64>,
+    /// Shortest-arc yaw from row k to row k+1 (mod n).
+    dyaw: Vec<f64>,
+    /// Unit vector of row k's antenna angle in the radar frame.
+    e: Vec<(f64, f64)>,
+    /// Angular width of row k: u[k+1] − u[k] (the last row: 2π − u[n−1]).
+    gap: Vec<f64>,
+}
+
+impl MovingRows {
+    fn new(setup: &Setup<'_>) -> Self {
+        let n = setup.n;
+        let p = setup.poses;
+        let u = &setup.unwrapped;
+        let next = |k: usize| -> (f64, f64) {
+            if k + 1 < n {
+                (p[k + 1].x_m, p[k + 1].y_m)
+            } else {
+                (2.0 * p[n - 1].x_m - p[n - 2].x_m, 2.0 * p[n - 1].y_m - p[n - 2].y_m)
+            }
+        };
+        Self {
+            x: p.iter().map(|q| q.x_m).collect(),
+            y: p.iter().map(|q| q.y_m).collect(),
+            next_x: (0..n).map(|k| next(k).0).collect(),
+            next_y: (0..n).map(|k| next(k).1).collect(),
+            yaw: p.iter().map(|q| q.yaw_rad).collect(),
+            cos: p.iter().map(|q| q.yaw_rad.cos()).collect(),
+            sin: p.iter().map(|q| q.yaw_rad.sin()).collect(),
+            dyaw: (0..n)
+                .map(|k| {
+                    let k = if k + 1 < n { k } else { n - 2 }; // the last row: the previous step
+                    crate::pose::wrap_angle(p[k + 1].yaw_rad - p[k].yaw_rad)
+                })
+                .collect(),
+            e: (0..n)
+                .map(|k| {
+                    let th = setup.theta0 + setup.dir * u[k];
+                    (th.cos(), th.sin())
+                })
+                .collect(),
+            gap: (0..n)
+                .map(|k| u.get(k + 1).copied().unwrap_or(TAU) - u[k])
+                .collect(),
+        }
+    }
+
+    /// The cell `p` (grid frame) in the radar frame of the pose interpolated at row `k`,
+    /// weight `w` (translation linear, yaw on the shortest arc, as `Pose2::interpolate`;
+    /// the last row extrapolates its own step instead of jumping back to row 0's pose).
+    #[inline]
+    fn to_radar(&self, k: usize, w: f64, p: (f64, f64)) -> (f64, f64) {
+        let tx = self.x[k] + w * (self.next_x[k] - self.x[k]);
+        let ty = self.y[k] + w * (self.next_y[k] - self.y[k]);
+        let d = w * self.dyaw[k];
+        let (c, s) = if d.abs() <= 0.05 {
+            // sin/cos of a small angle by series (truncation < 1e-17), rotated onto row k's.
+            let d2 = d * d;
+            let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+            let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+            (self.cos[k] * cd - self.sin[k] * sd, self.sin[k] * cd + self.cos[k] * sd)
+        } else {
+            let (s, c) = (self.yaw[k] + d).sin_cos();
+            (c, s)
+        };
+        let (ux, uy) = (p.0 - tx, p.1 - ty);
+        (c * ux + s * uy, -s * ux + c * uy)
+    }
+
+    /// Locates a radar-frame point starting from row `k`: its angle from row k by a
+    /// small-angle arctangent, then whole rows stepped off. Falls back to the exact
+    /// `Setup::locate` when the point is more than a few degrees from row k.
+    #[inline]
+    fn locate_near(&self, setup: &Setup<'_>, k: usize, q: (f64, f64)) -> PolarHit {
+        let n = self.x.len();
+        let (ex, ey) = self.e[k];
+        let cr = ex * q.1 - ey * q.0;
+        let dt = ex * q.0 + ey * q.1;
+        if !(dt > 0.0 && cr.abs() <= 0.1 * dt) {
+            return setup.locate(q.0, q.1);
+        }
+        let t = cr / dt;
+        let t2 = t * t;
+        // atan(t) for |t| ≤ 0.1: the series to t^13 (truncation < 1e-15).
+        let at = t * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0 - t2 * (1.0 / 11.0 - t2 / 13.0))))));
+        let mut phi = setup.dir * at;
+        let mut k = k;
+        for _ in 0..8 {
+            if phi < 0.0 {
+                k = if k == 0 { n - 1 } else { k - 1 };
+                phi += self.gap[k];
+            } else if phi >= self.gap[k] {
+                phi -= self.gap[k];
+                k = if k + 1 == n { 0 } else { k + 1 };
+            } else {
+                break;
+            }
+        }
+        if phi < 0.0 || phi >= self.gap[k] {
+            return setup.locate(q.0, q.1);
+        }
+        let gap = self.gap[k];
+        let r_m = (q.0 * q.0 + q.1 * q.1).sqrt();
+        PolarHit {
+            row: k,
+            w_az: (phi / gap).clamp(0.0, 1.0),
+            g_f: (r_m - setup.r_first) / setup.step,
+            r_m,
+            gap_ok: gap <= setup.max_gap * (1.0 + 1e-9),
+        }
+    }
+
+    /// Solves one cell from the fractional row `guess` (or from the reference pose): returns
+    /// the hit and its fractional row for the next cell's warm start.
+    fn solve(&self, setup: &Setup<'_>, p: (f64, f64), guess: Option<f64>, ref_inv: &Pose2) -> (PolarHit, f64) {
+        let n = self.x.len();
+        let nf = n as f64;
+        let mut hit = match guess {
+            Some(f) => {
+                let k = (f.floor() as usize).min(n - 1);
+                self.locate_near(setup, k, self.to_radar(k, f - k as f64, p))
+            }
+            None => {
+                let (qx, qy) = ref_inv.transform_point(p.0, p.1);
+                setup.locate(qx, qy)
+            }
+        };
+        let mut f = hit.row as f64 + hit.w_az;
+        // Iterate to a fixed point of f (a contraction: the radar moves little in one row
+        // compared with the distance to the cell); 1e-7 row is far below the 1/65535 weights.
+        for _ in 0..40 {
+            let q = self.to_radar(hit.row, hit.w_az, p);
+            let next = self.locate_near(setup, hit.row, q);
+            let f_next = next.row as f64 + next.w_az;
+            let mut d = f_next - f;
+            if d > nf / 2.0 {
+                d -= nf;
+            } else if d < -nf / 2.0 {
+                d += nf;
+            }
+            hit = next;
+            f = f_next;
+            if d.abs() < 1e-7 {
+                break;
+            }
+        }
+        (hit, f)
+    }
+}
+
 impl CartesianPlan {
     /// Builds the plan. `frame_from_radar` is the pose of the radar in the grid's frame:
     /// one pose (a scan at rest) or one per azimuth row (motion compensation: each row is
@@ -453,11 +669,35 @@ impl CartesianPlan {
         let grid = setup.grid;
         let bins = setup.bins;
         let ref_inv = setup.reference().inverse();
+        let moving = setup.moving().then(|| MovingRows::new(setup));
+        let reach = Reach::new(setup);
         let mut lut: Vec<[u32; 2]> = Vec::with_capacity(grid.cells());
         let mut runs: Vec<(u32, u32)> = Vec::new();
         for i in 0..grid.height {
-            for j in 0..grid.width {
-                let hit = setup.hit_of_cell(i, j, &ref_inv);
+            let (j_lo, j_hi) = reach.columns(&grid, i);
+            // Warm start of the motion fixed point: the previous cell's solution.
+            let mut guess: Option<f64> = None;
+            for j in j_lo..j_hi {
+                let hit = match &moving {
+                    Some(m) => {
+                        let p = grid.cell_centre(i, j);
+                        let (mut hit, mut f) = m.solve(setup, p, guess, &ref_inv);
+                        if guess.is_some() && setup.entry(&hit).is_none() {
+                            // Near the start/end seam a cell can be seen twice (at the start and
+                            // at the end of the revolution): two fixed points. If the one
+                            // continuous with the neighbour is out of the gate, take the one
+                            // reached from the mid pose.
+                            let (h, g) = m.solve(setup, p, None, &ref_inv);
+                            if setup.entry(&h).is_some() {
+                                (hit, f) = (h, g);
+                            }
+                        }
+                        // Warm-start the next cell: the fixed point continuous along the row.
+                        guess = Some(f);
+                        hit
+                    }
+                    None => setup.hit_of_cell(i, j, &ref_inv),
+                };
                 if let Some((row, g0, wa, wr)) = setup.entry(&hit) {
                     lut.push([(row * bins + g0) as u32, (wa << 16) | wr]);
                     let cell = (i * grid.width + j) as u32;
@@ -984,6 +1224,126 @@ mod tests {
                     assert!(*c == 1 && (s - 1.0 - o).abs() < 1e-4);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn motion_compensated_plan_matches_a_converged_naive_fixed_point() {
+        // 15 km/h with a 20°/s turn, clockwise and counter-clockwise rows, a grid off the
+        // track: every cell's value against the naive f64 bilinear at the fixed point
+        // f = row angle of the cell seen from the pose interpolated at f, found here by
+        // iterating the exact atan2 / binary-search location 60 times from the mid pose.
+        let (bins, r0, dr) = (160usize, 3.0, 0.25);
+        let r: Vec<f64> = (0..bins).map(|g| r0 + g as f64 * dr).collect();
+        let mut rng = crate::rng::Rng::new(21);
+        for (n, dir) in [(360usize, 1.0), (400, -1.0)] {
+            let az: Vec<f64> = (0..n).map(|a| 0.3 + dir * a as f64 * TAU / n as f64).collect();
+            let geo = PolarGeometry::new(&r, &az).unwrap();
+            let poses: Vec<Pose2> = (0..n)
+                .map(|a| {
+                    let t = a as f64 / n as f64;
+                    Pose2::new(4.17 * t, 0.8 * t * t, 0.2 + 0.35 * t)
+                })
+                .collect();
+            let grid = CartesianGrid {
+                width: 150,
+                height: 130,
+                cell_m: 0.5,
+                centre_x_m: 6.0,
+                centre_y_m: -4.0,
+                frame: ImageFrame::World,
+            };
+            let plan = CartesianPlan::new(&geo, &grid, &poses).unwrap();
+            assert!(!plan.is_symmetric());
+            let power: Vec<f32> = (0..n * bins).map(|_| rng.uniform() as f32 * 40.0).collect();
+            let mut out = vec![0.0; grid.cells()];
+            plan.apply(&power, &mut out).unwrap();
+            let u = AzimuthLayout::new(&az).unwrap().unwrapped_rad;
+            let (mut checked, mut worst, mut same_as_mid, mut unconverged) = (0usize, 0.0f64, 0usize, 0usize);
+            for i in 0..grid.height {
+                for j in 0..grid.width {
+                    let (px, py) = grid.cell_centre(i, j);
+                    let locate = |pose: &Pose2| -> (usize, f64, f64) {
+                        let (qx, qy) = pose.inverse().transform_point(px, py);
+                        let uu = (dir * (qy.atan2(qx) - az[0])).rem_euclid(TAU);
+                        let k = u.partition_point(|v| *v <= uu) - 1;
+                        let hi = if k + 1 < n { u[k + 1] } else { TAU };
+                        (k, (uu - u[k]) / (hi - u[k]), qx.hypot(qy))
+                    };
+                    // The fixed points reached from five starting poses (near the start/end
+                    // seam a cell can be seen both at the start and at the end of the turn).
+                    let fixed_points: Vec<(usize, f64, f64)> = [n / 2, 0, n / 4, 3 * n / 4, n - 1]
+                        .iter()
+                        .map(|&start| {
+                            let pose_at = |k: usize, w: f64| -> Pose2 {
+                                let next = if k + 1 < n {
+                                    poses[k + 1]
+                                } else {
+                                    let (a, b) = (poses[n - 2], poses[n - 1]);
+                                    Pose2::new(2.0 * b.x_m - a.x_m, 2.0 * b.y_m - a.y_m, 2.0 * b.yaw_rad - a.yaw_rad)
+                                };
+                                poses[k].interpolate(&next, w)
+                            };
+                            let mut s = locate(&poses[start]);
+                            let mut last = s;
+                            for _ in 0..60 {
+                                last = s;
+                                s = locate(&pose_at(s.0, s.1));
+                            }
+                            if last.0 != s.0 || (last.1 - s.1).abs() > 1e-7 {
+                                s.2 = f64::NAN; // not converged: no fixed point from this start
+                            }
+                            s
+                        })
+                        .collect();
+                    let value = |(k, w, rr): (usize, f64, f64)| -> Option<f64> {
+                        let gf = (rr - r0) / dr;
+                        if !(1e-6..=(bins - 1) as f64 - 1e-6).contains(&gf) || gf.is_nan() {
+                            return None;
+                        }
+                        let g0 = (gf.floor() as usize).min(bins - 2);
+                        let wr = gf - g0 as f64;
+                        let v = |a: usize, g: usize| power[a * bins + g] as f64;
+                        let k1 = (k + 1) % n;
+                        let lo = v(k, g0) * (1.0 - wr) + v(k, g0 + 1) * wr;
+                        let hi = v(k1, g0) * (1.0 - wr) + v(k1, g0 + 1) * wr;
+                        Some(lo * (1.0 - w) + hi * w)
+                    };
+                    let wants: Vec<Option<f64>> = fixed_points.iter().map(|&s| value(s)).collect();
+                    let got = out[i * grid.width + j];
+                    if fixed_points[0].2.is_nan() {
+                        unconverged += 1;
+                        continue; // the reference itself finds no fixed point from the mid pose
+                    }
+                    if wants.iter().all(|v| v.is_none()) {
+                        continue; // outside the gate from every fixed point (or at its edge)
+                    }
+                    if got.is_nan() {
+                        // Only allowed at the range edge of the plan's own fixed point.
+                        let near_edge = fixed_points.iter().any(|&(_, _, rr)| {
+                            let gf = (rr - r0) / dr;
+                            !(gf >= 1e-3 && gf <= (bins - 1) as f64 - 1e-3)
+                        });
+                        assert!(near_edge, "n={n} cell {i},{j} empty, want {wants:?}");
+                        continue;
+                    }
+                    let err = wants.iter().flatten().map(|v| (got as f64 - v).abs()).fold(f64::INFINITY, f64::min);
+                    worst = worst.max(err);
+                    if wants[0].is_some_and(|v| (got as f64 - v).abs() < 2e-3) {
+                        same_as_mid += 1;
+                    }
+                    checked += 1;
+                }
+            }
+            // Cells seen twice (at the start and at the end of the turn) have two fixed points;
+            // the plan may take either. Most cells have one.
+            assert!(same_as_mid as f64 >= 0.9 * checked as f64, "n={n}: {same_as_mid} of {checked}");
+            // Cells in the seam wedge between the last ray of the turn and the first (which the
+            // moving radar swept twice or not at all) have no fixed point: the iteration
+            // cycles. They are a thin wedge; the plan gives them its last iterate.
+            assert!(unconverged * 10 < checked, "n={n}: {unconverged} cells without a reference fixed point");
+            assert!(worst < 2e-3, "n={n}: worst {worst}");
+            assert!(checked > 10_000 && checked + unconverged + 200 >= plan.valid_cells(), "n={n}: {checked} of {}", plan.valid_cells());
         }
     }
 
