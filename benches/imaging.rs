@@ -11,7 +11,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::Pose2;
-use k2pi_core::integrate::{PowerScale, SpatialIntegrator};
+use k2pi_core::integrate::{PowerScale, SlidingIntegrator, SpatialIntegrator};
 use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use k2pi_core::rng::Rng;
 use std::f64::consts::{FRAC_PI_2, TAU};
@@ -122,6 +122,23 @@ fn integration(c: &mut Criterion) {
                     integ.add(plan, scan, PowerScale::Log { db_per_unit: 1.0 }).expect("add");
                 }
                 integ.mean_db_into(&mut out).expect("mean");
+            })
+        })
+    });
+    // Per revolution with the sliding window (window 10, already full): the newest scan in,
+    // the oldest out, the mean in dB. Plans prebuilt as above (the plan build of the newest
+    // scan is the next bench, not included here).
+    let mut sliding = SlidingIntegrator::new(grid, 10).expect("sliding");
+    for (plan, scan) in plans.iter().zip(&scans) {
+        sliding.push(plan, scan, PowerScale::Log { db_per_unit: 1.0 }).expect("push");
+    }
+    let mut k = 0usize;
+    c.bench_function("integrate/sliding_per_revolution_1024,c=0.2", |b| {
+        b.iter_custom(|it| {
+            cpu_iter(it, || {
+                sliding.push(&plans[k % 10], &scans[k % 10], PowerScale::Log { db_per_unit: 1.0 }).expect("push");
+                sliding.mean_db_into(&mut out).expect("mean");
+                k += 1;
             })
         })
     });

@@ -206,3 +206,30 @@ def test_pose_stream_ending_before_the_scan_is_an_error() -> None:
         integrate_scans(scans, dr, width=64, cell_m=1.0)
     res = integrate_scans(scans[:2], dr, width=64, cell_m=1.0)  # the first two are covered
     assert res.scans_used == 2
+
+
+def test_sliding_integrator_equals_the_last_scans_from_scratch() -> None:
+    """k2pi.SlidingIntegrator (window 4) over 11 scans equals, after every push, a
+    SpatialIntegrator of the same last 4 scans (counts exactly, means to f32 rounding)."""
+    from k2pi import SlidingIntegrator
+
+    scans = _speckle_scans(11, 0.0, seed=5)
+    sliding = SlidingIntegrator(160, 0.5, window=4, centre_x_m=3.0)
+    plans = []
+    for k, s in enumerate(scans):
+        pose = np.array([0.6 * k, 0.1 * k, 0.05 * k])
+        plans.append(sliding.plan(s.range_m, s.azimuth_rad, pose))
+        sliding.push(plans[-1], s.power)
+        ref = SpatialIntegrator(160, 0.5, centre_x_m=3.0)
+        for j in range(max(0, k - 3), k + 1):
+            ref.add(plans[j], scans[j].power)
+        assert sliding.scans == min(k + 1, 4)
+        assert np.array_equal(sliding.counts(), ref.counts())
+        a, b = sliding.mean_linear(), ref.mean_linear()
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(b)
+        assert np.max(np.abs(a[ok] - b[ok]) / b[ok]) < 1e-6
+    with pytest.raises(ValueError):
+        SlidingIntegrator(16, 1.0, window=0)
+    with pytest.raises(ValueError):
+        sliding.push(plans[0], scans[0].power, scale="decibel")

@@ -123,6 +123,215 @@ impl SpatialIntegrator {
     }
 }
 
+/// The mean of the last `window` scans, updated scan by scan (the onboard integrator: per
+/// revolution one scan enters and the oldest leaves, so its cost is one resample plus a few
+/// passes over the grid instead of `window` resamples).
+///
+/// Exactness: sums are never decremented (no subtraction, so no cancellation and no drift
+/// however many scans pass). The window is kept as two stacks: the older scans as suffix
+/// sums (slot `i` holds the sum of the older scans from `i` on), the newer ones as their
+/// own contributions with one running sum. The window sum is the oldest suffix plus the
+/// running sum; when the older stack runs out, the newer scans are turned into suffix sums
+/// (`window − 1` passes, once every `window` scans). Every result is thus a sum of exactly
+/// the current scans' contributions with at most `window` f32 additions, the same error
+/// class as a from-scratch [`SpatialIntegrator`] (relative ≤ `window`·2⁻²⁴ apart from it).
+/// Counts are integers, added and removed exactly.
+#[derive(Debug, Clone)]
+pub struct SlidingIntegrator {
+    grid: CartesianGrid,
+    window: usize,
+    /// Ring of `window` slots: a scan's linear contribution (0 where it is empty) or, for
+    /// the older stack, a suffix sum.
+    slots: Vec<Vec<f32>>,
+    /// The valid runs (first cell, length) of each slot's scan.
+    runs: Vec<Vec<(u32, u32)>>,
+    /// Oldest slot, number of scans in the window, how many of the oldest are suffix sums.
+    head: usize,
+    len: usize,
+    front: usize,
+    /// Sum of the newer scans' contributions.
+    back_sum: Vec<f32>,
+    counts: Vec<u32>,
+    scratch: Vec<f32>,
+    pushed: usize,
+}
+
+impl SlidingIntegrator {
+    /// An empty sliding window of `window` scans (≥ 1) on `grid`.
+    pub fn new(grid: CartesianGrid, window: usize) -> Result<Self> {
+        grid.validate()?;
+        if window == 0 || window > 1000 {
+            return Err(K2piError::out_of_range("window", window as f64, "1..=1000 scans"));
+        }
+        Ok(Self {
+            grid,
+            window,
+            slots: vec![Vec::new(); window],
+            runs: vec![Vec::new(); window],
+            head: 0,
+            len: 0,
+            front: 0,
+            back_sum: vec![0.0; grid.cells()],
+            counts: vec![0; grid.cells()],
+            scratch: Vec::new(),
+            pushed: 0,
+        })
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &CartesianGrid {
+        &self.grid
+    }
+
+    /// Scans in the window now (≤ `window`).
+    pub fn scans(&self) -> usize {
+        self.len
+    }
+
+    /// The window length.
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
+    /// Scans pushed since the last reset.
+    pub fn pushed(&self) -> usize {
+        self.pushed
+    }
+
+    /// Forgets every scan (keeps the buffers).
+    pub fn reset(&mut self) {
+        self.head = 0;
+        self.len = 0;
+        self.front = 0;
+        self.pushed = 0;
+        self.back_sum.fill(0.0);
+        self.counts.fill(0);
+    }
+
+    /// Adds the newest scan (`power` row-major (azimuths, bins) as `plan` expects, `plan`
+    /// built on this grid); when the window is full the oldest scan leaves first.
+    /// Allocates only while the window first fills (one grid per slot).
+    pub fn push(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
+        if plan.grid() != &self.grid {
+            return Err(K2piError::invalid("plan", "was built for a different grid than the integrator's"));
+        }
+        let (n, bins) = plan.polar_shape();
+        if power.len() != n * bins {
+            return Err(K2piError::shape("power", format!("({n}, {bins}) as planned"), format!("{} values", power.len())));
+        }
+        if let PowerScale::Log { db_per_unit } = scale {
+            if !(db_per_unit.is_finite() && db_per_unit > 0.0) {
+                return Err(K2piError::out_of_range("db_per_unit", db_per_unit, "> 0"));
+            }
+        }
+        // Everything is checked: from here on the push cannot fail.
+        if self.len == self.window {
+            self.pop_oldest();
+        }
+        let linear: &[f32] = match scale {
+            PowerScale::Linear => power,
+            PowerScale::Log { db_per_unit } => {
+                if self.scratch.len() != power.len() {
+                    self.scratch.resize(power.len(), 0.0);
+                }
+                let k = (db_per_unit * std::f64::consts::LN_10 / 10.0) as f32;
+                exp_scaled_into(&mut self.scratch, power, k);
+                &self.scratch
+            }
+        };
+        let w = self.window;
+        let slot = (self.head + self.len) % w;
+        let cells = self.grid.cells();
+        let buf = &mut self.slots[slot];
+        if buf.len() != cells {
+            buf.resize(cells, 0.0);
+        }
+        buf.fill(0.0);
+        plan.accumulate(linear, buf, &mut self.counts)?;
+        let runs = &mut self.runs[slot];
+        runs.clear();
+        plan.for_each_valid_run(|start, len| runs.push((start as u32, len as u32)));
+        for (s, &c) in self.back_sum.iter_mut().zip(buf.iter()) {
+            *s += c;
+        }
+        self.len += 1;
+        self.pushed += 1;
+        Ok(())
+    }
+
+    /// Removes the oldest scan; turns the newer stack into suffix sums first if needed.
+    fn pop_oldest(&mut self) {
+        if self.len == 0 {
+            return;
+        }
+        let w = self.window;
+        if self.front == 0 {
+            // Flip: slot k ← c_k + (suffix of k+1), newest to oldest. No subtraction.
+            for age in (0..self.len.saturating_sub(1)).rev() {
+                let (a, b) = ((self.head + age) % w, (self.head + age + 1) % w);
+                let (lo, hi) = (a.min(b), a.max(b));
+                let (left, right) = self.slots.split_at_mut(hi);
+                let (dst, src) = if a < b { (&mut left[lo], &right[0]) } else { (&mut right[0], &left[lo]) };
+                for (d, &s) in dst.iter_mut().zip(src.iter()) {
+                    *d += s;
+                }
+            }
+            self.front = self.len;
+            self.back_sum.fill(0.0);
+        }
+        for &(start, len) in &self.runs[self.head] {
+            let (a, b) = (start as usize, (start + len) as usize);
+            if let Some(c) = self.counts.get_mut(a..b) {
+                for c in c.iter_mut() {
+                    *c = c.saturating_sub(1);
+                }
+            }
+        }
+        self.head = (self.head + 1) % w;
+        self.len -= 1;
+        self.front -= 1;
+    }
+
+    /// Per-cell count of the window's scans that reached the cell.
+    pub fn counts(&self) -> &[u32] {
+        &self.counts
+    }
+
+    /// Mean linear power of the window per cell into `out` (NaN where no scan of the
+    /// window reached). Allocates nothing.
+    pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
+        if out.len() != self.back_sum.len() {
+            return Err(K2piError::shape("out", format!("{} cells", self.back_sum.len()), format!("{}", out.len())));
+        }
+        let front = (self.front > 0).then(|| &self.slots[self.head]).filter(|s| s.len() == out.len());
+        match front {
+            Some(f) => {
+                for (((o, &a), &b), &c) in out.iter_mut().zip(f.iter()).zip(&self.back_sum).zip(&self.counts) {
+                    *o = if c == 0 { f32::NAN } else { (a + b) / c as f32 };
+                }
+            }
+            None => {
+                for ((o, &b), &c) in out.iter_mut().zip(&self.back_sum).zip(&self.counts) {
+                    *o = if c == 0 { f32::NAN } else { b / c as f32 };
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Mean power of the window in dB, 10·log10(mean linear) (NaN where no scan reached).
+    pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
+        self.mean_linear_into(out)?;
+        db_of_linear_in_place(out);
+        for (o, &c) in out.iter_mut().zip(&self.counts) {
+            if c == 0 {
+                *o = f32::NAN;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Elements per block of the vectorised conversions below: each block takes the polynomial
 /// path when all its inputs are in range, and the exact libm path otherwise.
 const BLOCK: usize = 64;
@@ -253,6 +462,128 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&s| s > 0));
+    }
+
+    #[test]
+    fn sliding_window_equals_the_from_scratch_mean_over_many_scans() {
+        // 60 scans along a track (every third with per-azimuth poses), window 7: after every
+        // push the sliding mean equals a from-scratch SpatialIntegrator of the same last
+        // scans (counts exactly; means within 2·window·2⁻²⁴ relative: both are f32 sums of
+        // ≤ window positive terms in different orders), with no growth over the run.
+        let n = 120;
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+        let r: Vec<f64> = (0..80).map(|g| 3.0 + g as f64 * 0.25).collect();
+        let geo = PolarGeometry::new(&r, &az).unwrap();
+        let grid = CartesianGrid { width: 90, height: 70, cell_m: 0.5, centre_x_m: 8.0, centre_y_m: 1.0, frame: ImageFrame::World };
+        let window = 7;
+        let mut sliding = SlidingIntegrator::new(grid, window).unwrap();
+        let mut rng = Rng::new(17);
+        let mut history: Vec<(CartesianPlan, Vec<f32>)> = Vec::new();
+        let tol = 2.0 * window as f64 * 2f64.powi(-24);
+        let mut worst = 0.0f64;
+        for k in 0..60 {
+            let s = k as f64 * 0.3;
+            let poses: Vec<Pose2> = if k % 3 == 0 {
+                (0..n).map(|a| Pose2::new(s + 0.3 * a as f64 / n as f64, 0.1 * s, 0.02 * s)).collect()
+            } else {
+                vec![Pose2::new(s, 0.1 * s, 0.02 * s)]
+            };
+            let plan = CartesianPlan::new(&geo, &grid, &poses).unwrap();
+            // dB values with a wide spread (−40..+60 dB) so the linear sums span 10^10.
+            let power: Vec<f32> = (0..n * 80).map(|_| (rng.uniform() * 100.0 - 40.0) as f32).collect();
+            sliding.push(&plan, &power, PowerScale::Log { db_per_unit: 1.0 }).unwrap();
+            history.push((plan, power));
+            let mut scratch = SpatialIntegrator::new(grid).unwrap();
+            for (p, v) in history.iter().rev().take(window) {
+                scratch.add(p, v, PowerScale::Log { db_per_unit: 1.0 }).unwrap();
+            }
+            assert_eq!(sliding.counts(), scratch.counts(), "scan {k}");
+            assert_eq!(sliding.scans(), window.min(k + 1));
+            let mut a = vec![0.0; grid.cells()];
+            let mut b = vec![0.0; grid.cells()];
+            sliding.mean_linear_into(&mut a).unwrap();
+            scratch.mean_linear_into(&mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                if y.is_nan() {
+                    assert!(x.is_nan());
+                } else {
+                    worst = worst.max(((x - y) as f64 / *y as f64).abs());
+                }
+            }
+            assert!(worst <= tol, "scan {k}: relative {worst} > {tol}");
+        }
+        assert!(worst > 0.0); // the two really sum in different orders
+    }
+
+    #[test]
+    fn sliding_window_does_not_cancel_a_huge_scan_that_left() {
+        // One scan 10^12 times brighter passes through a window of 4. Once it has left, the
+        // mean is the from-scratch mean of the remaining scans to f32 rounding; a running
+        // f32 sum that adds the newest and subtracts the oldest loses them entirely.
+        let n = 90;
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+        let r: Vec<f64> = (0..40).map(|g| 3.0 + g as f64 * 0.5).collect();
+        let geo = PolarGeometry::new(&r, &az).unwrap();
+        let grid = CartesianGrid::square(40, 1.0, ImageFrame::World);
+        let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).unwrap();
+        let mut sliding = SlidingIntegrator::new(grid, 4).unwrap();
+        let mut naive_sum = vec![0.0f32; grid.cells()];
+        let mut ring: Vec<Vec<f32>> = Vec::new();
+        let mut rng = Rng::new(3);
+        let mut scans = Vec::new();
+        for k in 0..12 {
+            let level = if k == 2 { 1e12 } else { 1.0 };
+            let p: Vec<f32> = (0..n * 40).map(|_| (level * (0.5 + rng.uniform())) as f32).collect();
+            sliding.push(&plan, &p, PowerScale::Linear).unwrap();
+            let mut img = vec![0.0f32; grid.cells()];
+            let mut c = vec![0u32; grid.cells()];
+            plan.accumulate(&p, &mut img, &mut c).unwrap();
+            for (s, v) in naive_sum.iter_mut().zip(&img) {
+                *s += v;
+            }
+            ring.push(img);
+            if ring.len() > 4 {
+                let old = ring.remove(0);
+                for (s, v) in naive_sum.iter_mut().zip(&old) {
+                    *s -= v;
+                }
+            }
+            scans.push(p);
+        }
+        let mut scratch = SpatialIntegrator::new(grid).unwrap();
+        for p in &scans[8..] {
+            scratch.add(&plan, p, PowerScale::Linear).unwrap();
+        }
+        let mut a = vec![0.0; grid.cells()];
+        let mut b = vec![0.0; grid.cells()];
+        sliding.mean_linear_into(&mut a).unwrap();
+        scratch.mean_linear_into(&mut b).unwrap();
+        let (mut worst, mut naive_worst) = (0.0f64, 0.0f64);
+        for ((x, y), (s, c)) in a.iter().zip(&b).zip(naive_sum.iter().zip(scratch.counts())) {
+            if !y.is_nan() {
+                worst = worst.max(((x - y) / y).abs() as f64);
+                naive_worst = naive_worst.max(((s / *c as f32 - y) / y).abs() as f64);
+            }
+        }
+        assert!(worst < 1e-6, "{worst}");
+        assert!(naive_worst > 0.5, "the add/subtract running sum should have cancelled: {naive_worst}");
+    }
+
+    #[test]
+    fn sliding_window_bad_input() {
+        let grid = CartesianGrid::square(16, 1.0, ImageFrame::World);
+        assert!(SlidingIntegrator::new(grid, 0).is_err());
+        let mut s = SlidingIntegrator::new(grid, 3).unwrap();
+        let az: Vec<f64> = (0..36).map(|a| a as f64 * TAU / 36.0).collect();
+        let r: Vec<f64> = (0..10).map(|g| 3.0 + g as f64).collect();
+        let geo = PolarGeometry::new(&r, &az).unwrap();
+        let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).unwrap();
+        assert!(s.push(&plan, &[0.0; 10], PowerScale::Linear).is_err());
+        assert!(s.push(&plan, &[0.0; 360], PowerScale::Log { db_per_unit: -1.0 }).is_err());
+        let other = CartesianPlan::new(&geo, &CartesianGrid::square(8, 1.0, ImageFrame::World), &[Pose2::identity()]).unwrap();
+        assert!(s.push(&other, &[0.0; 360], PowerScale::Linear).is_err());
+        assert_eq!(s.scans(), 0);
+        assert!(s.mean_linear_into(&mut [0.0; 3]).is_err());
     }
 
     #[test]

@@ -797,6 +797,12 @@ impl CartesianPlan {
         matches!(self.table, Table::Quadrant(_))
     }
 
+    /// Calls `f(first cell, length)` for each run of consecutive valid cells (row-major
+    /// cell indices), in increasing order.
+    pub fn for_each_valid_run(&self, f: impl FnMut(usize, usize)) {
+        self.for_each_run(f)
+    }
+
     /// Calls `f(first cell, length)` for each run of consecutive valid cells, in order.
     fn for_each_run(&self, mut f: impl FnMut(usize, usize)) {
         match &self.table {

@@ -3,7 +3,7 @@
 
 use k2pi_core::Pose2;
 use k2pi_core::dead_reckoning::{DeadReckoner, DeadReckoningConfig};
-use k2pi_core::integrate::{PowerScale, SpatialIntegrator, equivalent_number_of_looks};
+use k2pi_core::integrate::{PowerScale, SlidingIntegrator, SpatialIntegrator, equivalent_number_of_looks};
 use k2pi_core::dead_reckoning::Matrix3;
 use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use k2pi_core::scan::PolarScan;
@@ -630,10 +630,144 @@ impl PySpatialIntegrator {
     }
 }
 
+fn parse_scale(scale: &str, db_per_unit: f64) -> PyResult<PowerScale> {
+    match scale {
+        "db" => Ok(PowerScale::Log { db_per_unit }),
+        "linear" => Ok(PowerScale::Linear),
+        _ => Err(PyValueError::new_err(format!("scale must be 'db' or 'linear', got '{scale}'"))),
+    }
+}
+
+/// The mean of the last `window` scans on a fixed world grid, updated scan by scan (one
+/// scan in, the oldest out; exact: no running subtraction). See `docs/imaging.md`.
+#[pyclass(name = "SlidingIntegrator", module = "k2pi._core")]
+#[derive(Debug)]
+pub struct PySlidingIntegrator {
+    inner: SlidingIntegrator,
+}
+
+#[pymethods]
+impl PySlidingIntegrator {
+    #[new]
+    #[pyo3(signature = (width, cell_m, *, window = 10, height = None, centre_x_m = 0.0, centre_y_m = 0.0))]
+    fn new(width: usize, cell_m: f64, window: usize, height: Option<usize>, centre_x_m: f64, centre_y_m: f64) -> PyResult<Self> {
+        let grid = CartesianGrid {
+            width,
+            height: height.unwrap_or(width),
+            cell_m,
+            centre_x_m,
+            centre_y_m,
+            frame: ImageFrame::World,
+        };
+        Ok(Self {
+            inner: SlidingIntegrator::new(grid, window).py()?,
+        })
+    }
+
+    /// A plan on this integrator's grid: `world_from_radar` float64 (3,) or (azimuths, 3).
+    #[pyo3(signature = (range_m, azimuth_rad, world_from_radar, *, gate_min_m = None,
+        gate_max_m = None, max_azimuth_gap_rad = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn plan(
+        &self,
+        py: Python<'_>,
+        range_m: &Bound<'_, PyAny>,
+        azimuth_rad: &Bound<'_, PyAny>,
+        world_from_radar: &Bound<'_, PyAny>,
+        gate_min_m: Option<f64>,
+        gate_max_m: Option<f64>,
+        max_azimuth_gap_rad: Option<f64>,
+    ) -> PyResult<PyCartesianPlan> {
+        let inner = build_plan(
+            py,
+            range_m,
+            azimuth_rad,
+            *self.inner.grid(),
+            Some(world_from_radar),
+            gate_min_m,
+            gate_max_m,
+            max_azimuth_gap_rad,
+            f32::NAN,
+        )?;
+        Ok(PyCartesianPlan { inner })
+    }
+
+    /// Adds the newest scan (resampled by `plan`, built on this grid); when the window is
+    /// full the oldest leaves. `scale`: "db" (values in dB × `db_per_unit`) or "linear".
+    #[pyo3(signature = (plan, power, *, scale = "db", db_per_unit = 1.0))]
+    fn push(&mut self, py: Python<'_>, plan: &PyCartesianPlan, power: &Bound<'_, PyAny>, scale: &str, db_per_unit: f64) -> PyResult<()> {
+        let p = array_arg::<f32>(power, "power", "float32", 2)?;
+        let ps = slice(&p, "power")?;
+        let scale = parse_scale(scale, db_per_unit)?;
+        let inner = &mut self.inner;
+        let plan = &plan.inner;
+        py.detach(|| inner.push(plan, ps, scale)).py()
+    }
+
+    /// Mean linear power of the window, float32 (height, width); NaN where no scan reached.
+    fn mean_linear<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let g = *self.inner.grid();
+        let mut out = vec![0.0f32; g.cells()];
+        self.inner.mean_linear_into(&mut out).py()?;
+        Ok(Array2::from_shape_vec((g.height, g.width), out)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// Mean power of the window in dB, float32 (height, width); NaN where no scan reached.
+    fn mean_db<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let g = *self.inner.grid();
+        let mut out = vec![0.0f32; g.cells()];
+        self.inner.mean_db_into(&mut out).py()?;
+        Ok(Array2::from_shape_vec((g.height, g.width), out)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// uint32 (height, width): how many of the window's scans reached each cell.
+    fn counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<u32>>> {
+        let g = *self.inner.grid();
+        Ok(Array2::from_shape_vec((g.height, g.width), self.inner.counts().to_vec())
+            .map_err(|e| PyValueError::new_err(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    /// Scans in the window now.
+    #[getter]
+    fn scans(&self) -> usize {
+        self.inner.scans()
+    }
+    #[getter]
+    fn window(&self) -> usize {
+        self.inner.window()
+    }
+    #[getter]
+    fn width(&self) -> usize {
+        self.inner.grid().width
+    }
+    #[getter]
+    fn height(&self) -> usize {
+        self.inner.grid().height
+    }
+    #[getter]
+    fn cell_m(&self) -> f64 {
+        self.inner.grid().cell_m
+    }
+    #[getter]
+    fn centre_m(&self) -> (f64, f64) {
+        (self.inner.grid().centre_x_m, self.inner.grid().centre_y_m)
+    }
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCartesianPlan>()?;
     m.add_class::<PyDeadReckoner>()?;
     m.add_class::<PySpatialIntegrator>()?;
+    m.add_class::<PySlidingIntegrator>()?;
     m.add_function(wrap_pyfunction!(check_polar_scan, m)?)?;
     let f = wrap_pyfunction!(equivalent_number_of_looks_py, m)?;
     m.add("equivalent_number_of_looks", f)?;
