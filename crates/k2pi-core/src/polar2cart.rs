@@ -1354,6 +1354,32 @@ mod tests {
     }
 
     #[test]
+    fn symmetric_table_without_its_scratch_gives_the_same_image() {
+        // A concurrent apply finds the scratch locked and reads the polar rows directly.
+        let az: Vec<f64> = (0..360).map(|a| PI / 2.0 - (a as f64).to_radians()).collect();
+        let r: Vec<f64> = (0..100).map(|g| 3.0 + g as f64 * 0.25).collect();
+        let geo = PolarGeometry::new(&r, &az).unwrap();
+        let grid = CartesianGrid::square(128, 0.4, ImageFrame::World);
+        let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()]).unwrap();
+        let Table::Quadrant(q) = &plan.table else { panic!("expected the symmetric table") };
+        let mut rng = crate::rng::Rng::new(8);
+        let power: Vec<f32> = (0..360 * 100).map(|_| rng.uniform() as f32 * 30.0).collect();
+        let mut a = vec![0.0; grid.cells()];
+        let mut b = vec![0.0; grid.cells()];
+        plan.apply(&power, &mut a).unwrap();
+        {
+            let _held = q.scratch.lock().unwrap();
+            plan.apply(&power, &mut b).unwrap();
+        }
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x.is_nan() && y.is_nan()) || (x - y).abs() < 1e-5, "{x} vs {y}");
+        }
+        let copy = plan.clone();
+        copy.apply(&power, &mut b).unwrap();
+        assert!(a.iter().zip(&b).all(|(x, y)| (x.is_nan() && y.is_nan()) || x == y));
+    }
+
+    #[test]
     fn vehicle_frame_axes() {
         // Energy at azimuth 90° (vehicle left) must appear on the image's left half.
         let (n, bins) = (360, 100);
