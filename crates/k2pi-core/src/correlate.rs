@@ -833,44 +833,55 @@ pub fn rotate_bilinear_with(
     scratch.idx.resize(width, 0);
     scratch.ok.resize(width, false);
     let (cf, sf) = (c as f32, s as f32);
-    for r in 0..height {
-        let qy = r as f64 - cy;
-        // src x = cx + c·qx + s·qy ; src y = cy − s·qx + c·qy, with qx = col − cx
-        let base_x = (cx + s * qy - c * cx) as f32;
-        let base_y = (cy + c * qy + s * cx) as f32;
-        for (col, (((ix, fx), fy), ok)) in scratch
-            .idx
-            .iter_mut()
-            .zip(scratch.fx.iter_mut())
-            .zip(scratch.fy.iter_mut())
-            .zip(scratch.ok.iter_mut())
-            .enumerate()
-        {
-            let colf = col as f32;
-            let sx = base_x + cf * colf;
-            let sy = base_y - sf * colf;
-            *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
-            // floor (an integer coordinate may round down by one: then the weight is 1),
-            // clamped into the image so that every tap index is valid.
-            let x0 = ((sx - 0.5) + ROUND) - ROUND;
-            let y0 = ((sy - 0.5) + ROUND) - ROUND;
-            let x0 = if x0 > 0.0 { x0 } else { 0.0 };
-            let x0 = if x0 < xmax { x0 } else { xmax };
-            let y0 = if y0 > 0.0 { y0 } else { 0.0 };
-            let y0 = if y0 < ymax { y0 } else { ymax };
-            *fx = sx - x0;
-            *fy = sy - y0;
-            *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
-        }
-        let row = &mut dst[r * width..(r + 1) * width];
-        for ((((out, &i), &fx), &fy), &ok) in row.iter_mut().zip(&scratch.idx).zip(&scratch.fx).zip(&scratch.fy).zip(&scratch.ok) {
-            let i = i as usize;
-            let (v00, v01) = (src[i], src[i + 1]);
-            let (v10, v11) = (src[i + width], src[i + width + 1]);
-            let top = v00 + fx * (v01 - v00);
-            let bot = v10 + fx * (v11 - v10);
-            let v = top + fy * (bot - top);
-            *out = if ok { v } else { f32::NAN };
+    // Tiles of TILE_R rows × TILE_C columns: a rotated row reads a slanted line across many
+    // source rows (one cache line and one page each); a tile's source footprint stays in L1.
+    const TILE_R: usize = 16;
+    const TILE_C: usize = 64;
+    for r0 in (0..height).step_by(TILE_R) {
+        for c0 in (0..width).step_by(TILE_C) {
+            let c1 = (c0 + TILE_C).min(width);
+            let n = c1 - c0;
+            for r in r0..(r0 + TILE_R).min(height) {
+                let qy = r as f64 - cy;
+                // src x = cx + c·qx + s·qy ; src y = cy − s·qx + c·qy, with qx = col − cx
+                let base_x = (cx + s * qy - c * cx) as f32;
+                let base_y = (cy + c * qy + s * cx) as f32;
+                for (k, (((ix, fx), fy), ok)) in scratch.idx[..n]
+                    .iter_mut()
+                    .zip(scratch.fx[..n].iter_mut())
+                    .zip(scratch.fy[..n].iter_mut())
+                    .zip(scratch.ok[..n].iter_mut())
+                    .enumerate()
+                {
+                    let colf = (c0 + k) as f32;
+                    let sx = base_x + cf * colf;
+                    let sy = base_y - sf * colf;
+                    *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
+                    // floor (an integer coordinate may round down by one: then the weight is 1),
+                    // clamped into the image so that every tap index is valid.
+                    let x0 = ((sx - 0.5) + ROUND) - ROUND;
+                    let y0 = ((sy - 0.5) + ROUND) - ROUND;
+                    let x0 = if x0 > 0.0 { x0 } else { 0.0 };
+                    let x0 = if x0 < xmax { x0 } else { xmax };
+                    let y0 = if y0 > 0.0 { y0 } else { 0.0 };
+                    let y0 = if y0 < ymax { y0 } else { ymax };
+                    *fx = sx - x0;
+                    *fy = sy - y0;
+                    *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
+                }
+                let row = &mut dst[r * width + c0..r * width + c1];
+                for ((((out, &i), &fx), &fy), &ok) in
+                    row.iter_mut().zip(&scratch.idx[..n]).zip(&scratch.fx[..n]).zip(&scratch.fy[..n]).zip(&scratch.ok[..n])
+                {
+                    let i = i as usize;
+                    let (v00, v01) = (src[i], src[i + 1]);
+                    let (v10, v11) = (src[i + width], src[i + width + 1]);
+                    let top = v00 + fx * (v01 - v00);
+                    let bot = v10 + fx * (v11 - v10);
+                    let v = top + fy * (bot - top);
+                    *out = if ok { v } else { f32::NAN };
+                }
+            }
         }
     }
     Ok(())
