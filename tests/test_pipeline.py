@@ -165,3 +165,44 @@ def test_scan_image_moved_keeps_the_image_and_changes_only_the_pose() -> None:
     assert moved.valid_cells == scan.valid_cells > 0
     with pytest.raises((TypeError, ValueError)):
         scan.moved((1.0, 2.0))
+
+
+def test_reported_covariance_adds_the_initial_yaw_error_as_a_rotation_about_the_start() -> None:
+    """Without heading observations the filter runs in its initial yaw's frame; the reported
+    covariance adds the initial compass error as a rotation about the start. Checked against
+    sampling that rotation (independent computation of the same covariance)."""
+    sim = k2pi.Simulator("park", seed=3)
+    slam = ScanSlam(sim.config)
+    slam.step(next(iter(sim)))
+    assert slam.ekf is not None
+    start = slam._start_xy.copy()
+    pose = (start[0] + 120.0, start[1] - 50.0, 0.4)
+    slam.ekf = k2pi.TrajectoryEkf(pose, np.diag([0.01, 0.02, 1e-6]))
+    e = slam.config.ekf
+    sig = math.radians(math.hypot(e.compass_bias_std_deg, e.initial_yaw_std_deg))
+    got = slam._reported_covariance()
+    rng = np.random.default_rng(0)
+    phi = rng.normal(0.0, sig, 400_000)
+    d = np.array(pose[:2]) - start
+    c, s = np.cos(phi), np.sin(phi)
+    moved = np.stack([c * d[0] - s * d[1] - d[0], s * d[0] + c * d[1] - d[1], phi], axis=1)
+    want = np.diag([0.01, 0.02, 1e-6]) + np.cov(moved.T)
+    assert np.allclose(got, want, rtol=0.02, atol=1e-4)
+    # The rotation dominates far from the start: σ_y ≈ 120 m · σ_φ.
+    assert math.sqrt(got[1, 1]) == pytest.approx(math.hypot(0.1414, 120 * sig), rel=0.02)
+
+
+def test_radar_odometry_option_predicts_with_the_scan_to_scan_increment() -> None:
+    cfg = PipelineConfig().with_overrides(ekf={"radar_odometry": True})
+    sim = k2pi.Simulator("park", seed=7)
+    slam = ScanSlam(sim.config, cfg)
+    for rev in sim:
+        if rev.t_s[0] >= 20.0:
+            break
+        slam.step(rev)
+    assert slam.counts.get("odometry_radar", 0) >= 15
+    est = np.array([r.pose for r in slam.results])
+    gt = np.array([r.true_pose for r in slam.results])
+    # Yaw increments (no absolute yaw) against the truth: radar-accurate.
+    d = wrap(np.diff(est[:, 2]) - np.diff(gt[:, 2]))
+    assert np.degrees(np.sqrt(np.mean(d**2))) < 0.5

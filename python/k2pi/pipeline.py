@@ -122,6 +122,8 @@ class FramesStage:
 
     new_frame_distance_m: float = 12.0  # from the nearest existing frame (estimated)
     require_match: bool = True  # only after a revolution whose match was accepted (or the first)
+    registration_std_m: float = 0.05  # σ of the stored image's registration to its frame, per axis (shared by all matches against it)
+    registration_yaw_std_deg: float = 0.3  # the same for its rotation
 
 
 @dataclass(frozen=True)
@@ -201,6 +203,8 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("matching", "overlap_distance_m"): (0.0, 1e4),
     ("matching", "min_overlap_cells"): (0.0, 1.0),
     ("frames", "new_frame_distance_m"): (0.1, 1e4),
+    ("frames", "registration_std_m"): (0.0, 100.0),
+    ("frames", "registration_yaw_std_deg"): (0.0, 90.0),
     ("ekf", "gate_mahalanobis2"): (0.0, 1e9),
     ("ekf", "odometer_noise_frac"): (0.0, 1.0),
     ("ekf", "odometer_noise_m"): (0.0, 10.0),
@@ -819,7 +823,15 @@ class ScanSlam:
                 if c.imaging.integrate_scans != c.imaging.match_scans or c.imaging.register_with_estimate:
                     psi_j = float(x_post[2]) if c.imaging.register_with_estimate else psi_k
                     stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans)
-                j = self.ekf.augment()
+                fc = c.frames
+                if fc.registration_std_m > 0 or fc.registration_yaw_std_deg > 0:
+                    # The stored image is integrated over several scans placed at the filter's
+                    # poses: its registration to the frame has an error of its own, shared by
+                    # every later match against it (measured on park seed 0: ≈ 0.35° per frame).
+                    reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
+                    j = self.ekf.augment(reg)
+                else:
+                    j = self.ekf.augment()
                 self.frames.append(LandmarkFrame(j, stored, psi_j, t_ref, index, valid))
                 new_frame = j
             except K2piError as exc:
