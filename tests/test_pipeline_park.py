@@ -1,10 +1,13 @@
 """The full ``park`` evaluation (issue 4 §4) on a seed the pipeline was not tuned on
 (tuning used seed 0; this is seed 2). Slow: one ≈1 km, ≈330 s drive simulated and processed.
 
-The issue's targets as they stand: ATE RMSE ≤ 0.5 m and ≥ 5× below dead reckoning (met on
-this seed, asserted), the loop closing to ≤ 0.3 % of the distance (asserted), and NEES inside
-the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses — NOT met yet on this seed (≈ 86 %), kept as
-a strict xfail so that meeting it is noticed. Other seeds: docs/pipeline.md."""
+The issue's targets, asserted as they stand: ATE RMSE ≤ 0.5 m and ≥ 5× below dead
+reckoning, NEES inside the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses, the loop closing to
+≤ 0.3 % of the distance. Met on this seed with margin (measured 0.28 m, 14×, 98.5 %; with the
+frames' registration covariance). The run is chaotic in the matcher's last bits (before that
+covariance, 1e-6 rad perturbations of the rotation candidates moved NEES between 86 and 94 %
+and the ATE between 0.24 and 0.44 m), and the targets are not met on every seed (seed 1: ATE
+0.65 m; seed 3: NEES 67 %) — docs/pipeline.md has the table."""
 
 from __future__ import annotations
 
@@ -38,12 +41,8 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     assert park_report["landmark_frames"] >= 40
 
 
-def test_park_issue_accuracy_targets(park_report: dict[str, Any]) -> None:
+def test_park_issue_targets(park_report: dict[str, Any]) -> None:
     m = park_report["metrics"]
     assert m["slam"]["ate"]["rmse_m"] <= 0.5
     assert m["ate_ratio_dead_reckoning_over_slam"] >= 5.0
-
-
-@pytest.mark.xfail(strict=False, reason="issue 4 §4 NEES target not met robustly on seed 2 (86–94 % in bounds under 1e-6 rad perturbations of the rotation candidates; docs/pipeline.md)")
-def test_park_issue_nees_target(park_report: dict[str, Any]) -> None:
-    assert park_report["metrics"]["nees"]["within_95_3dof"] >= 0.9
+    assert m["nees"]["within_95_3dof"] >= 0.9
