@@ -36,7 +36,10 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     m = park_report["metrics"]
     assert m["path_length_m"] > 900
     assert m["final_position_error_started_together_pct"] <= 0.3
-    assert m["slam"]["ate"]["rmse_m"] < m["dead_reckoning"]["ate"]["rmse_m"]
+    # What holds robustly on every seed and matcher build measured in session 2 (ATE 0.24-0.74 m,
+    # 5.3-14x below dead reckoning): a regression guard, looser than the targets below.
+    assert m["slam"]["ate"]["rmse_m"] <= 1.0
+    assert m["ate_ratio_dead_reckoning_over_slam"] >= 3.0
     assert park_report["counts"]["loop_closures"] >= 1
     assert park_report["landmark_frames"] >= 40
 
