@@ -151,6 +151,13 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     assert slam.ekf is not None and slam.ekf.is_positive_definite()
     gm = slam.global_map()
     assert np.isfinite(gm["mean_db"]).mean() > 0.2
+    # Bounded memory: the dead reckoner keeps only DR_HISTORY_S seconds of its one record per
+    # sensor message (50 Hz odometer + 10 Hz compass), not the whole 45 s run.
+    from k2pi.pipeline import DR_HISTORY_S
+
+    t_hist = slam.dr.history()[0]
+    assert slam.dr.span_s[1] - slam.dr.span_s[0] <= DR_HISTORY_S + 2.0
+    assert len(t_hist) <= 60 * (DR_HISTORY_S + 2.0)
 
 
 def test_scan_image_moved_keeps_the_image_and_changes_only_the_pose() -> None:

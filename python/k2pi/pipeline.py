@@ -390,6 +390,11 @@ def _rot3(yaw: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+#: Seconds of dead-reckoning history kept behind the filter's time (queries reach back at most
+#: one revolution; the rest is margin). Older records are dropped each revolution.
+DR_HISTORY_S = 10.0
+
+
 @dataclass
 class LandmarkFrame:
     """A landmark frame: its index in the EKF state, its stored image (image frame ``I_j``,
@@ -736,6 +741,11 @@ class ScanSlam:
         self._odo_silent = odo_silent
         self._img_anchor = None
         dr_end = self._reckoned_poses(np.array([t_ref]))[0]
+        # Bounded memory on long runs: every later dead-reckoning query is inside this or a
+        # later revolution, so the reckoner's older history (one record per sensor message)
+        # is dropped, keeping DR_HISTORY_S seconds of margin.
+        if math.isfinite(t_ref):
+            self.dr.forget_before(t_ref - DR_HISTORY_S)
         assert self._prev_dr is not None
         u = compose(inverse(self._prev_dr), dr_end)
         dt = max(t_ref - self._prev_tref, 0.0)

@@ -327,6 +327,39 @@ impl DeadReckoner {
         })
     }
 
+    /// Drops the records that no query at or after `t_s` can need, so that a long run keeps
+    /// a bounded history: every record older than the last one at or before `t_s` (and older
+    /// than the last *position* record at or before it, which positions are interpolated
+    /// from), with the odometry increments applied before the first kept record.
+    /// `pose_at(t)` is unchanged for every `t ≥ t_s`; afterwards `span_s().0` is the first
+    /// kept record's time (≤ `t_s`), and a query before it is an error as before.
+    /// Returns the number of history records dropped. A non-finite `t_s` is an error.
+    pub fn forget_before(&mut self, t_s: f64) -> Result<usize> {
+        if !t_s.is_finite() {
+            return Err(K2piError::out_of_range("forget_before t_s", t_s, "finite"));
+        }
+        let h = &self.history;
+        let k = h.partition_point(|p| p.t_s <= t_s).saturating_sub(1);
+        let pr = &self.position_records;
+        let m = pr.partition_point(|&i| h.get(i).is_some_and(|p| p.t_s <= t_s)).saturating_sub(1);
+        let cut = match pr.get(m) {
+            Some(&i) => k.min(i),
+            None => k,
+        };
+        if cut == 0 {
+            return Ok(0);
+        }
+        let t_first = h[cut].t_s;
+        self.history.drain(..cut);
+        self.position_records.retain(|&i| i >= cut);
+        for i in &mut self.position_records {
+            *i -= cut;
+        }
+        let n_inc = self.increments.partition_point(|inc| inc.t_s < t_first);
+        self.increments.drain(..n_inc);
+        Ok(cut)
+    }
+
     /// `pose_at` for many times.
     pub fn poses_at(&self, t_s: &[f64]) -> Result<Vec<ReckonedPose>> {
         t_s.iter().map(|&t| self.pose_at(t)).collect()
@@ -336,6 +369,42 @@ impl DeadReckoner {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn forget_before_keeps_every_later_pose_and_bounds_the_history() {
+        let mut full = DeadReckoner::new(DeadReckoningConfig::default(), 0.0, Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 1e-4).unwrap();
+        let mut trimmed = full.clone();
+        let mut max_len = 0;
+        for i in 1..=3000 {
+            let t = i as f64 * 0.02;
+            for r in [&mut full, &mut trimmed] {
+                r.push_odometer(t, 0.05).unwrap();
+                if i % 5 == 0 {
+                    r.push_compass(t + 0.001, 0.01 * (t * 0.3).sin()).unwrap();
+                }
+            }
+            if i % 50 == 0 {
+                trimmed.forget_before(t - 2.0).unwrap();
+                max_len = max_len.max(trimmed.history().len());
+                // Every time at or after the cut, between records and on them, is unchanged.
+                for j in 0..=400 {
+                    let tq = ((t - 2.0).max(0.0) + j as f64 * 0.005).min(full.span_s().1);
+                    let a = full.pose_at(tq).unwrap();
+                    let b = trimmed.pose_at(tq).unwrap();
+                    assert_eq!(a.pose.to_array(), b.pose.to_array(), "pose at {tq}");
+                    assert_eq!(a.covariance, b.covariance, "covariance at {tq}");
+                }
+                assert!(trimmed.span_s().0 <= (t - 2.0).max(0.0));
+                assert!(trimmed.pose_at(t - 2.5).is_err() || trimmed.span_s().0 <= t - 2.5);
+            }
+        }
+        // 2 s of 50 Hz odometer + 10 Hz compass, plus the records up to the next trim.
+        assert!(max_len < 250, "history grew to {max_len}");
+        assert_eq!(full.history().len(), 3000 + 600 + 1);
+        assert!(trimmed.increments().len() < 250);
+        assert!(trimmed.forget_before(f64::NAN).is_err());
+        assert_eq!(trimmed.forget_before(-1.0).unwrap(), 0);
+    }
     use crate::rng::Rng;
     use std::f64::consts::PI;
 

@@ -444,6 +444,12 @@ impl PyDeadReckoner {
         history_arrays(py, self.inner.history())
     }
 
+    /// Drops the history no query at or after `t_s` can need (bounded memory on long runs);
+    /// `pose_at(t)` is unchanged for `t >= t_s`. Returns the number of records dropped.
+    fn forget_before(&mut self, t_s: f64) -> PyResult<usize> {
+        self.inner.forget_before(t_s).py()
+    }
+
     /// The recorded span (first t_s, last t_s).
     #[getter]
     fn span_s(&self) -> (f64, f64) {
