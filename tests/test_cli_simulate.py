@@ -93,8 +93,12 @@ def test_simulate_interrupted_leaves_a_complete_recording(tmp_path):
     import time
 
     out = tmp_path / "int.mcap"
+    # A shell without job control starts background jobs with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: give the child the default disposition so the test
+    # does not depend on how the test runner itself was started.
     proc = subprocess.Popen([sys.executable, "-m", "k2pi.cli", "simulate", "park", "--out",
-                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while (not out.exists() or out.stat().st_size < 3_000_000) and time.monotonic() < deadline:
