@@ -46,6 +46,7 @@
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use crate::pose::Pose2;
+use crate::integrate::exp_scaled_into;
 use crate::range::fast_db;
 use crate::scan::RangeAxis;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
@@ -706,40 +707,6 @@ fn subtract_ring_median(comp: &mut [f32], n: usize, bins: usize, column: &mut Ve
     }
 }
 
-/// `dst[i] = exp(src[i]·k)` with a polynomial 2^t (|t| ≤ 125, relative error ≈ 2e-7) so the
-/// loop vectorises; blocks holding anything out of range (or NaN) use `f32::exp` exactly.
-fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
-    const BLOCK: usize = 64;
-    const L: f32 = std::f32::consts::LN_2;
-    const C: [f32; 8] = [
-        1.0,
-        L,
-        L * L / 2.0,
-        L * L * L / 6.0,
-        L * L * L * L / 24.0,
-        L * L * L * L * L / 120.0,
-        L * L * L * L * L * L / 720.0,
-        L * L * L * L * L * L * L / 5040.0,
-    ];
-    let k2 = k * std::f32::consts::LOG2_E;
-    for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
-        let mut ok = true;
-        for (d, &v) in d.iter_mut().zip(s) {
-            let t = v * k2;
-            ok &= t.abs() <= 125.0;
-            let t = t.clamp(-125.0, 125.0);
-            let n = (t + 12_582_912.0) - 12_582_912.0; // round to nearest
-            let f = t - n;
-            let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
-            *d = p * f32::from_bits((((n as i32) + 127) as u32) << 23);
-        }
-        if !ok {
-            for (d, &v) in d.iter_mut().zip(s) {
-                *d = (v * k).exp();
-            }
-        }
-    }
-}
 
 /// The high-pass: the normalised Gaussian blur of an image's valid cells, subtracted
 /// (see the module docs). Exact separable FIR up to σ = 8 cells, else on a decimated grid.

@@ -339,7 +339,7 @@ const BLOCK: usize = 64;
 /// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
 /// |t| ≤ 125, degree-7 Taylor of 2^f on |f| ≤ ½: relative error ≈ 2e-7, the rounding of f32)
 /// so the loop vectorises; blocks with any |t| > 125 or NaN use `f32::exp` exactly.
-fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
+pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
     let k2 = k * std::f32::consts::LOG2_E;
     const L: f32 = std::f32::consts::LN_2;
     const C: [f32; 8] = [
