@@ -46,7 +46,7 @@
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use crate::pose::Pose2;
-use crate::integrate::exp_scaled_into;
+use crate::integrate::db_to_linear_valid;
 use crate::range::fast_db;
 use crate::scan::RangeAxis;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
@@ -230,6 +230,10 @@ pub struct ImageStage {
     plan: CartesianPlan,
     /// (cos θ_a, sin θ_a) of the output rows.
     row_dir: Vec<(f64, f64)>,
+    /// The range axis in f32, and per-row scratch of fractional (row, bin) coordinates.
+    range_f32: Vec<f32>,
+    af: Vec<f32>,
+    gf: Vec<f32>,
     full: Vec<f32>,
     comp: Vec<f32>,
     column: Vec<f32>,
@@ -262,6 +266,9 @@ impl ImageStage {
             range_m: range_m.to_vec(),
             plan,
             row_dir: az.iter().map(|a| (a.cos(), a.sin())).collect(),
+            range_f32: range_m.iter().map(|&r| r as f32).collect(),
+            af: vec![0.0; range.bins],
+            gf: vec![0.0; range.bins],
             full: vec![f32::NAN; n * range.bins],
             comp: vec![f32::NAN; n * range.bins],
             column: Vec::with_capacity(n),
@@ -335,7 +342,8 @@ impl ImageStage {
         let g_max = (bins - 1) as f64;
         let dh2 = self.cfg.height_difference_m * self.cfg.height_difference_m;
         let inv_step = 1.0 / step;
-        let r_last = self.range.range_m(bins - 1);
+        let g_hi = g_max as f32 + 1e-4;
+        let (r0f, inv_drf, dh2f, inv_stepf) = (r0 as f32, inv_dr as f32, dh2 as f32, inv_step as f32);
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
             // radar_a_from_ref = (ref⁻¹ ∘ world_from_radar_a)⁻¹
             let k_from_ref = if self.cfg.motion_compensation {
@@ -345,24 +353,25 @@ impl ImageStage {
             };
             let (s, c) = k_from_ref.yaw_rad.sin_cos();
             // Direction of row a seen from radar a, and its origin.
-            let (ux, uy) = (c * ca - s * sa, s * ca + c * sa);
-            let (tx, ty) = (k_from_ref.x_m, k_from_ref.y_m);
-            let Some(row_out) = self.comp.get_mut(a * bins..(a + 1) * bins) else { break };
-            for (g, o) in row_out.iter_mut().enumerate() {
-                let r = r0 + g as f64 * self.range.step_m;
+            let (ux, uy) = ((c * ca - s * sa) as f32, (s * ca + c * sa) as f32);
+            let (tx, ty) = (k_from_ref.x_m as f32, k_from_ref.y_m as f32);
+            // Pass 1 (vectorised, f32: ≲1e-6 rad, ≲1e-5 m): polar coordinates of every bin.
+            for ((&r, af), gf) in self.range_f32.iter().zip(self.af.iter_mut()).zip(self.gf.iter_mut()) {
                 let qx = tx + r * ux;
                 let qy = ty + r * uy;
-                let rs = (qx * qx + qy * qy + dh2).sqrt();
-                let mut az = fast_atan2(qy, qx);
-                if az < 0.0 {
-                    az += TAU;
-                }
-                let af = az * inv_step;
-                let gf = (rs - r0) * inv_dr;
-                *o = if rs < r0 || rs > r_last {
-                    f32::NAN
+                let rs = (qx * qx + qy * qy + dh2f).sqrt();
+                let az = fast_atan2_f32(qy, qx);
+                let az = if az < 0.0 { az + std::f32::consts::TAU } else { az };
+                *af = az * inv_stepf;
+                *gf = (rs - r0f) * inv_drf;
+            }
+            // Pass 2: the gathers.
+            let Some(row_out) = self.comp.get_mut(a * bins..(a + 1) * bins) else { break };
+            for ((o, &af), &gf) in row_out.iter_mut().zip(&self.af).zip(&self.gf) {
+                *o = if gf >= -1e-4 && gf <= g_hi {
+                    sample_polar(&self.full, n, bins, af as f64, (gf as f64).clamp(0.0, g_max))
                 } else {
-                    sample_polar(&self.full, n, bins, af, gf.clamp(0.0, g_max))
+                    f32::NAN
                 };
             }
         }
@@ -373,14 +382,7 @@ impl ImageStage {
         if out.width != self.cfg.width || out.linear.len() != self.image.len() {
             *out = ScanImage::new(self.cfg.width);
         }
-        let k = (std::f64::consts::LN_10 / 10.0) as f32;
-        exp_scaled_into(&mut out.linear, &self.image, k);
-        let mut valid = 0usize;
-        for (o, &v) in out.linear.iter_mut().zip(&self.image) {
-            let ok = v.is_finite();
-            valid += ok as usize;
-            *o = if ok { o.max(f32::MIN_POSITIVE) } else { 0.0 };
-        }
+        let valid = db_to_linear_valid(&mut out.linear, &self.image);
         out.valid_cells = valid;
         out.world_from_radar = world_from_radar_mid;
         Ok(())
@@ -681,6 +683,21 @@ fn fast_atan2(y: f64, x: f64) -> f64 {
     if y < 0.0 { -r } else { r }
 }
 
+/// [`fast_atan2`] in f32 (error ≲ 3e-7 rad), branch-free so that loops over it vectorise.
+#[inline(always)]
+fn fast_atan2_f32(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let mx = ax.max(ay);
+    let z = if mx > 0.0 { ax.min(ay) / mx } else { 0.0 };
+    let h = z / (1.0 + (1.0 + z * z).sqrt());
+    let h2 = h * h;
+    let p = 1.0 + h2 * (-1.0 / 3.0 + h2 * (1.0 / 5.0 + h2 * (-1.0 / 7.0 + h2 * (1.0 / 9.0 + h2 * (-1.0 / 11.0 + h2 * (1.0 / 13.0))))));
+    let r = 2.0 * h * p;
+    let r = if ay > ax { std::f32::consts::FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { std::f32::consts::PI - r } else { r };
+    if y < 0.0 { -r } else { r }
+}
+
 /// Subtracts from each column (range ring) of the (n, bins) grid its median over the finite
 /// rows (numpy's `nanmedian`: the mean of the two middle values for an even count).
 fn subtract_ring_median(comp: &mut [f32], n: usize, bins: usize, column: &mut Vec<f32>) {
@@ -929,6 +946,12 @@ mod tests {
         }
         for (y, x) in [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0), (1.0, 1.0), (-1.0, -1.0), (0.0, 0.0)] {
             assert!((fast_atan2(y, x) - f64::atan2(y, x)).abs() < 5e-8, "{y} {x}");
+            assert!((fast_atan2_f32(y as f32, x as f32) as f64 - f64::atan2(y, x)).abs() < 5e-7, "{y} {x}");
+        }
+        for _ in 0..200_000 {
+            let (x, y) = ((rng.normal() * 50.0) as f32, (rng.normal() * 50.0) as f32);
+            let want = (y as f64).atan2(x as f64);
+            assert!((fast_atan2_f32(y, x) as f64 - want).abs() < 5e-7, "{y} {x}");
         }
     }
 

@@ -336,11 +336,11 @@ impl SlidingIntegrator {
 /// path when all its inputs are in range, and the exact libm path otherwise.
 const BLOCK: usize = 64;
 
-/// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
-/// |t| ≤ 125, degree-7 Taylor of 2^f on |f| ≤ ½: relative error ≈ 2e-7, the rounding of f32)
-/// so the loop vectorises; blocks with any |t| > 125 or NaN use `f32::exp` exactly.
-pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
-    let k2 = k * std::f32::consts::LOG2_E;
+/// 2^t for |t| ≤ 125 (the caller clamps): t = n + f with n the nearest integer, the
+/// degree-7 Taylor series of 2^f on |f| ≤ ½ (relative error ≈ 2e-7, the rounding of f32)
+/// times 2^n built from its exponent bits. Branch-free, so loops over it vectorise.
+#[inline(always)]
+fn pow2_poly(t: f32) -> f32 {
     const L: f32 = std::f32::consts::LN_2;
     const C: [f32; 8] = [
         1.0,
@@ -352,18 +352,24 @@ pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
         L * L * L * L * L * L / 720.0,
         L * L * L * L * L * L * L / 5040.0,
     ];
+    // Round to nearest by the 1.5·2^23 trick (vectorises without SSE4.1 `round`).
+    let n = (t + 12_582_912.0) - 12_582_912.0;
+    let f = t - n;
+    let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
+    p * f32::from_bits((((n as i32) + 127) as u32) << 23)
+}
+
+/// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
+/// |t| ≤ 125, see [`pow2_poly`]) so the loop vectorises; blocks with any |t| > 125 or NaN
+/// use `f32::exp` exactly.
+pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
+    let k2 = k * std::f32::consts::LOG2_E;
     for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
         let mut ok = true;
         for (d, &v) in d.iter_mut().zip(s) {
             let t = v * k2;
             ok &= t.abs() <= 125.0;
-            let t = t.clamp(-125.0, 125.0);
-            // Round to nearest by the 1.5·2^23 trick (vectorises without SSE4.1 `round`).
-            let n = (t + 12_582_912.0) - 12_582_912.0;
-            let f = t - n;
-            let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
-            let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
-            *d = p * scale;
+            *d = pow2_poly(t.clamp(-125.0, 125.0));
         }
         if !ok {
             for (d, &v) in d.iter_mut().zip(s) {
@@ -371,6 +377,33 @@ pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
             }
         }
     }
+}
+
+/// `dst[i] = 10^(src[i]/10)` clamped to ≥ `f32::MIN_POSITIVE` where `src[i]` is finite, and 0
+/// where it is not (an empty cell); returns the number of finite values. The empty cells do
+/// not send their block to the exact path (unlike [`exp_scaled_into`] on NaN); a block with a
+/// finite value out of the polynomial's range (|dB| ≳ 376) uses `f32::exp` exactly.
+pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
+    let k = (std::f64::consts::LN_10 / 10.0) as f32;
+    let k2 = k * std::f32::consts::LOG2_E;
+    let mut valid = 0usize;
+    for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
+        let mut ok = true;
+        for (d, &v) in d.iter_mut().zip(s) {
+            let finite = v.is_finite();
+            let t = if finite { v * k2 } else { 0.0 };
+            ok &= t.abs() <= 125.0;
+            let e = pow2_poly(t.clamp(-125.0, 125.0));
+            *d = if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 };
+            valid += finite as usize;
+        }
+        if !ok {
+            for (d, &v) in d.iter_mut().zip(s) {
+                *d = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+            }
+        }
+    }
+    valid
 }
 
 /// `x ← 10·log10(max(x, 1e-30))` in place. Polynomial ln on the mantissa (atanh series in
@@ -606,6 +639,18 @@ mod tests {
                 let truth = 10f64.powf(v as f64 / 10.0);
                 assert!(((d as f64 - truth) / truth).abs() < 5e-6, "{v}: {d} vs {truth}");
                 assert!(((want as f64 - truth) / truth).abs() < 5e-6, "{v}: libm {want}");
+            }
+        }
+        // dB → linear with empty cells: 0 and not counted, the rest as above.
+        let mut lin = vec![0.0; src.len()];
+        let valid = db_to_linear_valid(&mut lin, &src);
+        assert_eq!(valid, src.iter().filter(|v| v.is_finite()).count());
+        for (&v, &d) in src.iter().zip(&lin) {
+            if !v.is_finite() {
+                assert_eq!(d, 0.0, "{v}");
+            } else {
+                let truth = 10f64.powf(v as f64 / 10.0).max(f32::MIN_POSITIVE as f64);
+                assert!(((d as f64 - truth) / truth).abs() < 5e-6 || (truth > f32::MAX as f64 && d.is_infinite()), "{v}: {d} vs {truth}");
             }
         }
         // linear → dB, including 0 (floored at 1e-30), ∞ and NaN.
