@@ -146,6 +146,16 @@ def test_every_revolution_is_received_and_tracked_at_10x(park_run, tmp_path, cap
 
     traj = read_tum(out / "trajectory.tum")
     assert len(traj) == N_REV and np.all(np.diff(traj[:, 0]) == pytest.approx(1.0, abs=0.01))
+    # Bounded memory: the pipeline kept only its last results in memory, every one of them
+    # went to steps.jsonl, from which the final trajectory was written.
+    from k2pi.cli.process import KEEP_RESULTS
+    from k2pi.step_log import read_step_log
+
+    assert live["pipeline_results_in_memory"] == min(N_REV, KEEP_RESULTS)
+    assert live["step_log"] == str(out / "steps.jsonl")
+    steps = list(read_step_log(out / "steps.jsonl"))
+    assert len(steps) == N_REV
+    np.testing.assert_allclose(traj[:, 1:3], [s.pose[:2] for s in steps], atol=1e-6)
     # Against the simulator's truth: the live run starts at the origin (no surveyed start),
     # so compare the distance from the start and the heading change at each revolution's
     # middle (the filter's time, the trajectory's timestamps).

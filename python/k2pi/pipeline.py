@@ -40,6 +40,7 @@ centre (``docs/imaging.md``, ``docs/slam.md``). Configuration: :class:`PipelineC
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -61,6 +62,7 @@ from k2pi._core import (
     warp_rigid,
 )
 from k2pi.errors import InvalidInputError, K2piError
+from k2pi.step_log import StepArrays, StepLogWriter, read_step_log, step_arrays
 
 # --------------------------------------------------------------------------------------
 # Configuration
@@ -427,7 +429,17 @@ class StepResult:
 class ScanSlam:
     """The Scan-SLAM pipeline over a stream of revolutions (simulator ``Revolution`` or
     :class:`k2pi.recording.RecordedRevolution`). Call :meth:`step` per revolution or
-    :meth:`run` over an iterable; read :attr:`results`, :attr:`events`, :meth:`global_map`."""
+    :meth:`run` over an iterable; read :attr:`results`, :attr:`events`, :meth:`global_map`.
+
+    Per-revolution results: by default :attr:`results` is a list of every
+    :class:`StepResult` (for scripts and short runs). ``step_log=PATH`` also appends each
+    result to a JSON-lines file as it is produced (:mod:`k2pi.step_log`, flushed every
+    revolution: a run stopped at any point leaves every result on disk). With a step log,
+    ``keep_results=N`` keeps only the last ``N`` in :attr:`results` (a ``deque``) so memory
+    stays bounded over any run length (what ``k2pi process`` / ``k2pi live`` do);
+    :meth:`trajectory`, :meth:`result_arrays`, :meth:`all_results` and the map still cover
+    the whole run (read back from the log). :attr:`n_results` counts every result.
+    """
 
     def __init__(
         self,
@@ -435,7 +447,17 @@ class ScanSlam:
         config: PipelineConfig | None = None,
         *,
         initial_pose: tuple[float, float, float] | None = None,
+        step_log: str | os.PathLike[str] | None = None,
+        keep_results: int | None = None,
     ) -> None:
+        if keep_results is not None:
+            if isinstance(keep_results, bool) or not isinstance(keep_results, int) or keep_results < 0:
+                raise InvalidInputError(f"keep_results must be None or an integer ≥ 0, got {keep_results!r}")
+            if step_log is None:
+                raise InvalidInputError(
+                    "keep_results needs a step_log: the results older than the window would be lost "
+                    "(the trajectory and the outputs are read back from the log)"
+                )
         self.radar = radar
         self.config = config or PipelineConfig()
         c = self.config
@@ -445,7 +467,14 @@ class ScanSlam:
         self.ekf: TrajectoryEkf | None = None
         self.dr: DeadReckoner | None = None
         self.frames: list[LandmarkFrame] = []
-        self.results: list[StepResult] = []
+        self.results: list[StepResult] | deque[StepResult] = [] if keep_results is None else deque(maxlen=keep_results)
+        self.n_results = 0  # every result produced (results may hold only the last ones)
+        self._recent: deque[StepResult] = deque(maxlen=2)  # what the pipeline itself reads back
+        self._xy_lo = np.full(2, np.inf)  # running bounds of the estimated positions (the map's extent)
+        self._xy_hi = np.full(2, -np.inf)
+        self._step_log: StepLogWriter | None = None
+        if step_log is not None:
+            self._step_log = StepLogWriter(step_log)
         self.events: list[dict[str, Any]] = []
         self.counts: dict[str, int] = {}
         self.timings_s: dict[str, float] = {}
@@ -696,7 +725,7 @@ class ScanSlam:
         """Processes one revolution; never raises on bad data inside it (it is skipped and
         logged), only on a programming error."""
         c = self.config
-        index = int(getattr(rev, "index", len(self.results)))
+        index = int(getattr(rev, "index", self.n_results))
         t_az = np.asarray(getattr(rev, "t_s"), dtype=np.float64)
         t0 = time.perf_counter()
         if t_az.size == 0 or not np.all(np.isfinite(t_az)):
@@ -720,7 +749,7 @@ class ScanSlam:
             return self._result(index, self._prev_t, [], None, "out of order")
         gap = t_end - (self._prev_t or t_end) - 1.0 / self.radar.rotation_rate_hz
         gap_s = 0.0
-        if self.results and gap > 0.5 / self.radar.rotation_rate_hz:
+        if self.n_results and gap > 0.5 / self.radar.rotation_rate_hz:
             self._event("recording_gap", index, t_end, f"{gap:.2f} s of data missing before this revolution: prediction with inflated covariance")
             self._scans.clear()
             self._prev_image = None
@@ -875,8 +904,29 @@ class ScanSlam:
             skipped=skipped,
         )
         if skipped is None or skipped != "out of order":
-            self.results.append(r)
+            self._keep(r)
         return r
+
+    def _keep(self, r: StepResult) -> None:
+        """Stores one result: the window (or list) of :attr:`results`, the last two for the
+        pipeline's own use, the step log, the running bounds of the trajectory."""
+        self.results.append(r)
+        self._recent.append(r)
+        self.n_results += 1
+        xy = np.asarray(r.pose, dtype=np.float64)[:2]
+        self._xy_lo = np.minimum(self._xy_lo, xy)
+        self._xy_hi = np.maximum(self._xy_hi, xy)
+        if self._step_log is not None:
+            self._step_log.write(r)
+
+    def _last_result(self, back: int = 1) -> StepResult | None:
+        """The ``back``-th most recent result (1 = the last), or None (at most 2 are kept
+        for this, whatever :attr:`results` holds)."""
+        return self._recent[-back] if len(self._recent) >= back else None
+
+    def last_result(self) -> StepResult | None:
+        """The most recent result (None before the first)."""
+        return self._last_result()
 
     def _yaw_profile(self, t_end: float, dr_end: np.ndarray, u: np.ndarray, dt: float) -> tuple[float, float, float] | None:
         """(t_end, yaw at t_end, yaw rate) of the scan image's yaw profile, or None (the
@@ -1005,9 +1055,9 @@ class ScanSlam:
 
     def _radar_speed_mps(self) -> float:
         """Speed of the EKF estimate over the last revolution (radar-corrected)."""
-        if len(self.results) < 2:
+        a, b = self._last_result(2), self._last_result()
+        if a is None or b is None:
             return 0.0
-        a, b = self.results[-2], self.results[-1]
         dt = b.t_s - a.t_s
         return float(math.hypot(*(b.pose[:2] - a.pose[:2])) / dt) if dt > 0 else 0.0
 
@@ -1060,7 +1110,7 @@ class ScanSlam:
         beats = np.ascontiguousarray(rev.beats)
         az = np.ascontiguousarray(rev.encoder_angle_rad, dtype=np.float64)
         v_r = None
-        if self.config.range.doppler_correction and len(self.results) > 0:
+        if self.config.range.doppler_correction and self.n_results > 0:
             speed = self._speed_mps()
             v_r = np.ascontiguousarray(-speed * np.cos(az))
         power = self.processor.process(beats, v_r)
@@ -1073,7 +1123,7 @@ class ScanSlam:
         return finite.size == 0 or float(np.std(finite)) < 1e-3
 
     def _speed_mps(self) -> float:
-        r = self.results[-1] if self.results else None
+        r = self._last_result()
         if r is None or self._prev_dr is None:
             return 0.0
         dt = self._prev_tref - r.t_s
@@ -1246,18 +1296,62 @@ class ScanSlam:
 
     # ---- whole runs -------------------------------------------------------------------
 
-    def run(self, revolutions: Iterable[Any], progress: Any = None) -> list[StepResult]:
+    def run(self, revolutions: Iterable[Any], progress: Any = None) -> list[StepResult] | deque[StepResult]:
+        """Steps through ``revolutions``; returns :attr:`results` (every result, or the last
+        ``keep_results`` of them: :meth:`all_results` for the whole run)."""
         for rev in revolutions:
             self.step(rev)
             if progress is not None:
                 progress(self)
         return self.results
 
+    @property
+    def results_complete(self) -> bool:
+        """True when :attr:`results` holds every result of the run (no window)."""
+        return len(self.results) == self.n_results
+
+    @property
+    def step_log_path(self) -> Any:
+        """The step log's path (``pathlib.Path``), or None."""
+        return None if self._step_log is None else self._step_log.path
+
+    def all_results(self) -> Iterator[StepResult]:
+        """Every result of the run, in order: from :attr:`results` when it holds them all,
+        else read back from the step log (one at a time)."""
+        if self.results_complete:
+            return iter(list(self.results))
+        assert self._step_log is not None
+        return read_step_log(self._step_log.path)
+
+    def result_arrays(self) -> StepArrays:
+        """The numeric columns of every result (:class:`k2pi.step_log.StepArrays`: times,
+        poses, covariances, dead reckoning, true poses, accepted matches), from memory or,
+        with a window, from the step log without building the result objects."""
+        if self.results_complete:
+            return step_arrays(self.results)
+        assert self._step_log is not None
+        return step_arrays(self._step_log.path)
+
+    def close(self) -> None:
+        """Closes the step log (every line is already flushed; results stay readable)."""
+        if self._step_log is not None:
+            self._step_log.close()
+
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        """(t_s (n,), poses (n, 3)) of the estimate, one per processed revolution."""
-        if not self.results:
+        """(t_s (n,), poses (n, 3)) of the estimate, one per processed revolution (the whole
+        run, also with a ``keep_results`` window: then read back from the step log)."""
+        if self.n_results == 0:
             return np.zeros(0), np.zeros((0, 3))
+        if not self.results_complete:
+            a = self.result_arrays()
+            return a.t_s, a.pose
         return np.array([r.t_s for r in self.results]), np.array([r.pose for r in self.results])
+
+    def trajectory_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(min (2,), max (2,)) of the estimated positions so far (kept as it goes), or None."""
+        if self.n_results == 0:
+            return None
+        return self._xy_lo.copy(), self._xy_hi.copy()
 
     def smoothed_frame_poses(self) -> np.ndarray:
         assert self.ekf is not None
@@ -1273,11 +1367,14 @@ class ScanSlam:
         oc = self.config.output
         cell = float(cell_m or oc.map_cell_m)
         margin = float(oc.map_margin_m if margin_m is None else margin_m)
-        _t, poses = self.trajectory()
+        # The extent: every estimated position (running bounds, the same min / max as over
+        # the whole trajectory) and every frame.
+        bounds = self.trajectory_bounds()
         fposes = self.smoothed_frame_poses()
-        pts = np.concatenate([poses[:, :2], fposes[:, :2]]) if len(fposes) else poses[:, :2]
-        if len(pts) == 0:
-            pts = np.zeros((1, 2))
+        parts = [fposes[:, :2]] if len(fposes) else []
+        if bounds is not None:
+            parts += [bounds[0][None, :], bounds[1][None, :]]
+        pts = np.concatenate(parts) if parts else np.zeros((1, 2))
         ext = self._half_extent_m if self.frames else 0.0
         x0, y0 = pts.min(axis=0) - ext - margin
         x1, y1 = pts.max(axis=0) + ext + margin

@@ -8,6 +8,10 @@ received → pose written) and processing time. At the end: the outputs of ``k2p
 (trajectory files, map, Fig. 5, ``report.json`` with a ``live`` section) and a summary —
 revolutions received / processed / skipped and why, latency p50 / p99 / max.
 
+Memory stays bounded over any run length: the pipeline keeps its last few per-revolution
+results in memory and streams every one to ``DIR/steps.jsonl`` (``k2pi.step_log``), from
+which the final outputs are written; what grows is only the area mapped (landmark frames).
+
 ``--record RUN.mcap`` also records every message (``k2pi record`` in a child process with its
 own connections, started before the pipeline's link: it gets everything even when the
 pipeline falls behind or dies). ``--once`` stops when the radar closes the
@@ -20,6 +24,7 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
@@ -112,7 +117,7 @@ def print_live_summary(rep: dict, file=None) -> None:
 def run(args: argparse.Namespace) -> int:
     from k2pi import RadarConfig
     from k2pi.cli.onboard import _hostport
-    from k2pi.cli.process import load_pipeline_config
+    from k2pi.cli.process import KEEP_RESULTS, STEP_LOG, load_pipeline_config
     from k2pi.config import load_radar_config
     from k2pi.errors import InvalidInputError
     from k2pi.link.live import LiveLink
@@ -129,7 +134,14 @@ def run(args: argparse.Namespace) -> int:
     if args.sensors:
         sh, sp = _hostport(args.sensors)
     radar = load_radar_config(args.radar_config) if args.radar_config else RadarConfig()
-    slam = ScanSlam(radar, load_pipeline_config(args.config))
+    cfg = load_pipeline_config(args.config)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInputError(f"cannot create the output folder {out}: {exc}") from exc
+    # Bounded memory: the last few results in memory, every one streamed to DIR/steps.jsonl.
+    slam = ScanSlam(radar, cfg, step_log=out / STEP_LOG, keep_results=KEEP_RESULTS)
     quantiser = None
     if args.db_per_count is not None:
         # to_db does not depend on the bit depth once db_per_count is given.
@@ -159,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         rep = live.run(duration_s=args.duration, stop_when_radar_closes=args.once)
     finally:
+        slam.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     print_live_summary(rep)

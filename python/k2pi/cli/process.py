@@ -12,7 +12,12 @@ even when the run stops early on bad data, so the folder is always complete and 
   estimated pose every second, and the GPS / true track beside it);
 - ``report.json``: metrics (ATE/RPE/KITTI of SLAM and of dead reckoning, NEES, end-point
   error) when a ground truth exists, per-stage timings, counts and the log of everything
-  skipped and why, the configuration used.
+  skipped and why, the configuration used;
+- ``steps.jsonl``: every revolution's result (pose, covariance, dead reckoning, true pose,
+  match records), one JSON line each, appended and flushed as the run goes
+  (``k2pi.step_log``): the pipeline keeps only the last ``KEEP_RESULTS`` in memory, so a run
+  of any length stays in bounded memory, and a run killed part-way leaves every revolution
+  computed so far on disk. The files above are written from it at the end.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ from k2pi.errors import InvalidInputError
 
 CHI2_3_LO, CHI2_3_HI = 0.2158, 9.348  # two-sided 95 % bounds of χ²₃
 CHI2_2_LO, CHI2_2_HI = 0.0506, 7.378  # two-sided 95 % bounds of χ²₂
+#: Results kept in memory by ``k2pi process`` / ``k2pi live`` (the rest are in ``steps.jsonl``).
+KEEP_RESULTS = 10
+STEP_LOG = "steps.jsonl"
 
 
 def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
@@ -75,14 +83,14 @@ class Progress:
         if now - self.last < 2.0:
             return
         self.last = now
-        r = slam.results[-1] if slam.results else None
+        r = slam.last_result()
         if r is None:
             return
         t_run = r.t_s
         speed = t_run / max(now - self.t0, 1e-9)
         tot = f" / {self.total_s:.0f}" if self.total_s else ""
         print(
-            f"\r  {len(slam.results)} revolutions, {t_run:.0f}{tot} s of run, {speed:.1f}x real time, "
+            f"\r  {slam.n_results} revolutions, {t_run:.0f}{tot} s of run, {speed:.1f}x real time, "
             f"{len(slam.frames)} landmark frames, {slam.counts.get('updates_accepted', 0)} updates",
             end="", file=sys.stderr, flush=True,
         )
@@ -101,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if not path.is_file():
         raise InvalidInputError(f"recording {path} does not exist")
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     t_wall = time.perf_counter()
     with Recording(path) as rec:
         from k2pi.errors import RecordingError
@@ -113,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
             radar = RadarConfig()
             note = f"{exc}; the default k2pi radar configuration is assumed"
-        slam = ScanSlam(radar, cfg)
+        slam = ScanSlam(radar, cfg, step_log=out / STEP_LOG, keep_results=KEEP_RESULTS)
         if note:
             slam._event("no_radar_config", -1, 0.0, note)
         gps: list[np.ndarray] = []
@@ -131,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
             slam.run(revs(), progress)
         except Exception as exc:  # noqa: BLE001 - the outputs must still be written
             error = f"{type(exc).__name__}: {exc}"
+        finally:
+            slam.close()
         progress.done()
         problems = [str(p) for p in rec.problems][:100]
     wall = time.perf_counter() - t_wall
@@ -193,18 +204,16 @@ def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str,
     }
 
 
-def metrics(slam: Any) -> dict[str, Any] | None:
-    """SLAM and dead-reckoning metrics against the per-revolution true poses (if any)."""
+def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
+    """SLAM and dead-reckoning metrics against the per-revolution true poses (if any);
+    ``arrays``: the run's :class:`k2pi.step_log.StepArrays` if already read."""
     from k2pi.evaluation import evaluate, se2_to_se3
 
-    rs = [r for r in slam.results if r.true_pose is not None]
-    if len(rs) < 3:
+    a = slam.result_arrays() if arrays is None else arrays
+    k = a.has_truth
+    if int(k.sum()) < 3:
         return None
-    t = np.array([r.t_s for r in rs])
-    est = np.array([r.pose for r in rs])
-    dr = np.array([r.dead_reckoning for r in rs])
-    gt = np.array([r.true_pose for r in rs])
-    cov = np.array([r.covariance for r in rs])
+    t, est, dr, gt, cov = a.t_s[k], a.pose[k], a.dead_reckoning[k], a.true_pose[k], a.covariance[k]
     to3 = lambda p: se2_to_se3(p[:, 0], p[:, 1], p[:, 2])  # noqa: E731
     m_slam = evaluate(t, to3(est), t, to3(gt), align_mode="se2")
     m_dr = evaluate(t, to3(dr), t, to3(gt), align_mode="se2")
@@ -231,9 +240,11 @@ def write_outputs(
     from k2pi.trajectory_io import write_kitti, write_tum
 
     out.mkdir(parents=True, exist_ok=True)
-    t, est = slam.trajectory()
-    dr = np.array([r.dead_reckoning for r in slam.results]) if slam.results else np.zeros((0, 3))
-    tr = [r for r in slam.results if r.true_pose is not None]
+    # Every result of the run, as columns (from memory, or read back from the step log when
+    # the pipeline kept only a window of them).
+    arrays = slam.result_arrays()
+    t, est, dr = arrays.t_s, arrays.pose, arrays.dead_reckoning
+    has_truth = arrays.has_truth
     _atomic(out / "trajectory.tum", lambda p: write_tum(p, _traj(t, est), comment="k2pi Scan-SLAM estimate"))
 
     def kitti(p: Path) -> None:
@@ -243,21 +254,21 @@ def write_outputs(
 
     _atomic(out / "trajectory.kitti", kitti)
     _atomic(out / "dead_reckoning.tum", lambda p: write_tum(p, _traj(t, dr), comment="k2pi dead reckoning (odometer + compass)"))
-    if tr:
+    if has_truth.any():
         _atomic(
             out / "ground_truth.tum",
-            lambda p: write_tum(p, _traj(np.array([r.t_s for r in tr]), np.array([r.true_pose for r in tr])), comment="true pose"),
+            lambda p: write_tum(p, _traj(t[has_truth], arrays.true_pose[has_truth]), comment="true pose"),
         )
     t_map = time.perf_counter()
     gmap = slam.global_map()
     map_s = time.perf_counter() - t_map
     _write_map(out, gmap)
     try:
-        write_fig5(out / "fig5.png", slam, gmap, gps=gps, scene=scene)
+        write_fig5(out / "fig5.png", slam, gmap, gps=gps, scene=scene, arrays=arrays)
         fig_ok: str | None = None
     except Exception as exc:  # noqa: BLE001 - a figure must not lose the report
         fig_ok = f"{type(exc).__name__}: {exc}"
-    n = len(slam.results)
+    n = len(arrays)
     run_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     timings = {k: round(v, 4) for k, v in slam.timings_s.items()}
     timings["global_map"] = round(map_s, 4)
@@ -274,9 +285,9 @@ def write_outputs(
         "timings_s": timings,
         "timings_ms_per_revolution": per_rev,
         "counts": dict(sorted(slam.counts.items())),
-        "skipped": _skipped_summary(slam),
+        "skipped": _skipped_summary(slam, arrays),
         "events": slam.events[:500],
-        "metrics": metrics(slam),
+        "metrics": metrics(slam, arrays),
         "figure_error": fig_ok,
         "config": slam.config.to_dict(),
         "files": sorted(p.name for p in out.iterdir() if not p.name.endswith(".tmp")) + ["report.json"],
@@ -288,15 +299,15 @@ def write_outputs(
     return report
 
 
-def _skipped_summary(slam: Any) -> dict[str, Any]:
+def _skipped_summary(slam: Any, arrays: Any) -> dict[str, Any]:
     kinds = (
         "revolution_skipped", "recording_gap", "compass_jump", "odometer_silent", "revolutions_odometer_silent",
         "match_rejected_psr", "updates_gated", "update_failed", "match_failed", "image_empty",
         "revolutions_without_overlap", "prediction_failed", "revolution_out_of_order", "odometer_message_dropped",
     )
-    matched = sum(1 for r in slam.results if any(m["accepted"] for m in r.matches))
+    matched = int(arrays.accepted.sum())
     return {
-        "revolutions_prediction_only": len(slam.results) - matched,
+        "revolutions_prediction_only": len(arrays) - matched,
         **{k: slam.counts.get(k, 0) for k in kinds if slam.counts.get(k, 0)},
     }
 
@@ -357,7 +368,8 @@ def _write_map(out: Path, gmap: dict[str, Any]) -> None:
 
 
 def write_fig5(
-    path: Path, slam: Any, gmap: dict[str, Any], *, gps: np.ndarray | None = None, scene: np.ndarray | None = None
+    path: Path, slam: Any, gmap: dict[str, Any], *, gps: np.ndarray | None = None, scene: np.ndarray | None = None,
+    arrays: Any = None,
 ) -> None:
     """The paper's Fig. 5: (a) the SLAM radar map with a white cross at the estimated pose
     every ``output.pose_marker_interval_s``; (b) the GPS fixes and the true track (when known)
@@ -367,7 +379,8 @@ def write_fig5(
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    t, est = slam.trajectory()
+    a = slam.result_arrays() if arrays is None else arrays
+    t, est = a.t_s, a.pose
     mean_db = gmap["mean_db"]
     cell = gmap["cell_m"]
     ox, oy = gmap["origin_xy_m"]
@@ -394,15 +407,14 @@ def write_fig5(
     ax2 = axes[1]
     if scene is not None and len(scene):
         ax2.scatter(scene["x_m"], scene["y_m"], s=0.2, c="0.75", label="scene scatterers")
-    tr = [r for r in slam.results if r.true_pose is not None]
-    if tr:
-        tp = np.array([r.true_pose for r in tr])
+    if a.has_truth.any():
+        tp = a.true_pose[a.has_truth]
         ax2.plot(tp[:, 0], tp[:, 1], "-", color="tab:green", lw=1.5, label="true track")
     if gps is not None and len(gps):
         ax2.plot(gps["x_m"], gps["y_m"], "+", color="tab:red", ms=4, label="GPS (1 Hz)")
     if len(t):
         ax2.plot(est[:, 0], est[:, 1], "-", color="tab:blue", lw=1.0, label="SLAM estimate")
-        dr = np.array([r.dead_reckoning for r in slam.results])
+        dr = a.dead_reckoning
         ax2.plot(dr[:, 0], dr[:, 1], ":", color="tab:orange", lw=1.0, label="dead reckoning")
     ax2.set_xlim(extent[0], extent[1])
     ax2.set_ylim(extent[2], extent[3])

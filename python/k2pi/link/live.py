@@ -25,7 +25,8 @@ Everything received still reaches ``message_hook`` (e.g. a
 :class:`~k2pi.link.recorder.LinkRecorder`) whatever the consumer does.
 
 Memory is bounded: ``max_backlog`` revolutions of spectra, ``max_skipped_waiting`` stubs of a
-few numbers each, ``max_sensor_messages`` sensor rows, the last ``latency_window`` latencies.
+few numbers each, ``max_sensor_messages`` sensor rows, the last 1000 latencies, the last
+10 000 skipped indices.
 
 Per-revolution latency (:attr:`LiveStats.latencies_s`): from the moment the revolution's last
 azimuth was parsed to the moment the consumer asked for the next bundle, i.e. waiting +
@@ -111,8 +112,9 @@ class LiveStats:
     discarded: int = 0             # skipped stubs thrown away (max_skipped_waiting)
     sensor_messages: int = 0
     sensor_dropped: int = 0
+    # The last 1000 (32 KB): the full-run figures are LiveSlam's histograms.
     latencies_s: collections.deque = field(default_factory=lambda: collections.deque(
-        maxlen=10000))
+        maxlen=1000))
     radar_cpu_s: float = 0.0       # CPU time of the radar receive thread so far
     sensor_cpu_s: float = 0.0      # ... of the sensor receive thread
     max_waiting: int = 0           # most revolutions ever waiting with spectra

@@ -32,11 +32,14 @@ map write (0.3–1.8 s of CPU with 15–60 landmark frames) never holds up the r
 processed; if one is still running when the next is due, that one is postponed; and the
 interval stretches so that the map costs at most 5 % of a core on average.
 
-Memory: the backlog, the skipped stubs, the sensor queue and the latency figures (the last
-``log_size`` revolutions) are bounded; the per-revolution lines go to disk. What grows is the
-pipeline's own state (one ``StepResult`` per revolution, one landmark-frame image per
-``frames.new_frame_distance_m`` of new ground — bounded by the explored area on a repeated
-route —, see ``docs/pipeline.md``).
+Memory is bounded whatever the run length: the backlog, the skipped stubs and the sensor
+queue are capped; the latency, processing and glue figures are fixed-size histograms
+(:class:`DurationStats`: exact count / mean / max, percentiles to 0.5 %); the per-revolution
+lines go to disk, and so do the pipeline's per-revolution results when it was built with a
+step log and a ``keep_results`` window (what ``k2pi live`` does: ``OUT/steps.jsonl``). What
+grows is what the area mapped holds — one landmark-frame image (256² float32 = 256 KiB with
+the defaults) and one EKF state entry per ``frames.new_frame_distance_m`` of new ground — so
+it stops growing on a vehicle circling one area.
 
 The spectra arrive with the radar's range axis (the Colossus configuration, float32-exact);
 when it is the pipeline's axis they are used as they are, otherwise they are resampled onto it
@@ -117,14 +120,61 @@ class RevolutionLog:
     discarded_before: int = 0      # skipped stubs thrown away just before it (a data gap)
 
 
-def _percentiles_ms(values: Any) -> dict[str, float | None]:
-    a = np.asarray(list(values), dtype=np.float64)
-    if a.size == 0:
-        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "mean_ms": None}
-    return {"p50_ms": round(float(np.percentile(a, 50)) * 1e3, 2),
-            "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 2),
-            "max_ms": round(float(a.max()) * 1e3, 2),
-            "mean_ms": round(float(a.mean()) * 1e3, 2)}
+class DurationStats:
+    """Running statistics of durations in fixed memory, whatever their number: exact count,
+    mean and max; percentiles from a histogram of logarithmic bins, each ``ratio`` (0.5 %)
+    wide from ``lo_s`` (10 µs: anything shorter counts in the first bin) to ``hi_s`` (1000 s),
+    the value reported being the bin's geometric centre (within 0.25 % of the exact value
+    inside the range). 3 700 counters: 30 KB."""
+
+    def __init__(self, lo_s: float = 1e-5, hi_s: float = 1e3, ratio: float = 1.005) -> None:
+        self.lo_s, self.hi_s = float(lo_s), float(hi_s)
+        self._log_ratio = math.log(ratio)
+        self.bins = int(math.ceil(math.log(hi_s / lo_s) / self._log_ratio))
+        self.counts = np.zeros(self.bins, dtype=np.int64)
+        self.n = 0
+        self.total_s = 0.0
+        self.max_s = -math.inf
+
+    def add(self, value_s: float) -> None:
+        v = float(value_s)
+        if not math.isfinite(v):
+            return
+        self.n += 1
+        self.total_s += v
+        self.max_s = max(self.max_s, v)
+        k = int(math.log(v / self.lo_s) / self._log_ratio) if v > self.lo_s else 0
+        self.counts[min(max(k, 0), self.bins - 1)] += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def percentile_s(self, q: float) -> float:
+        """The ``q``-th percentile (0–100), to the bin width; NaN without data."""
+        if self.n == 0:
+            return math.nan
+        # The rank of numpy's default (linear) percentile, rounded to the nearest sample.
+        rank = round(q / 100.0 * (self.n - 1))
+        k = int(np.searchsorted(np.cumsum(self.counts), rank + 1))
+        centre = self.lo_s * math.exp((k + 0.5) * self._log_ratio)
+        return min(centre, self.max_s)
+
+    def summary_ms(self) -> dict[str, float | None]:
+        if self.n == 0:
+            return {"p50_ms": None, "p99_ms": None, "max_ms": None, "mean_ms": None}
+        return {"p50_ms": round(self.percentile_s(50) * 1e3, 2),
+                "p99_ms": round(self.percentile_s(99) * 1e3, 2),
+                "max_ms": round(self.max_s * 1e3, 2),
+                "mean_ms": round(self.total_s / self.n * 1e3, 2)}
+
+    def merged(self, other: DurationStats) -> DurationStats:
+        out = DurationStats.__new__(DurationStats)
+        out.__dict__.update(self.__dict__)
+        out.counts = self.counts + other.counts
+        out.n = self.n + other.n
+        out.total_s = self.total_s + other.total_s
+        out.max_s = max(self.max_s, other.max_s)
+        return out
 
 
 def _warm_up() -> None:
@@ -145,11 +195,11 @@ class _MapSnapshot:
         self.config = slam.config
         self.frames = list(slam.frames)
         self._half_extent_m = slam._half_extent_m
-        self._trajectory = slam.trajectory()
+        self._bounds = slam.trajectory_bounds()
         self._frame_poses = slam.smoothed_frame_poses()
 
-    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._trajectory
+    def trajectory_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return self._bounds
 
     def smoothed_frame_poses(self) -> np.ndarray:
         return self._frame_poses
@@ -178,8 +228,9 @@ class LiveSlam:
     exists) rather than a thread. ``recorder``: an optional :class:`~k2pi.link.recorder.RecorderProcess` (a child process,
     started and connected before the pipeline's own link, what ``k2pi live --record`` uses) or
     :class:`~k2pi.link.recorder.LinkRecorder` (run in a thread of this process). ``on_revolution(log)`` is called after each processed revolution
-    (the CLI prints it). ``log_size``: how many revolutions the latency figures cover (the
-    last ones; the CSV has them all).
+    (the CLI prints it). The latency / processing / glue figures cover every revolution
+    (fixed-size histograms, :class:`DurationStats`); the CSV has each one. ``log_size`` is
+    kept for compatibility and ignored.
     """
 
     def __init__(self, link: Any, slam: Any, out_dir: str | Path, *, recorder: Any = None,
@@ -193,11 +244,10 @@ class LiveSlam:
         self.recorder = recorder
         self.map_interval_s = float(map_interval_s)
         self.on_revolution = on_revolution
-        # (latency_s, process_s, glue_s) of full and of skipped (prediction-only) revolutions
-        self._full: collections.deque[tuple[float, float, float]] = collections.deque(
-            maxlen=log_size)
-        self._pred: collections.deque[tuple[float, float, float]] = collections.deque(
-            maxlen=log_size)
+        # latency, processing and glue of full and of skipped (prediction-only) revolutions:
+        # running statistics in fixed memory (not a list per revolution).
+        self._full = {k: DurationStats() for k in ("latency", "process", "glue")}
+        self._pred = {k: DurationStats() for k in ("latency", "process", "glue")}
         self.recent: collections.deque[RevolutionLog] = collections.deque(maxlen=100)
         self.processed = 0             # revolutions with spectra through the whole pipeline
         self.predicted = 0             # skipped by the link: prediction-only steps
@@ -323,7 +373,7 @@ class LiveSlam:
         t0 = time.monotonic()
         res = self.slam.step(rev)
         t1 = time.monotonic()
-        if self.slam.results and self.slam.results[-1] is res:
+        if self.slam.last_result() is res:
             # (A revolution out of time order gets no pose: the pipeline says so in its events.)
             row = np.zeros(1, dtype=TRAJECTORY_DTYPE)
             row["t_s"], row["x_m"], row["y_m"], row["yaw_rad"] = res.t_s, *res.pose[:3]
@@ -342,12 +392,14 @@ class LiveSlam:
             f"{pose[2]:.6f},{1e3 * latency:.3f},{1e3 * (t1 - t0):.3f},{1e3 * glue:.3f},"
             f"{backlog},{int(bundle.skipped)},{(why or '').replace(',', ';')}\n")
         self._csv.flush()
+        stats = self._pred if bundle.skipped else self._full
+        stats["latency"].add(latency)
+        stats["process"].add(t1 - t0)
+        stats["glue"].add(glue)
         if bundle.skipped:
             self.predicted += 1
-            self._pred.append((latency, t1 - t0, glue))
         else:
             self.processed += 1
-            self._full.append((latency, t1 - t0, glue))
         if self.first_t_s is None:
             self.first_t_s = float(res.t_s)
         self.last_t_s = float(res.t_s)
@@ -526,7 +578,7 @@ class LiveSlam:
         cs = self.link.client.stats
         run_s = ((self.last_t_s - self.first_t_s) if self.first_t_s is not None
                  and self.last_t_s is not None else 0.0)
-        full, pred = list(self._full), list(self._pred)
+        full, pred = self._full, self._pred
         rep: dict[str, Any] = {
             "stop_reason": self.stop_reason,
             "error": self.error,
@@ -549,12 +601,16 @@ class LiveSlam:
             "link": cs.as_dict(),
             "sensor_messages": ls.sensor_messages,
             "sensor_dropped": ls.sensor_dropped,
-            "latency": _percentiles_ms(x[0] for x in full),
-            "processing": _percentiles_ms(x[1] for x in full),
-            "glue": _percentiles_ms(x[2] for x in full + pred),
-            "prediction_only_processing": _percentiles_ms(x[1] for x in pred),
-            "prediction_only_latency": _percentiles_ms(x[0] for x in pred),
-            "figures_cover_last": self._full.maxlen,
+            "latency": full["latency"].summary_ms(),
+            "processing": full["process"].summary_ms(),
+            "glue": full["glue"].merged(pred["glue"]).summary_ms(),
+            "prediction_only_processing": pred["process"].summary_ms(),
+            "prediction_only_latency": pred["latency"].summary_ms(),
+            "figures_cover": "every revolution (histograms, percentiles to 0.5 %)",
+            "pipeline_results_in_memory": len(self.slam.results),
+            "step_log": (str(self.slam.step_log_path) if getattr(self.slam, "step_log_path", None)
+                         else None),
+            "landmark_frames": len(self.slam.frames),
             "run_time_covered_s": round(run_s, 3),
             "maps_written": self.maps_written,
             "maps_postponed": self.maps_postponed,
@@ -588,4 +644,4 @@ class LiveSlam:
         return live
 
 
-__all__ = ["LiveSlam", "RevolutionLog", "SpectraRevolution", "to_range_axis"]
+__all__ = ["DurationStats", "LiveSlam", "RevolutionLog", "SpectraRevolution", "to_range_axis"]
