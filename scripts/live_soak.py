@@ -23,8 +23,10 @@ stream_s / rate of wall clock: 6 minutes for an hour at 10×).
    when installed), the stream time reached (the last line of ``OUT/live/live_revolutions.csv``)
    and the load average → ``OUT/rss.csv``.
 4. ``OUT/summary.json`` (printed): RSS of each process at 1, 10 and 60 min of stream and at its
-   peak, the growth of live's RSS between 10 min and the end (MB per hour of stream, a least-
-   squares slope), live's counts (received / processed / skipped / latency) and the recording's.
+   peak (overall, and while streaming: the final outputs come after), the growth of each RSS
+   from 10 min to the end of the stream (MB per hour of stream, a least-squares slope), live's counts (received / processed / skipped / latency) and the recording's,
+   the landmark frames at the end and those created in each 10 min of stream (from
+   ``OUT/live/steps.jsonl``).
 """
 
 from __future__ import annotations
@@ -125,8 +127,13 @@ def at(samples: list[dict], key: str, stream_s: float) -> float | None:
 
 
 def slope_mb_per_h(samples: list[dict], key: str, from_s: float) -> float | None:
+    """Least-squares growth of ``key`` per hour of stream, from ``from_s`` of stream to the
+    end of the stream (the samples taken after the last revolution, while the final outputs
+    are written at a fixed stream time, are not growth over the run and are left out)."""
+    end = max((s["stream_s"] for s in samples if s["stream_s"] is not None), default=None)
     pts = [(s["stream_s"], s[key]) for s in samples
-           if s["stream_s"] is not None and s["stream_s"] >= from_s and s[key] is not None]
+           if s["stream_s"] is not None and from_s <= s["stream_s"] < (end or 0.0) - 5.0
+           and s[key] is not None]
     if len(pts) < 3:
         return None
     n = len(pts)
@@ -136,6 +143,26 @@ def slope_mb_per_h(samples: list[dict], key: str, from_s: float) -> float | None
     if sxx <= 0:
         return None
     return round(sum((p[0] - mx) * (p[1] - my) for p in pts) / sxx * 3600.0, 1)
+
+
+def frames_by_window(steps_path: Path, window_s: float = 600.0) -> list[int] | None:
+    """Landmark frames created in each ``window_s`` of stream (from ``steps.jsonl``, the
+    pipeline's per-revolution log): what grows with the area mapped, flat once the vehicle
+    circles ground it has mapped."""
+    if not steps_path.is_file():
+        return None
+    out: list[int] = []
+    t_first = None
+    with open(steps_path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.endswith("\n"):
+                break
+            d = json.loads(line)
+            t_first = d["t_s"] if t_first is None else t_first
+            k = int((d["t_s"] - t_first) // window_s)
+            out += [0] * (k + 1 - len(out))
+            out[k] += d["new_frame"] is not None
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -230,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         rep = {"error": f"no report: {exc}"}
     lv = rep.get("live", {})
     loads = [s["load1"] for s in samples]
+    end_s = max((s["stream_s"] or 0.0) for s in samples) if samples else 0.0
     summary = {
         "command": " ".join(sys.argv),
         "stream_s_reached": max((s["stream_s"] or 0.0) for s in samples) if samples else 0.0,
@@ -244,6 +272,10 @@ def main(argv: list[str] | None = None) -> int:
             k: {"1min": at(samples, k, 60), "10min": at(samples, k, 600),
                 "30min": at(samples, k, 1800), "60min": at(samples, k, 3540),
                 "peak": round(max((s[k] for s in samples if s[k] is not None), default=0.0), 1),
+                "peak_while_streaming": round(max((s[k] for s in samples if s[k] is not None
+                                                   and s["stream_s"] is not None
+                                                   and s["stream_s"] < end_s - 5.0),
+                                                  default=0.0), 1),
                 "slope_mb_per_h_after_10min": slope_mb_per_h(samples, k, 600)}
             for k in ("rss_serve_mb", "rss_live_mb", "rss_recorder_mb")},
         "live": {k: lv.get(k) for k in (
@@ -256,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                                              "timings_ms_per_revolution")},
         "recording": {k: v for k, v in lv.get("recording", {}).items() if k != "link"},
     }
+    summary["landmark_frames_by_10min_of_stream"] = frames_by_window(live_out / "steps.jsonl")
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))
     return 0 if live.returncode == 0 else 1
