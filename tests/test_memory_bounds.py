@@ -274,3 +274,23 @@ def test_duration_stats_fixed_memory_and_percentiles_to_the_bin_width() -> None:
     both = st.merged(DurationStats())
     assert both.n == st.n and np.array_equal(both.counts, st.counts)
     assert DurationStats().summary_ms()["p50_ms"] is None
+
+
+def test_spooled_rows_equal_the_concatenation() -> None:
+    """``k2pi process`` keeps the GPS track for Fig. 5 on disk as it comes: what it reads back
+    is exactly the concatenation of the per-revolution arrays."""
+    from k2pi.cli.process import _SpoolRows
+    from k2pi.recording import GPS_DTYPE
+
+    rng = np.random.default_rng(2)
+    parts = []
+    for n in (1, 0, 3, 1, 2):
+        a = np.zeros(n, GPS_DTYPE)
+        a["t_s"], a["x_m"], a["y_m"] = rng.normal(size=(3, n))
+        parts.append(a)
+    sp = _SpoolRows()
+    for a in parts:
+        sp.append(a)
+    back = sp.read()
+    assert back.dtype == GPS_DTYPE and np.array_equal(back, np.concatenate(parts))
+    assert _SpoolRows().read() is None

@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         slam = ScanSlam(radar, cfg, step_log=out / STEP_LOG, keep_results=KEEP_RESULTS)
         if note:
             slam._event("no_radar_config", -1, 0.0, note)
-        gps: list[np.ndarray] = []
+        gps = _SpoolRows()  # the GPS track for Fig. 5, on disk as it comes (bounded memory)
         progress = Progress(None, args.quiet)
         error: str | None = None
 
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             for r in iter_limited(rec.revolutions(), args.duration):
                 g = getattr(r, "gps", None)
                 if g is not None and len(g):
-                    gps.append(np.asarray(g))
+                    gps.append(g)
                 yield r
 
         try:
@@ -145,15 +145,38 @@ def run(args: argparse.Namespace) -> int:
         progress.done()
         problems = [str(p) for p in rec.problems][:100]
     wall = time.perf_counter() - t_wall
-    report = write_outputs(slam, out, gps=_cat(gps), source=str(path), wall_s=wall, error=error, extra={"recording_problems": problems})
+    report = write_outputs(slam, out, gps=gps.read(), source=str(path), wall_s=wall, error=error, extra={"recording_problems": problems})
     print_summary(report, out)
     return 0 if error is None else 1
 
 
-def _cat(parts: list[np.ndarray]) -> np.ndarray | None:
-    if not parts:
-        return None
-    return np.concatenate(parts)
+class _SpoolRows:
+    """Rows of one structured dtype appended to an anonymous temporary file (deleted when
+    closed or at exit) and read back whole at the end: a per-revolution series kept on disk,
+    not in memory. ``read()`` is the concatenation of what was appended (None if nothing)."""
+
+    def __init__(self) -> None:
+        import tempfile
+
+        self._f = tempfile.TemporaryFile()  # noqa: SIM115
+        self._dtype: np.dtype | None = None
+
+    def append(self, rows: Any) -> None:
+        a = np.asarray(rows)
+        if self._dtype is None:
+            self._dtype = a.dtype
+        elif a.dtype != self._dtype:
+            a = a.astype(self._dtype)
+        self._f.write(np.ascontiguousarray(a).tobytes())
+
+    def read(self) -> np.ndarray | None:
+        if self._dtype is None:
+            self._f.close()
+            return None
+        self._f.seek(0)
+        out = np.frombuffer(self._f.read(), dtype=self._dtype).copy()
+        self._f.close()
+        return out
 
 
 # --------------------------------------------------------------------------------------
