@@ -213,3 +213,40 @@ def test_radar_odometry_option_predicts_with_the_scan_to_scan_increment() -> Non
     # Yaw increments (no absolute yaw) against the truth: radar-accurate.
     d = wrap(np.diff(est[:, 2]) - np.diff(gt[:, 2]))
     assert np.degrees(np.sqrt(np.mean(d**2))) < 0.5
+
+
+@pytest.mark.parametrize("anchored", [True, False])
+def test_scans_waiting_to_be_integrated_follow_their_frame(anchored: bool) -> None:
+    """``imaging.anchor_scans``: a scan keeps its pose relative to the newest landmark frame of
+    its revolution, so a correction that moves the vehicle and the recent frames together (a
+    loop closure) moves the scans of the next stored image with them. Checked by moving the
+    whole state rigidly: the image integrated at the moved vehicle is the same image when the
+    scans are anchored, and a different one when they stay at their old world poses (the
+    frame after a loop closure was registered 0.5-1.9 m off on park seeds 0-3 that way)."""
+    cfg = PipelineConfig().with_overrides(imaging={"anchor_scans": anchored})
+    sim = k2pi.Simulator("park", seed=3)
+    slam = ScanSlam(sim.config, cfg)
+    for rev in sim:
+        if rev.t_s[0] >= 14.0:
+            break
+        slam.step(rev)
+    assert slam.ekf is not None and len(slam.frames) >= 2
+    n = cfg.imaging.integrate_scans
+    v = np.array(slam.ekf.vehicle_pose)
+    psi = float(v[2])
+    before, valid0 = slam._integrated_image(v, psi, n)
+    # A rigid correction T of every pose in the state (world_from_x ← T ∘ world_from_x).
+    t = np.array([2.0, -1.0, math.radians(0.5)])
+    x = np.array(slam.ekf.state).reshape(-1, 3)
+    moved = compose(t[None, :], x).reshape(-1)
+    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance))
+    after, valid1 = slam._integrated_image(compose(t, v), psi, n)
+    both = np.isfinite(before) & np.isfinite(after)
+    diff = np.abs(before[both] - after[both])
+    if anchored:
+        assert valid1 == pytest.approx(valid0, abs=1e-3)
+        assert np.array_equal(np.isfinite(before), np.isfinite(after)) or np.mean(np.isfinite(before) != np.isfinite(after)) < 1e-3
+        assert float(np.max(diff)) < 1e-2
+    else:
+        # The scans stayed where they were: the image moved by ≈ 2.2 m (≈ 3 cells).
+        assert float(np.mean(diff > 1.0)) > 0.05

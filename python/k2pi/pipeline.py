@@ -92,6 +92,7 @@ class ImagingStage:
     yaw_profile: str = "radar"  # yaw through a revolution for motion compensation: "radar" (constant rate from the filter) or "compass"
     turn_change_deg: float = 3.0  # "radar" profile: a compass increment this far from the filter's rate is a turn starting/ending
     register_with_estimate: bool = True  # integrate scans at the filter's (radar-corrected) poses, not dead reckoning's
+    anchor_scans: bool = True  # with register_with_estimate: a scan keeps its pose relative to the newest landmark frame of its revolution, so an update that moves the frames (a loop closure) moves the scans waiting to be integrated too
     highpass_m: float = 4.0  # subtract a Gaussian blur of this σ (m) from the matched image (0 = off)
     normalise: bool = False  # divide each range ring by its median over azimuth (removes the range law)
     floor_db: float = 0.0  # matched image = max(integrated dB above the ring median, floor_db)
@@ -126,6 +127,7 @@ class FramesStage:
     require_match: bool = True  # only after a revolution whose match was accepted (or the first)
     registration_std_m: float = 0.05  # σ of the stored image's registration to its frame, per axis (shared by all matches against it)
     registration_yaw_std_deg: float = 0.3  # the same for its rotation
+    register_new: bool = False  # match the creating revolution's scan against the new frame's stored image (registers the frame to its image)
 
 
 @dataclass(frozen=True)
@@ -479,6 +481,8 @@ class ScanSlam:
         self.counts: dict[str, int] = {}
         self.timings_s: dict[str, float] = {}
         self._scans: deque[ScanImage] = deque(maxlen=max(c.imaging.integrate_scans, c.imaging.match_scans))
+        # Per scan in _scans: (landmark frame index, frame_from_radar) or None (imaging.anchor_scans).
+        self._scan_anchors: deque[tuple[int, np.ndarray] | None] = deque(maxlen=self._scans.maxlen)
         n_az = radar.azimuths_per_revolution
         self._plan = CartesianPlan(
             self.range_m, np.arange(n_az) * (2 * math.pi / n_az), c.imaging.width_px, c.imaging.cell_m,
@@ -752,6 +756,7 @@ class ScanSlam:
         if self.n_results and gap > 0.5 / self.radar.rotation_rate_hz:
             self._event("recording_gap", index, t_end, f"{gap:.2f} s of data missing before this revolution: prediction with inflated covariance")
             self._scans.clear()
+            self._scan_anchors.clear()
             self._prev_image = None
             gap_s = gap
 
@@ -824,6 +829,7 @@ class ScanSlam:
         else:
             self._scans.append(scan)
             img_ref = dr_end
+        self._scan_anchors.append(None)
         psi_k = float(x_prior[2])
         image, valid = self._integrated_image(img_ref, psi_k, c.imaging.match_scans)
         self._last_image, self._last_psi = image, psi_k
@@ -853,6 +859,14 @@ class ScanSlam:
             # Re-place this revolution's scan at the updated pose for the later images.
             self._scans[-1] = scan.moved(compose(x_post, compose(inverse(x_prior), np.array(self._scans[-1].world_from_radar))))
             img_ref = x_post
+            if c.imaging.anchor_scans and self.frames:
+                # Until it leaves the integration window the scan follows the newest frame:
+                # a loop closure moves the vehicle and, through their correlation, the recent
+                # frames by metres; scans left at their old world poses would be stored in
+                # the next frame's image that far from where the frame says (measured: the
+                # frame after the closure registered 0.5-1.9 m off on park seeds 0-3).
+                a = self.frames[-1].index
+                self._scan_anchors[-1] = (a, compose(inverse(np.array(self.ekf.frame_pose(a))), np.array(self._scans[-1].world_from_radar)))
 
         # 6. landmark frames
         new_frame = None
@@ -873,6 +887,12 @@ class ScanSlam:
                     j = self.ekf.augment()
                 self.frames.append(LandmarkFrame(j, stored, psi_j, t_ref, index, valid))
                 new_frame = j
+                if fc.register_new and len(self.frames) > 1:
+                    # The new frame's pose is the vehicle's, its image the average of the
+                    # window's scans: register the two by matching this revolution's scan
+                    # against the stored image (only the frame moves: it and the vehicle are
+                    # correlated but for the registration covariance).
+                    matches = matches + self._match_and_update(image, valid, psi_k, index, t_end, [self.frames[-1]])
             except K2piError as exc:
                 self._event("augment_failed", index, t_end, str(exc))
         self._timed("frames", t0)
@@ -1173,7 +1193,12 @@ class ScanSlam:
         in linear power, high-passed and floored (Rust, ``ImageStage.integrate``); returns it
         (dB, NaN = empty) and its valid-cell fraction."""
         i_from_world = compose(np.array([0.0, 0.0, psi_k]), inverse(dr_end))
-        return self._image_stage_plan().integrate(list(self._scans)[-n_scans:], i_from_world)
+        scans = list(self._scans)[-n_scans:]
+        anchors = list(self._scan_anchors)[-n_scans:]
+        if self.ekf is not None and len(anchors) == len(scans):
+            # Anchored scans at their frame's current estimate (imaging.anchor_scans).
+            scans = [s if a is None else s.moved(compose(np.array(self.ekf.frame_pose(a[0])), a[1])) for s, a in zip(scans, anchors)]
+        return self._image_stage_plan().integrate(scans, i_from_world)
 
     def _searcher(self, frame: LandmarkFrame) -> Any:
         s = self._searchers.get(frame.index)
@@ -1210,7 +1235,9 @@ class ScanSlam:
             chosen[-1:] = [self.frames[-1]]
         return chosen
 
-    def _match_and_update(self, image: np.ndarray, valid: float, psi_k: float, index: int, t_s: float) -> list[dict[str, Any]]:
+    def _match_and_update(
+        self, image: np.ndarray, valid: float, psi_k: float, index: int, t_s: float, frames: list[LandmarkFrame] | None = None,
+    ) -> list[dict[str, Any]]:
         assert self.ekf is not None
         m = self.config.matching
         cell = self.config.imaging.cell_m
@@ -1218,7 +1245,7 @@ class ScanSlam:
         if valid < 0.05:
             self._event("image_empty", index, t_s, f"only {100 * valid:.1f} % of the image has data")
             return out
-        for f in self._candidate_frames():
+        for f in self._candidate_frames() if frames is None else frames:
             rec: dict[str, Any] = {"frame": f.index, "accepted": False}
             # Predicted image rotation: rho = psi_j + dtheta - psi_k with dtheta = theta_c - theta_j.
             zp = np.array(self.ekf.predicted_measurement(f.index))
