@@ -127,7 +127,6 @@ class FramesStage:
     require_match: bool = True  # only after a revolution whose match was accepted (or the first)
     registration_std_m: float = 0.05  # σ of the stored image's registration to its frame, per axis (shared by all matches against it)
     registration_yaw_std_deg: float = 0.3  # the same for its rotation
-    register_new: bool = False  # match the creating revolution's scan against the new frame's stored image (registers the frame to its image)
 
 
 @dataclass(frozen=True)
@@ -887,12 +886,6 @@ class ScanSlam:
                     j = self.ekf.augment()
                 self.frames.append(LandmarkFrame(j, stored, psi_j, t_ref, index, valid))
                 new_frame = j
-                if fc.register_new and len(self.frames) > 1:
-                    # The new frame's pose is the vehicle's, its image the average of the
-                    # window's scans: register the two by matching this revolution's scan
-                    # against the stored image (only the frame moves: it and the vehicle are
-                    # correlated but for the registration covariance).
-                    matches = matches + self._match_and_update(image, valid, psi_k, index, t_end, [self.frames[-1]])
             except K2piError as exc:
                 self._event("augment_failed", index, t_end, str(exc))
         self._timed("frames", t0)
