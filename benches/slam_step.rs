@@ -9,7 +9,9 @@
 //!    linear power mean, 4 m Gaussian high-pass, floor) — the pipeline's `match_scans = 3`;
 //! 4. matching with rotation against a stored landmark-frame image (cached spectrum):
 //!    `RotationSearch` over ±1° in 0.5° steps around the predicted rotation, 2 refinements
-//!    (the pipeline's defaults);
+//!    (the pipeline's defaults), coarse to fine (`matching.downsample = 4`): the angle search
+//!    on 4×4 block averages (256²), then one full-resolution derotation, a windowed phase
+//!    correlation around the coarse shift and the joint (θ, t) Newton step (docs/slam.md);
 //! 5. EKF with k = 300 landmark frames (state 903, the WORKLOADS `ekf_step` filter):
 //!    predict + the update from this match (frame k−1) + a loop update (frame 0).
 //!
@@ -39,6 +41,8 @@ const CELL_M: f64 = 0.2;
 const K_FRAMES: usize = 300;
 const STORED_REV: usize = 7;
 const TIMED_REV: usize = 11;
+/// The angle search's block-averaging factor (the coarse level is 256²).
+const DOWNSAMPLE: usize = 4;
 
 /// The WORKLOADS `range_fft/N` geometry (as `benches/range.rs`): fs = N kHz, N/2 bins over 128 m.
 fn workload_config(n: usize) -> RadarConfig {
@@ -212,7 +216,7 @@ fn setup() -> (Step, Vec<Revolution>) {
         dr,
         scans: [ScanImage::new(W), ScanImage::new(W), ScanImage::new(W)],
         image: vec![0.0; W * W],
-        search: RotationSearch::new(W, W, CorrelatorConfig::default()).expect("search"),
+        search: RotationSearch::with_downsample(W, W, CorrelatorConfig::default(), DOWNSAMPLE).expect("search"),
         psi_stored: 0.0,
         stored_pose: Pose2::identity(),
         ekf: ekf_filter(K_FRAMES),
@@ -265,7 +269,7 @@ fn bench_step(c: &mut Criterion) {
     g.bench_function("1_range_both_ramps/N=1024", |b| b.iter(|| step.range(black_box(rev), v)));
     g.bench_function("2_scan_image/1024", |b| b.iter(|| step.scan_image(black_box(rev), 2)));
     g.bench_function("3_integrate_3_scans_highpass/1024", |b| b.iter(|| black_box(step.integrate(t_end))));
-    g.bench_function("4_match_rotation_5x/1024", |b| b.iter(|| black_box(step.matching(psi, end))));
+    g.bench_function("4_match_rotation_5x_coarse_to_fine/1024", |b| b.iter(|| black_box(step.matching(psi, end))));
     g.bench_function("5_ekf_predict_2_updates/k=300", |b| b.iter(|| step.ekf(z, cov, dr_rel)));
     g.bench_function("whole/N=1024,1024²,k=300", |b| {
         b.iter(|| {

@@ -194,3 +194,35 @@ def test_downsampled_rotation_search_on_the_rotsearch_workload() -> None:
     assert m.accepted
     with pytest.raises(k2pi.InvalidInputError, match="divisible"):
         k2pi.RotationSearch(510, 510, downsample=4)
+
+
+def test_coarse_to_fine_rotation_newton_is_accurate_and_consistent() -> None:
+    # The matcher of `matching.downsample` (and of benches/slam_step.rs): the angle search on
+    # 4×4 block averages, then one full-resolution joint (θ, t) Newton step. Its variance
+    # factors were calibrated on 1024² pairs (seed 400); these seeds and this size were not used.
+    rng = np.random.default_rng(410)
+    w = 512
+    nees, err_deg, err_px = [], [], []
+    for _ in range(25):
+        th = rng.uniform(-0.9, 0.9)
+        t = tuple(rng.uniform(-20, 20, 2))
+        a, b, _, _ = si.rotsearch_pair(w, theta_deg=th, t=t, rng=rng)
+        rho = np.deg2rad(th + rng.uniform(-0.3, 0.3))  # the heading prior's error
+        rs = k2pi.RotationSearch(w, w, downsample=4)
+        assert rs.rotation_newton
+        rs.set_reference(a)
+        m = rs.match(b, [rho + np.deg2rad(0.5) * (i - 2) for i in range(5)])
+        assert m.accepted
+        cov = np.array(m.covariance)
+        assert cov[0, 1] != 0.0  # the joint step was made (θ–t correlation)
+        e = np.array([m.theta_rad - np.deg2rad(th), m.dy_px - t[0], m.dx_px - t[1]])
+        nees.append(e @ np.linalg.solve(cov, e))
+        err_deg.append(np.rad2deg(e[0]))
+        err_px.append(e[1:])
+    nees = np.array(nees)
+    # The full-resolution search (5 candidates + 2 refinements) gives θ RMS ≈ 0.02° and
+    # t RMS ≈ 0.01 px on such pairs; the coarse search alone (no joint step) ≈ 0.04°.
+    assert np.sqrt(np.mean(np.square(err_deg))) < 0.02, err_deg
+    assert np.sqrt(np.mean(np.square(err_px))) < 0.015, err_px
+    assert np.mean(nees <= CHI2_3_95) >= 0.8, (np.mean(nees <= CHI2_3_95), np.median(nees))
+    assert 0.5 < np.median(nees) < 5.0, np.median(nees)

@@ -110,6 +110,7 @@ class MatchingStage:
     rotation_range_deg: float = 1.0  # search ± this around the predicted rotation
     rotation_step_deg: float = 0.5
     refine_steps: int = 2
+    downsample: int = 1  # >1: angle search on f×f block averages, then one full-resolution joint (θ, t) Newton step (docs/slam.md)
     min_psr: float = 25.0
     covariance_scale: float = 10.0
     min_translation_std_m: float = 0.08  # floor added to the peak-shape covariance (speckle, moving objects)
@@ -198,6 +199,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("matching", "rotation_range_deg"): (0.0, 45.0),
     ("matching", "rotation_step_deg"): (0.01, 10.0),
     ("matching", "refine_steps"): (0, 10),
+    ("matching", "downsample"): (1, 16),
     ("matching", "min_psr"): (0.0, 1e6),
     ("matching", "covariance_scale"): (1e-6, 1e6),
     ("matching", "max_frames"): (1, 64),
@@ -275,6 +277,12 @@ class PipelineConfig:
         cfg = cls(**kwargs)
         if cfg.imaging.width_px % 2:
             raise InvalidInputError(f"imaging.width_px = {cfg.imaging.width_px} must be even")
+        f = cfg.matching.downsample
+        if cfg.imaging.width_px % (2 * f) or cfg.imaging.width_px // f < 8:
+            raise InvalidInputError(
+                f"matching.downsample = {f} must divide imaging.width_px = {cfg.imaging.width_px} "
+                "into an even width of at least 8"
+            )
         return cfg
 
     @classmethod
@@ -992,7 +1000,7 @@ class ScanSlam:
         if self._odo_searcher is None:
             self._odo_searcher = RotationSearch(
                 prev.shape[0], prev.shape[1], mode=m.mode, window=m.window, min_psr=m.min_psr,
-                covariance_scale=m.covariance_scale, refine_steps=m.refine_steps,
+                covariance_scale=m.covariance_scale, refine_steps=m.refine_steps, downsample=m.downsample,
             )
         s = self._odo_searcher
         rho_pred = float(wrap(psi_p + u_dr[2] - psi_k))
@@ -1202,7 +1210,10 @@ class ScanSlam:
         if m.method == "fourier_mellin":
             s = FourierMellin(w, min_psr=m.min_psr, covariance_scale=m.covariance_scale)
         else:
-            s = RotationSearch(w, w, mode=m.mode, window=m.window, min_psr=m.min_psr, covariance_scale=m.covariance_scale, refine_steps=m.refine_steps)
+            s = RotationSearch(
+                w, w, mode=m.mode, window=m.window, min_psr=m.min_psr, covariance_scale=m.covariance_scale,
+                refine_steps=m.refine_steps, downsample=m.downsample,
+            )
         s.set_reference(frame.image)
         self._searchers[frame.index] = s
         self._searcher_order.append(frame.index)

@@ -159,6 +159,12 @@ pub struct Correlator {
     omega_y: Vec<f32>,
     phasor_y_re: Vec<f32>,
     phasor_y_im: Vec<f32>,
+    /// Spectra of the reference's first and second angular derivatives `D A`, `D² A` (the
+    /// rotation about the image centre), computed on demand by
+    /// [`Self::rotation_terms`]; empty until then, stale when `has_rot` is false.
+    rot_spec: Vec<Complex32>,
+    rot2_spec: Vec<Complex32>,
+    has_rot: bool,
 }
 
 impl std::fmt::Debug for Correlator {
@@ -270,6 +276,9 @@ impl Correlator {
             omega_y: (0..height)
                 .map(|k| (std::f64::consts::TAU / height as f64 * signed_bin(k, height)) as f32)
                 .collect(),
+            rot_spec: Vec::new(),
+            rot2_spec: Vec::new(),
+            has_rot: false,
             plan,
         })
     }
@@ -335,6 +344,7 @@ impl Correlator {
         self.ref_energy = e;
         self.ref_valid = v;
         self.has_reference = true;
+        self.has_rot = false;
         Ok(())
     }
 
@@ -348,6 +358,7 @@ impl Correlator {
         self.ref_valid = self.cur_valid;
         self.cur_valid = 0;
         self.has_reference = true;
+        self.has_rot = false;
         Ok(())
     }
 
@@ -668,6 +679,140 @@ impl Correlator {
             information: [[info[(0, 0)], info[(0, 1)]], [info[(1, 0)], info[(1, 1)]]],
             covariance_px2: [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
         })
+    }
+
+    /// `out = FFT(D f)` for the image `f` whose spectrum is `spec`, where
+    /// `D f = (y − c_y)·∂f/∂x − (x − c_x)·∂f/∂y` is the derivative of `f` rotated by `δ` about
+    /// the centre (`f_δ(q) = f(c + R(−δ)(q − c))`) at `δ = 0`; the partial derivatives are
+    /// spectral (`iω`; the Nyquist bins, whose derivative is not real, are dropped).
+    fn angular_derivative(plan: &mut Fft2Plan, spec: &[Complex32], out: &mut [Complex32]) -> Result<()> {
+        let (h, w) = (plan.height(), plan.width());
+        let wc = plan.spectrum_width();
+        let mut tmp = vec![Complex32::default(); spec.len()];
+        let mut fx = vec![0.0f32; h * w];
+        let mut fy = vec![0.0f32; h * w];
+        let tx = std::f64::consts::TAU / w as f64;
+        let ty = std::f64::consts::TAU / h as f64;
+        let i_omega = |v: Complex32, om: f32| Complex32::new(-v.im * om, v.re * om);
+        for kx in 0..wc {
+            let om = if 2 * kx == w { 0.0 } else { (tx * kx as f64) as f32 };
+            for ky in 0..h {
+                tmp[kx * h + ky] = i_omega(spec[kx * h + ky], om);
+            }
+        }
+        plan.inverse(&mut tmp, &mut fx)?;
+        for kx in 0..wc {
+            for ky in 0..h {
+                let om = if 2 * ky == h { 0.0 } else { (ty * signed_bin(ky, h)) as f32 };
+                tmp[kx * h + ky] = i_omega(spec[kx * h + ky], om);
+            }
+        }
+        plan.inverse(&mut tmp, &mut fy)?;
+        let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+        for r in 0..h {
+            let yy = r as f32 - cy;
+            for c in 0..w {
+                let i = r * w + c;
+                fx[i] = yy * fx[i] - (c as f32 - cx) * fy[i];
+            }
+        }
+        plan.forward(&mut fx, out)
+    }
+
+    /// The terms of the joint rotation + translation Newton step at the sub-cell shift
+    /// `(dy, dx)`, from the spectra of the last match (no FFT): with `A` the preprocessed
+    /// reference, `B` the preprocessed current image and `S(δ, t) = Σ_q A_δ(q) B(q + t)` (`A`
+    /// rotated by `δ` about the centre), returns `(∂S/∂δ, ∂²S/∂δ∂t_y, ∂²S/∂δ∂t_x, ∂²S/∂δ²)`
+    /// at `δ = 0`: the cross-correlations of `D A` and `D² A` with `B`. The spectra of `D A`
+    /// and `D² A` are computed once per reference (six FFTs) on the first call.
+    pub(crate) fn rotation_terms(&mut self, dy: f64, dx: f64) -> Result<(f64, f64, f64, f64)> {
+        if !self.has_reference || self.cur_valid == 0 {
+            return Err(K2piError::invalid("rotation_terms", "needs a reference and a matched current image"));
+        }
+        let (h, w) = (self.plan.height(), self.plan.width());
+        let wc = self.plan.spectrum_width();
+        if !self.has_rot {
+            let ns = self.plan.spectrum_len();
+            self.rot_spec.resize(ns, Complex32::default());
+            self.rot2_spec.resize(ns, Complex32::default());
+            Self::angular_derivative(&mut self.plan, &self.ref_spec, &mut self.rot_spec)?;
+            Self::angular_derivative(&mut self.plan, &self.rot_spec, &mut self.rot2_spec)?;
+            self.has_rot = true;
+        }
+        let ty = std::f64::consts::TAU / h as f64;
+        let tx = std::f64::consts::TAU / w as f64;
+        for k in 0..h {
+            let (s, c) = (ty * signed_bin(k, h) * dy).sin_cos();
+            self.phasor_y_re[k] = c as f32;
+            self.phasor_y_im[k] = s as f32;
+        }
+        let (mut s1, mut s1y, mut s1x, mut s2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        const L: usize = 8;
+        let chunks = h / L;
+        for kx in 0..wc {
+            let weight = if kx == 0 || (w % 2 == 0 && kx == w / 2) { 1.0 } else { 2.0 };
+            let ox = tx * kx as f64;
+            let (sx, cx) = (ox * dx).sin_cos();
+            let span = kx * h..(kx + 1) * h;
+            let g1 = &self.rot_spec[span.clone()];
+            let g2 = &self.rot2_spec[span.clone()];
+            let b = &self.cur_spec[span];
+            // Z = Σ_ky conj(G)·B·e^{iω_y t_y} (and ω_y-weighted for ∂/∂t_y), in L lanes.
+            let mut acc = [[0.0f32; L]; 6];
+            let n8 = chunks * L;
+            for ((((((g8, h8), b8), pr8), pi8), om8)) in g1[..n8]
+                .chunks_exact(L)
+                .zip(g2[..n8].chunks_exact(L))
+                .zip(b[..n8].chunks_exact(L))
+                .zip(self.phasor_y_re[..n8].chunks_exact(L))
+                .zip(self.phasor_y_im[..n8].chunks_exact(L))
+                .zip(self.omega_y[..n8].chunks_exact(L))
+            {
+                for l in 0..L {
+                    let (pr, pi) = (pr8[l], pi8[l]);
+                    let bb = b8[l];
+                    let (br, bi) = (bb.re * pr - bb.im * pi, bb.re * pi + bb.im * pr);
+                    let (a, a2) = (g8[l], h8[l]);
+                    let ur = a.re * br + a.im * bi;
+                    let ui = a.re * bi - a.im * br;
+                    let oy = om8[l];
+                    acc[0][l] += ur;
+                    acc[1][l] += ui;
+                    acc[2][l] += oy * ur;
+                    acc[3][l] += oy * ui;
+                    acc[4][l] += a2.re * br + a2.im * bi;
+                    acc[5][l] += a2.re * bi - a2.im * br;
+                }
+            }
+            let mut z = [0.0f64; 6];
+            for (zi, lanes) in z.iter_mut().zip(&acc) {
+                *zi = lanes.iter().map(|&v| v as f64).sum();
+            }
+            for i in chunks * L..h {
+                let (pr, pi) = (self.phasor_y_re[i] as f64, self.phasor_y_im[i] as f64);
+                let bb = b[i];
+                let (br, bi) = (bb.re as f64 * pr - bb.im as f64 * pi, bb.re as f64 * pi + bb.im as f64 * pr);
+                let (a, a2) = (g1[i], g2[i]);
+                let ur = a.re as f64 * br + a.im as f64 * bi;
+                let ui = a.re as f64 * bi - a.im as f64 * br;
+                let oy = self.omega_y[i] as f64;
+                z[0] += ur;
+                z[1] += ui;
+                z[2] += oy * ur;
+                z[3] += oy * ui;
+                z[4] += a2.re as f64 * br + a2.im as f64 * bi;
+                z[5] += a2.re as f64 * bi - a2.im as f64 * br;
+            }
+            // Column phasor e^{iω_x t_x}; Re and Im of the products.
+            let re = |r: f64, i: f64| r * cx - i * sx;
+            let im = |r: f64, i: f64| r * sx + i * cx;
+            s1 += weight * re(z[0], z[1]);
+            s1x -= weight * ox * im(z[0], z[1]);
+            s1y -= weight * im(z[2], z[3]);
+            s2 += weight * re(z[4], z[5]);
+        }
+        let n = (h * w) as f64;
+        Ok((s1 / n, s1y / n, s1x / n, s2 / n))
     }
 
     /// The cross-correlation `c(t) = Σ_p a(p) b(p+t)` of the cached spectra at a sub-cell
@@ -1043,6 +1188,19 @@ pub struct RotationSearch {
     /// Half-size (px) of the shift box searched around the best coarse candidate's peak by
     /// the refinement and final evaluations (default 8; `usize::MAX` = every shift).
     pub refine_window_px: usize,
+    /// After the final evaluation, one joint Newton step on (θ, t) at this level's
+    /// resolution, from the spectra of the reference's angular derivatives (cached per
+    /// reference) and of the final derotated image: the angle then comes from the full
+    /// resolution even when the search ran on a coarse level, and the 3×3 covariance from the
+    /// joint information (θ–t correlation included). Default: on with a downsample, off
+    /// without (see `docs/slam.md`).
+    pub rotation_newton: bool,
+    /// Factor on the θ variance of the joint Newton step (on top of `covariance_scale`);
+    /// calibrated on simulated speckled scenes (see `docs/slam.md`).
+    pub newton_rotation_variance_scale: f64,
+    /// The same for the translation block of the joint step (replaces
+    /// `derotated_translation_scale` when the joint step is made).
+    pub newton_translation_scale: f64,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -1096,6 +1254,9 @@ impl RotationSearch {
             rotation_variance_scale: 10.0,
             derotated_translation_scale: 5.0,
             refine_window_px: 8,
+            rotation_newton: false,
+            newton_rotation_variance_scale: 60.0,
+            newton_translation_scale: 1.5,
         })
     }
 
@@ -1120,6 +1281,7 @@ impl RotationSearch {
             s.small = vec![0.0; (height / factor) * (width / factor)];
             s.coarse = Some(Box::new(coarse));
             s.downsample = factor;
+            s.rotation_newton = true;
         }
         Ok(s)
     }
@@ -1272,40 +1434,93 @@ impl RotationSearch {
         }
         let (theta, var_theta, m) = if let Some(coarse) = self.coarse.as_mut() {
             let f = self.downsample;
+            // The angle search runs on the coarse level with this search's settings.
+            coarse.refine_steps = self.refine_steps;
+            coarse.refine_window_px = self.refine_window_px;
+            coarse.rotation_variance_scale = self.rotation_variance_scale;
+            coarse.newton_rotation_variance_scale = self.newton_rotation_variance_scale;
+            coarse.newton_translation_scale = self.newton_translation_scale;
             block_average(image, h, w, f, &mut self.small);
             let fit = coarse.search_theta(&self.small, candidates_rad)?;
+            // With the joint step: first on the coarse level (cheap), so that the full-resolution
+            // step starts close (its linearisation error grows with the square of its step).
+            let (theta_c, dy_c, dx_c) = match if self.rotation_newton { coarse.joint_newton(&fit.m)? } else { None } {
+                Some((d, dy, dx, _)) => (fit.theta + d, dy, dx),
+                None => (fit.theta, fit.m.dy_px, fit.m.dx_px),
+            };
             let ff = f as f64;
-            let near = SearchRegion::Near { dy_px: fit.m.dy_px * ff, dx_px: fit.m.dx_px * ff, max_shift_px: 2 * f + 4 };
-            let m = self.eval(image, fit.theta, near, true)?;
-            (fit.theta, fit.var_theta, m)
+            let near = SearchRegion::Near { dy_px: dy_c * ff, dx_px: dx_c * ff, max_shift_px: 2 * f + 4 };
+            let m = self.eval(image, theta_c, near, true)?;
+            (theta_c, fit.var_theta, m)
         } else {
             let fit = self.search_theta(image, candidates_rad)?;
             (fit.theta, fit.var_theta, fit.m)
         };
+        if self.rotation_newton {
+            if let Some(j) = self.joint_newton(&m)? {
+                return Ok(self.rigid(theta, j.0, j.1, j.2, j.3, &m));
+            }
+        }
         // Translation measured after derotation: t' = R(−θ)·t  →  t = R(θ)·t'.
-        let (s, c) = theta.sin_cos();
-        let (tx, ty) = (c * m.dx_px - s * m.dy_px, s * m.dx_px + c * m.dy_px);
-        // Translation covariance rotated into the un-derotated axes (dy, dx order).
-        let rt = Matrix2::new(c, s, -s, c); // maps (dy', dx') → (dy, dx)
         let cp = Matrix2::new(
             m.covariance_px2[0][0],
             m.covariance_px2[0][1],
             m.covariance_px2[1][0],
             m.covariance_px2[1][1],
-        );
-        let ct = rt * cp * rt.transpose() * self.derotated_translation_scale;
-        Ok(RigidMatch {
-            theta_rad: theta,
+        ) * self.derotated_translation_scale;
+        let cov = Matrix3::new(var_theta, 0.0, 0.0, 0.0, cp[(0, 0)], cp[(0, 1)], 0.0, cp[(1, 0)], cp[(1, 1)]);
+        Ok(self.rigid(theta, 0.0, m.dy_px, m.dx_px, cov, &m))
+    }
+
+    /// The result for an image derotated by `theta` whose match is `(θ − theta = dtheta,
+    /// t' = (dy', dx'))` with covariance `cov` of (dθ, dy', dx'): `t = R(theta)·t'`.
+    fn rigid(&self, theta: f64, dtheta: f64, dy_d: f64, dx_d: f64, cov: Matrix3<f64>, m: &TranslationMatch) -> RigidMatch {
+        let (s, c) = theta.sin_cos();
+        let (tx, ty) = (c * dx_d - s * dy_d, s * dx_d + c * dy_d);
+        // (dθ, dy', dx') → (θ, dy, dx): the translation block rotated into the un-derotated axes.
+        let t = Matrix3::new(1.0, 0.0, 0.0, 0.0, c, s, 0.0, -s, c);
+        let cv = t * cov * t.transpose();
+        RigidMatch {
+            theta_rad: theta + dtheta,
             dy_px: ty,
             dx_px: tx,
             psr: m.psr,
             accepted: m.accepted,
             covariance: [
-                [var_theta, 0.0, 0.0],
-                [0.0, ct[(0, 0)], ct[(0, 1)]],
-                [0.0, ct[(1, 0)], ct[(1, 1)]],
+                [cv[(0, 0)], cv[(0, 1)], cv[(0, 2)]],
+                [cv[(1, 0)], cv[(1, 1)], cv[(1, 2)]],
+                [cv[(2, 0)], cv[(2, 1)], cv[(2, 2)]],
             ],
-        })
+        }
+    }
+
+    /// The joint Newton step on `S(δ, t) = Σ A_δ(q) B(q + t)` at the last (derotated) match
+    /// `m` (its translation already at the maximum of `c(t)`, so `∂S/∂t ≈ 0`): returns
+    /// `(δ, dy', dx', covariance of (δ, dy', dx'))`, or None when the joint information is
+    /// not positive definite or the step is larger than two cells at the image's edge (the
+    /// linearisation does not hold: the caller keeps the search's own estimate).
+    fn joint_newton(&mut self, m: &TranslationMatch) -> Result<Option<(f64, f64, f64, Matrix3<f64>)>> {
+        if !(m.residual_var.is_finite() && m.information[0][0].is_finite()) {
+            return Ok(None);
+        }
+        let (s1, s1y, s1x, s2) = self.correlator.rotation_terms(m.dy_px, m.dx_px)?;
+        let i2 = m.information;
+        let info = Matrix3::new(-s2, -s1y, -s1x, -s1y, i2[0][0], i2[0][1], -s1x, i2[1][0], i2[1][1]);
+        let Some(chol) = info.cholesky() else { return Ok(None) };
+        let inv = chol.inverse();
+        let step = inv * nalgebra::Vector3::new(s1, 0.0, 0.0);
+        let radius = 0.5 * (self.correlator.height().max(self.correlator.width())) as f64;
+        if !(step.iter().all(|v| v.is_finite()) && step[0].abs() * radius <= 2.0 && step[1].abs() <= 2.0 && step[2].abs() <= 2.0) {
+            return Ok(None);
+        }
+        let mut cov = inv * (m.residual_var * self.correlator.cfg.covariance_scale);
+        let d = [self.newton_rotation_variance_scale.sqrt(), self.newton_translation_scale.sqrt(), self.newton_translation_scale.sqrt()];
+        for r in 0..3 {
+            for k in 0..3 {
+                cov[(r, k)] *= d[r] * d[k];
+            }
+        }
+        Ok(Some((step[0], m.dy_px + step[1], m.dx_px + step[2], cov)))
     }
 }
 

@@ -259,7 +259,7 @@ pub struct PyRotationSearch {
 #[pymethods]
 impl PyRotationSearch {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8))]
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8, rotation_newton = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         height: usize,
@@ -271,17 +271,26 @@ impl PyRotationSearch {
         refine_steps: usize,
         downsample: usize,
         refine_window_px: usize,
+        rotation_newton: Option<bool>,
     ) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, 5)?;
         let mut inner = RotationSearch::with_downsample(height, width, cfg, downsample).py()?;
         inner.refine_steps = refine_steps;
         inner.refine_window_px = refine_window_px;
+        if let Some(on) = rotation_newton {
+            inner.rotation_newton = on;
+        }
         Ok(Self { inner, h: height, w: width })
     }
     /// The block-averaging factor of the angle search (1 = full resolution).
     #[getter]
     fn downsample(&self) -> usize {
         self.inner.downsample()
+    }
+    /// Whether the final joint (θ, t) Newton step at full resolution is made.
+    #[getter]
+    fn rotation_newton(&self) -> bool {
+        self.inner.rotation_newton
     }
     fn set_reference(&mut self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<()> {
         let a = image_arg(image, "image", self.h, self.w)?;
