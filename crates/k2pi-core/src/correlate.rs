@@ -164,6 +164,8 @@ pub struct Correlator {
     /// [`Self::rotation_terms`]; empty until then, stale when `has_rot` is false.
     rot_spec: Vec<Complex32>,
     rot2_spec: Vec<Complex32>,
+    /// The same, planar (re, im of `D A`, then of `D² A`), for the vectorised pass.
+    rot_planar: [Vec<f32>; 4],
     has_rot: bool,
 }
 
@@ -218,6 +220,39 @@ fn fill_row(src: &[f32], wr: f32, wcol: &[f32], mean: f32, dst: &mut [f32]) -> f
         e += (o as f64) * (o as f64);
     }
     e
+}
+
+/// [`fill_row`] in place (`row[c] = (row[c] − mean)·wr·wcol[c]`, 0 where NaN); returns
+/// (`Σ row²`, number of non-NaN cells).
+fn prepare_row_in_place(row: &mut [f32], wr: f32, wcol: &[f32], mean: f32) -> (f64, usize) {
+    const L: usize = 8;
+    let mut acc = [0.0f32; L];
+    let mut cnt = [0u32; L];
+    let n = row.len().min(wcol.len());
+    let (row, wcol) = (&mut row[..n], &wcol[..n]);
+    let mut dch = row.chunks_exact_mut(L);
+    let mut wch = wcol.chunks_exact(L);
+    for (d, w) in (&mut dch).zip(&mut wch) {
+        for l in 0..L {
+            let v = d[l];
+            let ok = !v.is_nan();
+            let o = (v - mean) * (wr * w[l]);
+            let o = if ok { o } else { 0.0 };
+            d[l] = o;
+            acc[l] += o * o;
+            cnt[l] += ok as u32;
+        }
+    }
+    let mut e: f64 = acc.iter().map(|&v| v as f64).sum();
+    let mut k: usize = cnt.iter().map(|&v| v as usize).sum();
+    for (d, &w) in dch.into_remainder().iter_mut().zip(wch.remainder()) {
+        let v = *d;
+        let o = if v.is_nan() { 0.0 } else { (v - mean) * (wr * w) };
+        k += (!v.is_nan()) as usize;
+        *d = o;
+        e += (o as f64) * (o as f64);
+    }
+    (e, k)
 }
 
 /// Maximum of a slice (−∞ for an empty one; NaN values are skipped).
@@ -278,6 +313,7 @@ impl Correlator {
                 .collect(),
             rot_spec: Vec::new(),
             rot2_spec: Vec::new(),
+            rot_planar: [Vec::new(), Vec::new(), Vec::new(), Vec::new()],
             has_rot: false,
             plan,
         })
@@ -397,6 +433,56 @@ impl Correlator {
         let (e, v) = Self::load_rows(&mut self.plan, &self.win_rows, &self.win_cols, image, "current", &mut self.cur_spec)?;
         self.cur_energy = e;
         self.cur_valid = v;
+        self.correlate_columns()?;
+        let (py, px, rect) = self.invert_rows(region)?;
+        self.analyse_surface(py, px, rect, full)
+    }
+
+    /// [`Self::match_internal`] of `image` rotated by `theta_rad` ([`rotate_bilinear_with`]'s
+    /// convention and values), the rotation fused into the row loading (no rotated image is
+    /// stored). One difference: the mean removed is that of `image`'s valid cells, not of the
+    /// rotated image's (the cells that leave the image are the window's corners).
+    pub(crate) fn match_rotated(&mut self, image: &[f32], theta_rad: f64, region: SearchRegion, full: bool, scratch: &mut RotateScratch) -> Result<TranslationMatch> {
+        if !self.has_reference {
+            return Err(K2piError::invalid("Correlator.match", "no reference image is set"));
+        }
+        let (h, w) = (self.plan.height(), self.plan.width());
+        if image.len() != h * w {
+            return Err(K2piError::shape("current", format!("{h}×{w} = {} values", h * w), image.len().to_string()));
+        }
+        if !theta_rad.is_finite() {
+            return Err(K2piError::NonFinite { what: "theta_rad".into(), index: 0 });
+        }
+        if h * w >= 1 << 23 || h.max(w) >= 1 << 20 {
+            let mut rotated = vec![0.0f32; h * w];
+            rotate_bilinear_with(image, h, w, theta_rad, &mut rotated, scratch)?;
+            return self.match_internal(&rotated, region, full);
+        }
+        if let SearchRegion::Near { dy_px, dx_px, .. } = region {
+            if !(dy_px.is_finite() && dx_px.is_finite()) {
+                return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
+            }
+        }
+        let (mean, _) = valid_mean(image, "current")?;
+        let sc = theta_rad.sin_cos();
+        let (win_rows, win_cols) = (&self.win_rows, &self.win_cols);
+        let mut energy = 0.0f64;
+        let mut valid = 0usize;
+        self.plan.forward_rows(
+            |r, row| {
+                rotate_row(image, h, w, sc, r, row, scratch);
+                let wr = win_rows.get(r).copied().unwrap_or(0.0);
+                let (e, n) = prepare_row_in_place(row, wr, win_cols, mean);
+                energy += e;
+                valid += n;
+            },
+            &mut self.cur_spec,
+        )?;
+        if valid == 0 {
+            return Err(K2piError::Empty { what: "current (every cell is empty/NaN after the rotation)".into() });
+        }
+        self.cur_energy = energy;
+        self.cur_valid = valid;
         self.correlate_columns()?;
         let (py, px, rect) = self.invert_rows(region)?;
         self.analyse_surface(py, px, rect, full)
@@ -737,6 +823,11 @@ impl Correlator {
             self.rot2_spec.resize(ns, Complex32::default());
             Self::angular_derivative(&mut self.plan, &self.ref_spec, &mut self.rot_spec)?;
             Self::angular_derivative(&mut self.plan, &self.rot_spec, &mut self.rot2_spec)?;
+            let [g1r, g1i, g2r, g2i] = &mut self.rot_planar;
+            *g1r = self.rot_spec.iter().map(|v| v.re).collect();
+            *g1i = self.rot_spec.iter().map(|v| v.im).collect();
+            *g2r = self.rot2_spec.iter().map(|v| v.re).collect();
+            *g2i = self.rot2_spec.iter().map(|v| v.im).collect();
             self.has_rot = true;
         }
         let ty = std::f64::consts::TAU / h as f64;
@@ -756,32 +847,42 @@ impl Correlator {
             let span = kx * h..(kx + 1) * h;
             let g1 = &self.rot_spec[span.clone()];
             let g2 = &self.rot2_spec[span.clone()];
+            let (g1r, g1i) = (&self.rot_planar[0][span.clone()], &self.rot_planar[1][span.clone()]);
+            let (g2r, g2i) = (&self.rot_planar[2][span.clone()], &self.rot_planar[3][span.clone()]);
             let b = &self.cur_spec[span];
             // Z = Σ_ky conj(G)·B·e^{iω_y t_y} (and ω_y-weighted for ∂/∂t_y), in L lanes.
             let mut acc = [[0.0f32; L]; 6];
             let n8 = chunks * L;
-            for ((((((g8, h8), b8), pr8), pi8), om8)) in g1[..n8]
+            let mut bre = [0.0f32; L];
+            let mut bim = [0.0f32; L];
+            for (i8, (((((((b8, ar8), ai8), cr8), ci8), pr8), pi8), om8)) in b[..n8]
                 .chunks_exact(L)
-                .zip(g2[..n8].chunks_exact(L))
-                .zip(b[..n8].chunks_exact(L))
+                .zip(g1r[..n8].chunks_exact(L))
+                .zip(g1i[..n8].chunks_exact(L))
+                .zip(g2r[..n8].chunks_exact(L))
+                .zip(g2i[..n8].chunks_exact(L))
                 .zip(self.phasor_y_re[..n8].chunks_exact(L))
                 .zip(self.phasor_y_im[..n8].chunks_exact(L))
                 .zip(self.omega_y[..n8].chunks_exact(L))
+                .enumerate()
             {
+                let _ = i8;
+                for l in 0..L {
+                    bre[l] = b8[l].re;
+                    bim[l] = b8[l].im;
+                }
                 for l in 0..L {
                     let (pr, pi) = (pr8[l], pi8[l]);
-                    let bb = b8[l];
-                    let (br, bi) = (bb.re * pr - bb.im * pi, bb.re * pi + bb.im * pr);
-                    let (a, a2) = (g8[l], h8[l]);
-                    let ur = a.re * br + a.im * bi;
-                    let ui = a.re * bi - a.im * br;
+                    let (br, bi) = (bre[l] * pr - bim[l] * pi, bre[l] * pi + bim[l] * pr);
+                    let ur = ar8[l] * br + ai8[l] * bi;
+                    let ui = ar8[l] * bi - ai8[l] * br;
                     let oy = om8[l];
                     acc[0][l] += ur;
                     acc[1][l] += ui;
                     acc[2][l] += oy * ur;
                     acc[3][l] += oy * ui;
-                    acc[4][l] += a2.re * br + a2.im * bi;
-                    acc[5][l] += a2.re * bi - a2.im * br;
+                    acc[4][l] += cr8[l] * br + ci8[l] * bi;
+                    acc[5][l] += cr8[l] * bi - ci8[l] * br;
                 }
             }
             let mut z = [0.0f64; 6];
@@ -1032,6 +1133,62 @@ pub fn rotate_bilinear_with(
     Ok(())
 }
 
+/// Row `r` of [`rotate_bilinear_with`]'s output (`theta_rad` as there; same arithmetic, so the
+/// same values), written into `out` (`width` values); returns whether the f32 path applied
+/// (false: the image is too large for it and nothing was written).
+fn rotate_row(src: &[f32], height: usize, width: usize, sin_cos: (f64, f64), r: usize, out: &mut [f32], scratch: &mut RotateScratch) -> bool {
+    if height * width >= 1 << 23 || height.max(width) >= 1 << 20 || height < 2 || width < 2 || out.len() < width || src.len() != height * width {
+        return false;
+    }
+    let cx = (width as f64 - 1.0) / 2.0;
+    let cy = (height as f64 - 1.0) / 2.0;
+    let (s, c) = sin_cos;
+    let (hm, wm) = ((height - 1) as f32, (width - 1) as f32);
+    let (xmax, ymax) = ((width - 2) as f32, (height - 2) as f32);
+    let wf = width as f32;
+    const ROUND: f32 = 12_582_912.0;
+    const TWO23: f32 = 8_388_608.0;
+    scratch.fx.resize(width, 0.0);
+    scratch.fy.resize(width, 0.0);
+    scratch.idx.resize(width, 0);
+    scratch.ok.resize(width, false);
+    let (cf, sf) = (c as f32, s as f32);
+    let qy = r as f64 - cy;
+    let base_x = (cx + s * qy - c * cx) as f32;
+    let base_y = (cy + c * qy + s * cx) as f32;
+    for (k, (((ix, fx), fy), ok)) in scratch.idx[..width]
+        .iter_mut()
+        .zip(scratch.fx[..width].iter_mut())
+        .zip(scratch.fy[..width].iter_mut())
+        .zip(scratch.ok[..width].iter_mut())
+        .enumerate()
+    {
+        let colf = k as f32;
+        let sx = base_x + cf * colf;
+        let sy = base_y - sf * colf;
+        *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
+        let x0 = ((sx - 0.5) + ROUND) - ROUND;
+        let y0 = ((sy - 0.5) + ROUND) - ROUND;
+        let x0 = if x0 > 0.0 { x0 } else { 0.0 };
+        let x0 = if x0 < xmax { x0 } else { xmax };
+        let y0 = if y0 > 0.0 { y0 } else { 0.0 };
+        let y0 = if y0 < ymax { y0 } else { ymax };
+        *fx = sx - x0;
+        *fy = sy - y0;
+        *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
+    }
+    for ((((o, &i), &fx), &fy), &ok) in out[..width].iter_mut().zip(&scratch.idx[..width]).zip(&scratch.fx[..width]).zip(&scratch.fy[..width]).zip(&scratch.ok[..width]) {
+        let i = i as usize;
+        let (v00, v01) = (src[i], src[i + 1]);
+        let (v10, v11) = (src[i + width], src[i + width + 1]);
+        let top = v00 + fx * (v01 - v00);
+        let bot = v10 + fx * (v11 - v10);
+        let v = top + fy * (bot - top);
+        *o = if ok { v } else { f32::NAN };
+    }
+    true
+}
+
 /// The f64 path of [`rotate_bilinear_with`] for images of 2²⁴ cells or more.
 fn rotate_bilinear_f64(src: &[f32], height: usize, width: usize, theta_rad: f64, dst: &mut [f32]) {
     let cx = (width as f64 - 1.0) / 2.0;
@@ -1201,6 +1358,10 @@ pub struct RotationSearch {
     /// The same for the translation block of the joint step (replaces
     /// `derotated_translation_scale` when the joint step is made).
     pub newton_translation_scale: f64,
+    /// With the joint step and a downsample, the coarse level's refinement iterations (at most
+    /// `refine_steps`): the joint steps take over the refinement (default 0: one three-point
+    /// fit at half the candidate step).
+    pub newton_coarse_refine_steps: usize,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -1257,6 +1418,7 @@ impl RotationSearch {
             rotation_newton: false,
             newton_rotation_variance_scale: 60.0,
             newton_translation_scale: 1.5,
+            newton_coarse_refine_steps: 0,
         })
     }
 
@@ -1435,7 +1597,7 @@ impl RotationSearch {
         let (theta, var_theta, m) = if let Some(coarse) = self.coarse.as_mut() {
             let f = self.downsample;
             // The angle search runs on the coarse level with this search's settings.
-            coarse.refine_steps = self.refine_steps;
+            coarse.refine_steps = if self.rotation_newton { self.newton_coarse_refine_steps.min(self.refine_steps) } else { self.refine_steps };
             coarse.refine_window_px = self.refine_window_px;
             coarse.rotation_variance_scale = self.rotation_variance_scale;
             coarse.newton_rotation_variance_scale = self.newton_rotation_variance_scale;
@@ -1450,7 +1612,7 @@ impl RotationSearch {
             };
             let ff = f as f64;
             let near = SearchRegion::Near { dy_px: dy_c * ff, dx_px: dx_c * ff, max_shift_px: 2 * f + 4 };
-            let m = self.eval(image, theta_c, near, true)?;
+            let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch)?;
             (theta_c, fit.var_theta, m)
         } else {
             let fit = self.search_theta(image, candidates_rad)?;
