@@ -11,6 +11,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::Pose2;
+use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage};
 use k2pi_core::integrate::{PowerScale, SlidingIntegrator, SpatialIntegrator};
 use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use k2pi_core::rng::Rng;
@@ -148,5 +149,53 @@ fn integration(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, polar2cart, oxford, integration);
+/// The pipeline's image stage at the `slam_step` geometry (360 azimuths × 389 bins of 0.25 m,
+/// 1024² cells of 0.2 m, slant → ground range for a 1.5 m height difference, 4 m high-pass),
+/// in thread CPU time: the motion-compensated scan image of one revolution (driving at
+/// 4 m/s, heading 30°, turning 3°/s), and the integrated image of three such scans (the
+/// pipeline's `match_scans = 3`) in the north-up frame at the last pose, the middle scan
+/// re-registered with a 0.3° yaw correction as the filter does.
+fn image_stage(c: &mut Criterion) {
+    let n = 360;
+    let r: Vec<f64> = (0..389).map(|g| 3.0 + 0.25 * g as f64).collect();
+    let mut cfg = ImageStageConfig::new(n);
+    cfg.width = 1024;
+    cfg.cell_m = 0.2;
+    cfg.height_difference_m = 1.5;
+    let mut stage = ImageStage::new(&r, cfg).expect("image stage");
+    let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+    let pose_at = |t: f64| {
+        let yaw = 30f64.to_radians() + 3f64.to_radians() * t;
+        Pose2::new(4.0 * t * yaw.cos(), 4.0 * t * yaw.sin(), yaw)
+    };
+    let mut scans: Vec<ScanImage> = (0..3).map(|_| ScanImage::new(1024)).collect();
+    let powers: Vec<Vec<f32>> = (0..3).map(|k| polar_values(n * r.len(), 40 + k)).collect();
+    for (k, (scan, power)) in scans.iter_mut().zip(&powers).enumerate() {
+        let rows: Vec<Pose2> = (0..n).map(|a| pose_at(k as f64 + a as f64 / n as f64)).collect();
+        stage.scan_image_into(&az, power, pose_at(k as f64 + 0.5), &rows, scan).expect("scan image");
+    }
+    let rows: Vec<Pose2> = (0..n).map(|a| pose_at(2.0 + a as f64 / n as f64)).collect();
+    let mut out = scans[2].clone();
+    c.bench_function("image_stage/scan_image/1024,c=0.2", |b| {
+        b.iter_custom(|it| cpu_iter(it, || stage.scan_image_into(&az, &powers[2], pose_at(2.5), &rows, &mut out).expect("scan image")))
+    });
+    let moved = scans[1].moved(scans[1].world_from_radar().compose(&Pose2::new(0.0, 0.0, 0.3f64.to_radians())));
+    let end = pose_at(3.0);
+    let image_from_world = Pose2::new(0.0, 0.0, end.yaw_rad).compose(&end.inverse());
+    let mut img = vec![0.0f32; 1024 * 1024];
+    c.bench_function("image_stage/integrate_3_scans_highpass/1024,c=0.2", |b| {
+        b.iter_custom(|it| cpu_iter(it, || { black_box(stage.integrate_into(&[&scans[0], &moved, &scans[2]], image_from_world, &mut img).expect("integrate")); }))
+    });
+    if std::env::var_os("K2PI_BENCH_SPLIT").is_some() {
+        let mut plain = ImageStage::new(&r, ImageStageConfig { highpass_sigma_m: 0.0, ..cfg }).expect("image stage");
+        c.bench_function("image_stage/split/integrate_3_scans_no_highpass", |b| {
+            b.iter_custom(|it| cpu_iter(it, || { black_box(plain.integrate_into(&[&scans[0], &moved, &scans[2]], image_from_world, &mut img).expect("integrate")); }))
+        });
+        c.bench_function("image_stage/split/integrate_1_scan_no_highpass", |b| {
+            b.iter_custom(|it| cpu_iter(it, || { black_box(plain.integrate_into(&[&scans[2]], image_from_world, &mut img).expect("integrate")); }))
+        });
+    }
+}
+
+criterion_group!(benches, polar2cart, oxford, integration, image_stage);
 criterion_main!(benches);

@@ -22,7 +22,10 @@ scipy_ndimage = pytest.importorskip("scipy.ndimage")
 
 
 def ref_scan_image(slam: ScanSlam, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(linear power with 0 where empty, valid mask, world_from_radar at mid time)."""
+    """(linear power with 0 where empty, valid mask, world_from_image): the image north-up at
+    the radar's mid position, each output row looked up with the pose of the measured row
+    nearest its direction in the radar frame (or, if the stage is not north-up, in the
+    radar frame at mid time with the pose of the same row)."""
     n_az = slam.radar.azimuths_per_revolution
     step = 2 * math.pi / n_az
     rows = np.round(np.mod(az, 2 * math.pi) / step).astype(np.int64) % n_az
@@ -33,9 +36,14 @@ def ref_scan_image(slam: ScanSlam, t_s: np.ndarray, az: np.ndarray, power: np.nd
     wfv = slam._dr_poses(np.concatenate([[t_mid], t_full]))
     wfr = compose(wfv, slam._mount[None, :])
     ref = wfr[0]
-    k_from_ref = inverse(compose(inverse(ref)[None, :], wfr[1:]))
-    if not slam.config.imaging.motion_compensation:
-        k_from_ref = np.zeros_like(k_from_ref)
+    if slam._image_stage_plan().north_up:
+        frame = np.array([ref[0], ref[1], 0.0])  # world_from_image: north-up at the mid position
+        # Output row a (world direction a·step) is seen by the radar row nearest a·step − yaw_mid.
+        k_rows = (np.arange(n_az) - int(np.round(ref[2] / step))) % n_az
+    else:
+        frame, k_rows = ref, np.arange(n_az)
+    row_poses = wfr[1:][k_rows] if slam.config.imaging.motion_compensation else np.repeat(ref[None, :], n_az, axis=0)
+    k_from_ref = inverse(compose(inverse(frame)[None, :], row_poses))
     theta = np.arange(n_az) * step
     r = slam.range_m
     px = r[None, :] * np.cos(theta)[:, None]
@@ -62,7 +70,7 @@ def ref_scan_image(slam: ScanSlam, t_s: np.ndarray, az: np.ndarray, power: np.nd
     img = plan.apply(np.ascontiguousarray(comp, dtype=np.float32))
     valid = np.isfinite(img)
     lin = np.where(valid, np.power(10.0, np.where(valid, img, 0.0) / 10.0), 0.0).astype(np.float32)
-    return lin, valid.astype(np.float32), ref
+    return lin, valid.astype(np.float32), frame
 
 
 def ref_warp(img: np.ndarray, b_from_a: np.ndarray, cell_m: float, engine: str = "scipy") -> np.ndarray:
@@ -126,22 +134,27 @@ class Checked(ScanSlam):
     def __init__(self, *a: Any, engine: str = "scipy", **kw: Any) -> None:
         super().__init__(*a, **kw)
         self.engine = engine
-        self.ref_scans: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.ref_scans: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.scan_pairs: list[tuple[Any, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         self.image_pairs: list[tuple[np.ndarray, float, np.ndarray, float]] = []
 
     def _scan_image(self, t_s: np.ndarray, az: np.ndarray, power: np.ndarray) -> Any:
         out = super()._scan_image(t_s, az, power)
         ref = ref_scan_image(self, t_s, az, power)
-        self.ref_scans[_key(out)] = ref
+        self.ref_scans[_key(out)] = (*ref, np.array(out.world_from_radar))
         self.scan_pairs.append((out, ref))
         return out
 
     def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
         img, valid = super()._integrated_image(dr_end, psi_k, n_scans)
         # The pipeline re-registers scans (ScanImage.moved): look the reference up by content
-        # and place it at the scan's current pose.
-        refs = [(*self.ref_scans[_key(s)][:2], np.array(s.world_from_radar)) for s in list(self._scans)[-n_scans:]]
+        # and place it where the scan's image frame is now (the reference's own frame turned
+        # and moved with the radar: world_from_radar_now ∘ radar_from_image).
+        refs = []
+        for s in list(self._scans)[-n_scans:]:
+            lin, mask, frame0, wfr0 = self.ref_scans[_key(s)]
+            radar_from_image = compose(inverse(wfr0), frame0)
+            refs.append((lin, mask, compose(np.array(s.world_from_radar), radar_from_image)))
         rimg, rvalid = ref_integrated(self, refs, dr_end, psi_k, self.engine)
         self.image_pairs.append((img, valid, rimg, rvalid))
         return img, valid
@@ -167,9 +180,11 @@ def small_run() -> Checked:
 
 def test_scan_images_match_the_python_reference(small_run: Checked) -> None:
     assert len(small_run.scan_pairs) == 5
-    for out, (lin, mask, wfr) in small_run.scan_pairs:
+    for out, (lin, mask, frame) in small_run.scan_pairs:
         assert isinstance(out, ScanImage)
-        assert np.allclose(out.world_from_radar, wfr, atol=1e-12)
+        # North-up at the mid position (the reference's frame), the radar's yaw kept apart.
+        assert np.allclose(out.world_from_image, frame, atol=1e-9)
+        assert np.allclose(out.world_from_radar[:2], frame[:2], atol=1e-12)
         got = out.linear_power()
         gv = got > 0
         rv = mask > 0.5
@@ -272,3 +287,25 @@ def test_bad_input_is_a_clear_error() -> None:
     assert empty.valid_cells == 0
     img, valid = stage.integrate([empty], (0, 0, 0))
     assert valid == 0.0 and np.all(np.isnan(img))
+
+
+def test_radar_frame_scan_images_match_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``ImageStage(..., north_up=False)``: scan images in the radar frame at mid time (the
+    layout before north-up), integrated by the per-cell gather warp; against the same
+    reference drawn in that frame."""
+    import functools
+
+    import k2pi.pipeline
+
+    monkeypatch.setattr(k2pi.pipeline, "ImageStage", functools.partial(ImageStage, north_up=False))
+    slam = _run(SMALL, 3)
+    assert not slam._image_stage_plan().north_up
+    for out, (lin, mask, frame) in slam.scan_pairs:
+        assert np.allclose(out.world_from_image, frame, atol=1e-9) and np.allclose(out.world_from_radar, frame, atol=1e-9)
+        both = (out.linear_power() > 0) & (mask > 0.5)
+        assert np.max(np.abs(10 * np.log10(out.linear_power()[both]) - 10 * np.log10(lin[both]))) < 1e-3
+    for img, _valid, rimg, _rvalid in slam.image_pairs:
+        both = np.isfinite(img) & np.isfinite(rimg)
+        assert np.mean(np.isfinite(img) != np.isfinite(rimg)) < 1e-3
+        d = np.abs(img[both] - rimg[both])
+        assert np.max(d) < 2e-3 and np.mean(d) < 2e-4, (np.max(d), np.mean(d))

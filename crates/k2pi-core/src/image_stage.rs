@@ -14,25 +14,38 @@
 //!   (linear in the row index between measured rows, clamped at the ends).
 //! - Motion compensation: the caller gives `world_from_radar` at the scan's mid time
 //!   (the reference) and at each row's time. The output point at range `r` along `θ_a` in the
-//!   reference radar frame is looked up in the polar data at the range and azimuth at which the
-//!   radar *of row a* saw it (`radar_a_from_ref`), bilinear in (azimuth, range) with 360° wrap.
+//!   image frame (below) is looked up in the polar data at the range and azimuth at which the
+//!   radar *of the row looking that way* saw it (`radar_k_from_image`), bilinear in (azimuth,
+//!   range) with 360° wrap.
 //!   NaN (an empty row, or outside the range axis) propagates: a sample that touches an empty
 //!   row is empty.
 //! - Slant → ground range: the image is of the ground plane; an echo at ground range `ρ`
 //!   is at slant range `sqrt(ρ² + Δh²)` (`Δh` = mount height − typical target height).
 //! - Optional per-range-ring normalisation: subtract the median over azimuth of each range
 //!   column (finite values; an empty column is left alone).
-//! - Then one fixed [`CartesianPlan`] (north-up world layout with the radar at the centre and
-//!   identity pose, i.e. image x = reference radar x, image up = radar y): row 0 is the top,
-//!   cell `(i, j)` is at `x = (j − (W−1)/2)·c`, `y = ((W−1)/2 − i)·c`.
+//! - The image frame ([`ScanImage::world_from_image`]) is the radar frame at mid time
+//!   (`north_up = false`: image x = radar x, image up = radar y), or, with `north_up = true`
+//!   (the default), **north-up at the radar's mid position**: `(x_mid, y_mid, 0)` (image
+//!   x = east, up = north), so that integrating scans into a north-up frame needs no
+//!   rotation, only a translation (plus the small yaw corrections of re-registered scans).
+//!   Row `a` of the compensated polar grid is the direction `θ_a = a·2π/n` in the image
+//!   frame; north-up, it is looked up with the pose of the measured row nearest to the radar
+//!   azimuth `θ_a − yaw_mid` (at most half a row step of time, ≈ 1.4 ms at 1 rev/s, 6 mm at
+//!   15 km/h), in the radar frame with the pose of row `a`. Then one fixed [`CartesianPlan`]
+//!   (world layout, radar at the centre, identity pose): row 0 is the top, cell `(i, j)` is at
+//!   `x = (j − (W−1)/2)·c`, `y = ((W−1)/2 − i)·c` in the image frame.
 //! - Stored in linear power, `10^(dB/10)`, with 0 marking an empty cell (a valid cell's
 //!   power is clamped to ≥ `f32::MIN_POSITIVE`, so `> 0` *is* the valid mask).
 //!
 //! # Integrated image (the last N scans)
-//! - Each scan image, drawn in its own frame A (= its reference radar frame), is warped
-//!   rigidly into the image frame B (`image_from_world ∘ world_from_radar`), bilinear with
+//! - Each scan image, drawn in its own frame A ([`ScanImage::world_from_image`]), is warped
+//!   rigidly into the image frame B (`image_from_world ∘ world_from_image`), bilinear with
 //!   0 outside the source image (OpenCV's `warpAffine(..., WARP_INVERSE_MAP,
-//!   BORDER_CONSTANT, 0)`), and both its linear power and its valid mask are summed.
+//!   BORDER_CONSTANT, 0)`), and both its linear power and its valid mask are summed. When
+//!   the warp's rotation is small (|φ| < 20°: north-up images into a north-up frame), an
+//!   output row splits into runs of cells whose four taps are at a constant offset, i.e.
+//!   contiguous slices of two source rows, blended with weights linear in the column
+//!   (vectorised, no gathers; the same bilinear values). Other rotations gather per cell.
 //! - A cell whose summed mask exceeds 0.5 holds `10·log10(sum power / sum mask)` dB;
 //!   other cells are empty (NaN).
 //! - High-pass (`highpass_sigma_m` > 0): subtract the normalised Gaussian blur of the
@@ -49,7 +62,7 @@ use crate::pose::Pose2;
 use crate::integrate::db_to_linear_valid;
 use crate::range::fast_db;
 use crate::scan::RangeAxis;
-use std::f64::consts::{FRAC_PI_2, PI, TAU};
+use std::f64::consts::TAU;
 
 /// Configuration of an [`ImageStage`]. Distances in m, angles in rad.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,6 +88,10 @@ pub struct ImageStageConfig {
     pub highpass_sigma_m: f64,
     /// Floor (dB) of the high-passed / normalised image.
     pub floor_db: f32,
+    /// Draw the scan image north-up at the radar's mid position (`true`) instead of in the
+    /// radar frame at mid time (`false`): integrating north-up images into a north-up frame
+    /// needs only translations and small rotations (the contiguous-run warp).
+    pub north_up: bool,
 }
 
 impl ImageStageConfig {
@@ -91,6 +108,7 @@ impl ImageStageConfig {
             normalise: false,
             highpass_sigma_m: 4.0,
             floor_db: 0.0,
+            north_up: true,
         }
     }
 
@@ -131,7 +149,16 @@ pub struct ScanImage {
     width: usize,
     linear: Vec<f32>,
     world_from_radar: Pose2,
+    /// The image frame in the radar frame at mid time: the image is drawn north-up at the
+    /// radar's mid position, so this is the rotation by −yaw (identity for [`ScanImage::new`]).
+    radar_from_image: Pose2,
     valid_cells: usize,
+    /// Per image row, the columns `lo..hi` that may hold data (0 outside): the plan's
+    /// reach, so that warps skip the empty corners. All columns for [`ScanImage::new`].
+    spans: Vec<(u32, u32)>,
+    /// Every cell holding data is within this many cells of the image centre (∞ for
+    /// [`ScanImage::new`]).
+    reach_px: f64,
 }
 
 impl ScanImage {
@@ -141,7 +168,10 @@ impl ScanImage {
             width,
             linear: vec![0.0; width * width],
             world_from_radar: Pose2::identity(),
+            radar_from_image: Pose2::identity(),
             valid_cells: 0,
+            spans: vec![(0, width as u32); width],
+            reach_px: f64::INFINITY,
         }
     }
 
@@ -160,8 +190,17 @@ impl ScanImage {
         self.world_from_radar
     }
 
+    /// The pose of the image's own frame (its grid: x right, y up, origin at the centre) in
+    /// the world: `world_from_radar ∘ radar_from_image`. For an image made by
+    /// [`ImageStage::scan_image_into`] that is `(x_mid, y_mid, 0)`: north-up at the radar.
+    pub fn world_from_image(&self) -> Pose2 {
+        self.world_from_radar.compose(&self.radar_from_image)
+    }
+
     /// The same image with its frame at another pose (`world_from_radar`): for a caller
     /// that re-registers scans (e.g. at a filter's corrected pose) after they were made.
+    /// The image stays attached to the radar (`radar_from_image` is kept): a yaw correction
+    /// turns the image with the radar.
     pub fn moved(&self, world_from_radar: Pose2) -> Self {
         Self { world_from_radar, ..self.clone() }
     }
@@ -242,6 +281,10 @@ pub struct ImageStage {
     cnt: Vec<f32>,
     maps: Vec<AffineMap>,
     blur: Option<Blur>,
+    /// Per image row, the hull `lo..hi` of the plan's valid cells (see [`ScanImage`]).
+    spans: Vec<(u32, u32)>,
+    /// The farthest valid cell centre of the plan from the image centre (cells).
+    reach_px: f64,
 }
 
 impl ImageStage {
@@ -258,6 +301,31 @@ impl ImageStage {
         let grid = CartesianGrid::square(cfg.width, cfg.cell_m, ImageFrame::World);
         let plan = CartesianPlan::new(&geo, &grid, &[Pose2::identity()])?.with_fill(f32::NAN);
         let cells = grid.cells();
+        let w = cfg.width;
+        let mut spans = vec![(u32::MAX, 0u32); w];
+        plan.for_each_valid_run(|mut start, mut len| {
+            // A run of the general table may continue onto the next row.
+            while len > 0 {
+                let (row, col) = (start / w, start % w);
+                let take = len.min(w - col);
+                if let Some(s) = spans.get_mut(row) {
+                    *s = (s.0.min(col as u32), s.1.max((col + take) as u32));
+                }
+                start += take;
+                len -= take;
+            }
+        });
+        let c = (w as f64 - 1.0) / 2.0;
+        let mut reach_px = 0.0f64;
+        for (row, s) in spans.iter_mut().enumerate() {
+            if s.0 >= s.1 {
+                *s = (0, 0);
+            } else {
+                let dy = row as f64 - c;
+                let dx = (s.0 as f64 - c).abs().max((s.1 as f64 - 1.0 - c).abs());
+                reach_px = reach_px.max(dx.hypot(dy));
+            }
+        }
         let sigma_cells = cfg.highpass_sigma_m / cfg.cell_m;
         let blur = if cfg.highpass_sigma_m > 0.0 { Some(Blur::new(cfg.width, sigma_cells)?) } else { None };
         Ok(Self {
@@ -277,6 +345,8 @@ impl ImageStage {
             cnt: vec![0.0; cells],
             maps: Vec::with_capacity(16),
             blur,
+            spans,
+            reach_px,
         })
     }
 
@@ -335,8 +405,15 @@ impl ImageStage {
                 dst.copy_from_slice(src);
             }
         }
-        // Motion-compensated polar resampling.
-        let ref_inv = world_from_radar_mid.inverse();
+        // Motion-compensated polar resampling into the north-up image frame at the mid position.
+        let (world_from_image, shift) = if self.cfg.north_up {
+            // Output row a (world direction θ_a) is seen by the radar row nearest θ_a − yaw_mid.
+            let shift = ((world_from_radar_mid.yaw_rad / step).round() as i64).rem_euclid(n as i64) as usize;
+            (Pose2::new(world_from_radar_mid.x_m, world_from_radar_mid.y_m, 0.0), shift)
+        } else {
+            (world_from_radar_mid, 0)
+        };
+        let ref_inv = world_from_image.inverse();
         let r0 = self.range.first_m;
         let inv_dr = 1.0 / self.range.step_m;
         let g_max = (bins - 1) as f64;
@@ -345,14 +422,15 @@ impl ImageStage {
         let g_hi = g_max as f32 + 1e-4;
         let (r0f, inv_drf, dh2f, inv_stepf) = (r0 as f32, inv_dr as f32, dh2 as f32, inv_step as f32);
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
-            // radar_a_from_ref = (ref⁻¹ ∘ world_from_radar_a)⁻¹
-            let k_from_ref = if self.cfg.motion_compensation {
-                ref_inv.compose(&world_from_radar_rows[a]).inverse()
-            } else {
-                Pose2::identity()
+            // radar_k_from_image = (image⁻¹ ∘ world_from_radar_k)⁻¹, k the row looking along θ_a.
+            let k = if a >= shift { a - shift } else { a + n - shift };
+            let world_from_radar_k = match world_from_radar_rows.get(k) {
+                Some(p) if self.cfg.motion_compensation => *p,
+                _ => world_from_radar_mid,
             };
+            let k_from_ref = ref_inv.compose(&world_from_radar_k).inverse();
             let (s, c) = k_from_ref.yaw_rad.sin_cos();
-            // Direction of row a seen from radar a, and its origin.
+            // Direction of row a seen from radar k, and its origin.
             let (ux, uy) = ((c * ca - s * sa) as f32, (s * ca + c * sa) as f32);
             let (tx, ty) = (k_from_ref.x_m as f32, k_from_ref.y_m as f32);
             // Pass 1 (vectorised, f32: ≲1e-6 rad, ≲1e-5 m): polar coordinates of every bin.
@@ -385,6 +463,9 @@ impl ImageStage {
         let valid = db_to_linear_valid(&mut out.linear, &self.image);
         out.valid_cells = valid;
         out.world_from_radar = world_from_radar_mid;
+        out.radar_from_image = world_from_radar_mid.inverse().compose(&world_from_image);
+        out.spans.clone_from(&self.spans);
+        out.reach_px = self.reach_px;
         Ok(())
     }
 
@@ -407,7 +488,7 @@ impl ImageStage {
         }
         self.maps.clear();
         for s in scans {
-            let b_from_a = image_from_world.compose(&s.world_from_radar);
+            let b_from_a = image_from_world.compose(&s.world_from_image());
             self.maps.push(AffineMap::new(w, self.cfg.cell_m, &b_from_a));
         }
         // Row by row: every scan's contribution to one output row in two L1-resident row
@@ -420,7 +501,7 @@ impl ImageStage {
             acc.fill(0.0);
             cnt.fill(0.0);
             for (s, m) in scans.iter().zip(&self.maps) {
-                warp_row(&s.linear, w, m, i, acc, cnt);
+                warp_row_within(&s.linear, w, Some(&s.spans), s.reach_px, m, i, acc, cnt);
             }
             for ((o, &a), &c) in o_row.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
                 let ok = c > 0.5;
@@ -533,7 +614,8 @@ fn bilinear_zero(src: &[f32], w: usize, x: f64, y: f64) -> (f32, f32) {
 }
 
 /// Adds the warped `src` (linear power, 0 = empty) into `acc` and its warped valid mask into
-/// `cnt`. Each output row's interior span (all four taps inside) runs without border checks.
+/// `cnt` (whole images; the tests' reference for the row-wise warp).
+#[cfg(test)]
 fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &mut [f32]) {
     for (i, (acc_row, cnt_row)) in acc.chunks_exact_mut(w).zip(cnt.chunks_exact_mut(w)).enumerate() {
         warp_row(src, w, m, i, acc_row, cnt_row);
@@ -541,7 +623,27 @@ fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &
 }
 
 /// Output row `i` of [`warp_accumulate`] into the row buffers `acc_row`, `cnt_row` (W each).
+#[cfg(test)]
 fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32], cnt_row: &mut [f32]) {
+    warp_row_within(src, w, None, f64::INFINITY, m, i, acc_row, cnt_row)
+}
+
+/// [`warp_row`] where `spans[y]` (if given) bounds the columns of source row `y` that may
+/// hold data (`lo..hi`; the cells outside are 0): output cells whose four taps all fall
+/// outside are skipped (they add 0 to both sums). Used on the small-rotation path; on the
+/// per-cell path the output columns whose source point is farther than `reach_px` cells
+/// (+2) from the source image's centre are skipped likewise (the data disc of the plan).
+#[allow(clippy::too_many_arguments)]
+fn warp_row_within(
+    src: &[f32],
+    w: usize,
+    spans: Option<&[(u32, u32)]>,
+    reach_px: f64,
+    m: &AffineMap,
+    i: usize,
+    acc_row: &mut [f32],
+    cnt_row: &mut [f32],
+) {
     let hi = (w - 1) as f64;
     let len = src.len();
     if acc_row.len() < w || cnt_row.len() < w || len != w * w {
@@ -567,12 +669,32 @@ fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32],
         let j_lo = if lo > up { w } else { (lo.ceil() as usize + 1).min(w) };
         let j_hi = if lo > up { w } else { ((up.floor().max(0.0) as usize).saturating_sub(1)).min(w - 1) + 1 };
         let (j_lo, j_hi) = if j_lo >= j_hi { (w, w) } else { (j_lo, j_hi) };
-        for j in (0..j_lo.min(w)).chain(j_hi.max(j_lo).min(w)..w) {
+        if m.a00 >= SMALL_ROTATION_COS {
+            // Only the columns whose taps can reach the source rows' data.
+            let (ja, jb) = match spans {
+                Some(sp) => data_columns(sp, w, m, i),
+                None => (0, w),
+            };
+            for j in (ja..j_lo.min(jb)).chain(j_hi.max(j_lo).max(ja)..jb) {
+                let (x, y) = m.at(i, j);
+                let (v, c) = bilinear_zero(src, w, x, y);
+                acc_row[j] += v;
+                cnt_row[j] += c;
+            }
+            let (ra, rb) = (j_lo.max(ja), j_hi.min(jb));
+            if ra < rb {
+                warp_runs(src, w, m, i, ra, rb, acc_row, cnt_row);
+            }
+            return;
+        }
+        let (da, db) = disc_columns(w, reach_px, m, i);
+        for j in (da..j_lo.min(db)).chain(j_hi.max(j_lo).max(da)..db) {
             let (x, y) = m.at(i, j);
             let (v, c) = bilinear_zero(src, w, x, y);
             acc_row[j] += v;
             cnt_row[j] += c;
         }
+        let (j_lo, j_hi) = (j_lo.max(da), j_hi.min(db));
         if j_lo >= j_hi {
             return;
         }
@@ -644,6 +766,131 @@ fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32],
     }
 }
 
+/// The output columns `ja..jb` of row `i` (for `a00 > 0`) whose bilinear taps can touch a
+/// source cell inside `spans` (per source row, the columns `lo..hi` that may hold data):
+/// the hull of the spans of the source rows this output row crosses, widened by one cell.
+fn data_columns(spans: &[(u32, u32)], w: usize, m: &AffineMap, i: usize) -> (usize, usize) {
+    let (x0, y0) = m.at(i, 0);
+    let (_, y1) = m.at(i, w - 1);
+    let (ya, yb) = (y0.min(y1).floor() - 1.0, y0.max(y1).floor() + 2.0);
+    let (ya, yb) = (ya.clamp(0.0, w as f64) as usize, yb.clamp(0.0, w as f64) as usize);
+    let (mut lo, mut hi) = (u32::MAX, 0u32);
+    for &(a, b) in spans.get(ya..yb).unwrap_or(&[]) {
+        if a < b {
+            lo = lo.min(a);
+            hi = hi.max(b);
+        }
+    }
+    if lo >= hi || m.a00 <= 0.0 {
+        return (0, if lo >= hi { 0 } else { w });
+    }
+    // Taps floor(x), floor(x)+1 meet lo..hi iff lo − 1 ≤ x < hi; x(j) = x0 + a00·j.
+    let ja = ((lo as f64 - 1.0 - x0) / m.a00).floor() - 1.0;
+    let jb = ((hi as f64 - x0) / m.a00).ceil() + 1.0;
+    (ja.clamp(0.0, w as f64) as usize, jb.clamp(0.0, w as f64) as usize)
+}
+
+/// The output columns `ja..jb` of row `i` whose source point lies within `reach_px + 2`
+/// cells of the source image's centre (all columns for an infinite reach). The map is a
+/// rotation: along the row the source point moves by a unit vector, so this is a chord.
+fn disc_columns(w: usize, reach_px: f64, m: &AffineMap, i: usize) -> (usize, usize) {
+    if !reach_px.is_finite() {
+        return (0, w);
+    }
+    let c = (w as f64 - 1.0) / 2.0;
+    let (x0, y0) = m.at(i, 0);
+    let (ex, ey) = (x0 - c, y0 - c);
+    let (dx, dy) = (m.a00, m.a10);
+    let rho = reach_px + 2.0;
+    let b = ex * dx + ey * dy;
+    let disc = b * b - (ex * ex + ey * ey) + rho * rho;
+    if !(disc >= 0.0) {
+        return (0, 0);
+    }
+    let h = disc.sqrt();
+    let (ja, jb) = ((-b - h).floor() - 1.0, (-b + h).ceil() + 2.0);
+    (ja.clamp(0.0, w as f64) as usize, jb.clamp(0.0, w as f64) as usize)
+}
+
+/// Warps with a rotation below ≈20° (cos φ ≥ this) take the contiguous-run path.
+const SMALL_ROTATION_COS: f64 = 0.94;
+
+/// Ramp 0, 1, 2, … as f32 (the run offsets `t` of [`warp_runs`], so that its blend loop reads
+/// them as a slice and vectorises).
+static RAMP: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+
+/// Longest run of [`warp_runs`] (longer runs are split).
+const RAMP_LEN: usize = 4096;
+
+fn ramp(len: usize) -> &'static [f32] {
+    let r = RAMP.get_or_init(|| (0..RAMP_LEN).map(|t| t as f32).collect());
+    r.get(..len).unwrap_or(r)
+}
+
+/// The interior span `j_lo..j_hi` of output row `i` (all four taps inside) for a small
+/// rotation (`a00 = cos φ ≥ 0.94`): split into runs of cells whose taps sit at a constant
+/// offset (`floor(x) − j` and `floor(y)` constant), so that the four taps of a run are two
+/// contiguous slices of two source rows and the weights are linear in the column: the
+/// same bilinear values as the per-cell gather, as packed arithmetic. A run ends where
+/// `floor(y)` steps (every ≈ 1/|sin φ| cells) or `floor(x) − j` steps (every
+/// ≈ 1/(1 − cos φ) cells); a pure translation is one run per row.
+#[allow(clippy::too_many_arguments)]
+fn warp_runs(src: &[f32], w: usize, m: &AffineMap, i: usize, j_lo: usize, j_hi: usize, acc_row: &mut [f32], cnt_row: &mut [f32]) {
+    let du = m.a00 - 1.0; // ≤ 0: x − j drifts down by 1 − cos φ per cell
+    let dv = m.a10;
+    let mk = |v: f32| if v > 0.0 { 1.0f32 } else { 0.0 };
+    let mut j = j_lo;
+    while j < j_hi {
+        let (x, y) = m.at(i, j);
+        let (xf, yf) = (x.floor(), y.floor());
+        let (u, v) = (x - xf, y - yf);
+        let mut len = j_hi - j;
+        // u + du·t ≥ 0 for t ≤ u/(−du); v + dv·t in [0, 1) for t < (1 − v)/dv or t ≤ v/(−dv).
+        if du < 0.0 {
+            len = len.min((u / -du).floor().min(1e9) as usize + 1);
+        }
+        if dv > 0.0 {
+            len = len.min(((1.0 - v) / dv).ceil().clamp(1.0, 1e9) as usize);
+        } else if dv < 0.0 {
+            len = len.min((v / -dv).floor().min(1e9) as usize + 1);
+        }
+        let len = len.clamp(1, RAMP_LEN);
+        let (x0, y0) = (xf as i64, yf as i64);
+        let base = (y0.max(0) as usize) * w + x0.max(0) as usize;
+        let taps = (x0 >= 0 && y0 >= 0 && (x0 as usize) + len < w && (y0 as usize) + 1 < w)
+            .then(|| (src.get(base..base + len + 1), src.get(base + w..base + w + len + 1)));
+        let (Some((Some(r0), Some(r1))), Some(acc), Some(cnt)) = (taps, acc_row.get_mut(j..j + len), cnt_row.get_mut(j..j + len)) else {
+            // Rounding at a run's end put a tap outside: this cell by the per-cell path.
+            let (vv, cc) = bilinear_zero(src, w, x, y);
+            if let (Some(a), Some(c)) = (acc_row.get_mut(j), cnt_row.get_mut(j)) {
+                *a += vv;
+                *c += cc;
+            }
+            j += 1;
+            continue;
+        };
+        let (r0a, r0b, r1a, r1b) = (&r0[..len], &r0[1..=len], &r1[..len], &r1[1..=len]);
+        let t = ramp(len);
+        if t.len() < len {
+            return; // unreachable: len ≤ RAMP_LEN
+        }
+        let (uf, duf, vf, dvf) = (u as f32, du as f32, v as f32, dv as f32);
+        for k in 0..len {
+            let fx = uf + duf * t[k];
+            let fy = vf + dvf * t[k];
+            let (p00, p01, p10, p11) = (r0a[k], r0b[k], r1a[k], r1b[k]);
+            let top = p00 + fx * (p01 - p00);
+            let bot = p10 + fx * (p11 - p10);
+            acc[k] += top + fy * (bot - top);
+            let (m00, m01, m10, m11) = (mk(p00), mk(p01), mk(p10), mk(p11));
+            let mt = m00 + fx * (m01 - m00);
+            let mb = m10 + fx * (m11 - m10);
+            cnt[k] += mt + fy * (mb - mt);
+        }
+        j += len;
+    }
+}
+
 /// Bilinear sample of the (n, bins) polar grid at fractional (row, bin), rows wrapping
 /// (row n ≡ row 0), `gf` in [0, bins−1]. NaN neighbours propagate.
 #[inline(always)]
@@ -661,10 +908,11 @@ fn sample_polar(full: &[f32], n: usize, bins: usize, af: f64, gf: f64) -> f32 {
     lo * (1.0 - wa) + hi * wa
 }
 
-/// atan2 to ~1e-8 rad without libm: octant reduction, one argument halving
+/// (Test reference of [`fast_atan2_f32`].) atan2 to ~1e-8 rad without libm: octant reduction, one argument halving
 /// (atan z = 2·atan(z / (1 + √(1+z²))), |z| ≤ tan π/8) and an odd Taylor series to z¹⁵.
-#[inline(always)]
+#[cfg(test)]
 fn fast_atan2(y: f64, x: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, PI};
     let (ax, ay) = (x.abs(), y.abs());
     let mx = ax.max(ay);
     let z = if mx > 0.0 { ax.min(ay) / mx } else { 0.0 };
@@ -745,6 +993,9 @@ struct Blur {
     hup_b: Vec<f32>,
     /// Bilinear upsampling table (k > 1): for fine index i, coarse (i0, i1, weight of i1).
     up: Vec<(u32, u32, f32)>,
+    /// Row buffers of the decimation (k > 1): W each.
+    row_s: Vec<f32>,
+    row_c: Vec<f32>,
 }
 
 /// Above this σ (cells) the blur runs on a decimated grid.
@@ -805,6 +1056,8 @@ impl Blur {
             hup_a: vec![0.0; if dec { wc * width } else { 0 }],
             hup_b: vec![0.0; if dec { wc * width } else { 0 }],
             up,
+            row_s: vec![0.0; if dec { width } else { 0 }],
+            row_c: vec![0.0; if dec { width } else { 0 }],
         })
     }
 
@@ -828,7 +1081,7 @@ impl Blur {
             return;
         }
         let wc = w / k;
-        decimate_valid(img, w, k, &mut self.coarse_a, &mut self.coarse_b);
+        decimate_valid(img, w, k, &mut self.coarse_a, &mut self.coarse_b, &mut self.row_s, &mut self.row_c);
         fir2(&mut self.coarse_a, &mut self.tmp_a, wc, &self.taps, &mut self.pad);
         fir2(&mut self.coarse_b, &mut self.tmp_b, wc, &self.taps, &mut self.pad);
         // Upsample along x once per coarse row, then along y per fine row, fused with the
@@ -860,25 +1113,30 @@ impl Blur {
 }
 
 /// k×k block means of the valid values (NaN = 0) and of the valid mask of the (w, w) image
-/// into the (w/k, w/k) `sum` and `count`.
-fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut [f32]) {
+/// into the (w/k, w/k) `sum` and `count`. The k fine rows of a block row are first summed
+/// into the row buffers `rs`, `rc` (w each; contiguous adds, vectorised), then each row
+/// buffer is summed in blocks of k (a k-th of the cells).
+fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
     let wc = w / k;
-    sum.fill(0.0);
-    count.fill(0.0);
-    for i in 0..wc * k {
-        let Some(row) = img.get(i * w..i * w + wc * k) else { return };
-        let (Some(s), Some(c)) = (sum.get_mut((i / k) * wc..(i / k + 1) * wc), count.get_mut((i / k) * wc..(i / k + 1) * wc)) else { return };
-        for ((s, c), blk) in s.iter_mut().zip(c.iter_mut()).zip(row.chunks_exact(k)) {
-            for &v in blk {
+    let inv = 1.0 / (k * k) as f32;
+    let (Some(rs), Some(rc)) = (rs.get_mut(..wc * k), rc.get_mut(..wc * k)) else { return };
+    for (ci, (s_row, c_row)) in sum.chunks_exact_mut(wc).zip(count.chunks_exact_mut(wc)).enumerate().take(wc) {
+        rs.fill(0.0);
+        rc.fill(0.0);
+        for r in 0..k {
+            let i = ci * k + r;
+            let Some(row) = img.get(i * w..i * w + wc * k) else { return };
+            for ((s, c), &v) in rs.iter_mut().zip(rc.iter_mut()).zip(row) {
                 let ok = !v.is_nan();
                 *s += if ok { v } else { 0.0 };
-                *c += ok as u32 as f32;
+                *c += if ok { 1.0 } else { 0.0 };
             }
         }
+        for ((s, c), (bs, bc)) in s_row.iter_mut().zip(c_row.iter_mut()).zip(rs.chunks_exact(k).zip(rc.chunks_exact(k))) {
+            *s = bs.iter().sum::<f32>() * inv;
+            *c = bc.iter().sum::<f32>() * inv;
+        }
     }
-    let inv = 1.0 / (k * k) as f32;
-    sum.iter_mut().for_each(|v| *v *= inv);
-    count.iter_mut().for_each(|v| *v *= inv);
 }
 
 /// Mirror index (scipy `reflect`: … 1 0 | 0 1 … n−1 | n−1 n−2 …).
@@ -1013,7 +1271,22 @@ mod tests {
         let mut rng = Rng::new(5);
         let src: Vec<f32> = (0..w * w).map(|_| if rng.uniform() < 0.2 { 0.0 } else { rng.uniform() as f32 + 0.01 }).collect();
         let mask: Vec<f32> = src.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
-        for pose in [Pose2::new(3.1, -1.7, 0.4), Pose2::new(0.0, 0.0, 0.0), Pose2::new(-20.0, 5.0, -2.9), Pose2::new(0.2, 0.1, std::f64::consts::FRAC_PI_2)] {
+        // Per-cell gathers (0.4, −2.9, π/2 rad) and the contiguous runs of small rotations
+        // (|φ| < 20°: 0, 1e-9, ±0.01, −0.2, 0.33, −0.34 rad; translations by fractions of a cell).
+        let poses = [
+            Pose2::new(3.1, -1.7, 0.4),
+            Pose2::new(0.0, 0.0, 0.0),
+            Pose2::new(-20.0, 5.0, -2.9),
+            Pose2::new(0.2, 0.1, std::f64::consts::FRAC_PI_2),
+            Pose2::new(0.37, -0.61, 0.0),
+            Pose2::new(0.1, 0.05, 1e-9),
+            Pose2::new(1.3, -2.2, 0.01),
+            Pose2::new(-0.45, 0.77, -0.01),
+            Pose2::new(-4.45, 2.77, -0.2),
+            Pose2::new(5.0, 3.0, 0.33),
+            Pose2::new(2.0, 0.0, -0.34),
+        ];
+        for pose in poses {
             let m = AffineMap::new(w, 0.7, &pose);
             let mut acc = vec![0.0; w * w];
             let mut cnt = vec![0.0; w * w];
@@ -1139,13 +1412,89 @@ mod tests {
         assert_ne!(peak, peak2);
     }
 
+    /// The image is north-up at the radar's mid position whatever the radar's yaw: a target
+    /// lands at its world offset from the mid position, and with the rows' poses turning
+    /// through the revolution the motion compensation still places it.
+    #[test]
+    fn scan_image_is_north_up_at_the_mid_position() {
+        let (stage, r) = stage_for_tests(128, 0.5);
+        let mut stage = ImageStage::new(&r, ImageStageConfig { north_up: true, ..*stage.config() }).unwrap();
+        let n = 360;
+        let step = TAU / n as f64;
+        for yaw0 in [1.0f64, -2.4, 3.0] {
+            let pose = |a: usize| Pose2::new(5.0 + 3.0 * a as f64 / n as f64, -7.0, yaw0 + 0.1 * a as f64 / n as f64);
+            let target = (5.0 + 1.5 - 9.0, -7.0 + 14.0); // world
+            let rows: Vec<Pose2> = (0..n).map(pose).collect();
+            let mut power = vec![0.0f32; n * r.len()];
+            for a in 0..n {
+                let (qx, qy) = rows[a].inverse().transform_point(target.0, target.1);
+                let (rng_m, az) = (qx.hypot(qy), qy.atan2(qx).rem_euclid(TAU));
+                let da = wrap_angle_f(az - a as f64 * step).abs() / step;
+                for (g, &rg) in r.iter().enumerate() {
+                    let dg = (rg - rng_m).abs() / 0.25;
+                    power[a * r.len() + g] = (40.0 * (-(da * da + dg * dg) / 2.0).exp()) as f32;
+                }
+            }
+            let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
+            let mid = Pose2::new(6.5, -7.0, yaw0 + 0.05);
+            let mut img = ScanImage::new(128);
+            stage.scan_image_into(&az, &power, mid, &rows, &mut img).unwrap();
+            let f = img.world_from_image();
+            assert!((f.x_m - 6.5).abs() < 1e-12 && (f.y_m + 7.0).abs() < 1e-12 && f.yaw_rad.abs() < 1e-12, "{f:?}");
+            assert_eq!(img.world_from_radar(), mid);
+            let peak = (0..128 * 128).max_by(|&a, &b| img.linear[a].total_cmp(&img.linear[b])).unwrap();
+            let (i, j) = (peak / 128, peak % 128);
+            let (x, y) = ((j as f64 - 63.5) * 0.5, (63.5 - i as f64) * 0.5);
+            assert!((x - (target.0 - 6.5)).abs() <= 0.6 && (y - (target.1 + 7.0)).abs() <= 0.6, "yaw {yaw0}: peak at ({x}, {y})");
+            // A moved image keeps its attachment to the radar: turned by the yaw change.
+            let m = img.moved(Pose2::new(0.0, 0.0, mid.yaw_rad + 0.2));
+            assert!((m.world_from_image().yaw_rad - 0.2).abs() < 1e-12);
+        }
+    }
+
+    /// Skipping the output cells whose taps miss the source rows' data spans (run path) or
+    /// the data disc (gather path) changes nothing: the same integrated image as with every
+    /// column taken.
+    #[test]
+    fn data_spans_skip_only_empty_cells() {
+        for north_up in [true, false] {
+        let (stage, r) = stage_for_tests(160, 0.6);
+        let mut stage = ImageStage::new(&r, ImageStageConfig { north_up, ..*stage.config() }).unwrap();
+        let n = 360;
+        let mut rng = Rng::new(4);
+        let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+        let mut scans = Vec::new();
+        for k in 0..3 {
+            let power: Vec<f32> = (0..n * r.len()).map(|_| (10.0 + 5.0 * rng.uniform()) as f32).collect();
+            let pose = Pose2::new(4.0 * k as f64, 1.5 * k as f64, 0.3 * k as f64);
+            let mut s = ScanImage::new(160);
+            stage.scan_image_into(&az, &power, pose, &vec![pose; n], &mut s).unwrap();
+            assert!(s.spans.iter().any(|&(a, b)| a > 0 && b < 160 && a < b));
+            scans.push(s.moved(Pose2::new(pose.x_m, pose.y_m, pose.yaw_rad + 0.004 * k as f64)));
+        }
+        let full: Vec<ScanImage> = scans.iter().map(|s| ScanImage { spans: vec![(0, 160); 160], reach_px: f64::INFINITY, ..s.clone() }).collect();
+        // Runs (small rotations) and the per-cell gathers (0.9, −2.5 rad) with the disc limit.
+        for image_from_world in [Pose2::new(-3.3, -1.2, 0.0), Pose2::new(-3.3, -1.2, 0.05), Pose2::new(-3.3, -1.2, 0.9), Pose2::new(8.0, 2.0, -2.5)] {
+            let mut a = vec![0.0; 160 * 160];
+            let mut b = vec![0.0; 160 * 160];
+            let fa = stage.integrate_into(&[&scans[0], &scans[1], &scans[2]], image_from_world, &mut a).unwrap();
+            let fb = stage.integrate_into(&[&full[0], &full[1], &full[2]], image_from_world, &mut b).unwrap();
+            assert_eq!(fa, fb);
+            for (x, y) in a.iter().zip(&b) {
+                assert!(x.is_nan() == y.is_nan() && (x.is_nan() || (x - y).abs() < 1e-4), "{x} vs {y}");
+            }
+        }
+    }
+    }
+
     fn wrap_angle_f(a: f64) -> f64 {
         crate::pose::wrap_angle(a)
     }
 
     #[test]
     fn integrated_image_of_identical_scans_is_the_scan() {
-        let (mut stage, r) = stage_for_tests(96, 0.6);
+        let (stage, r) = stage_for_tests(96, 0.6);
+        let mut stage = ImageStage::new(&r, ImageStageConfig { north_up: false, ..*stage.config() }).unwrap();
         let n = 360;
         let mut rng = Rng::new(2);
         let power: Vec<f32> = (0..n * r.len()).map(|_| (10.0 + 5.0 * rng.uniform()) as f32).collect();
@@ -1157,8 +1506,10 @@ mod tests {
         stage.scan_image_into(&az, &power, pose, &rows, &mut a).unwrap();
         stage.scan_image_into(&az, &power, pose, &rows, &mut b).unwrap();
         let mut out = vec![0.0; 96 * 96];
-        // image frame = the scan's own frame: identity warp.
-        let frac = stage.integrate_into(&[&a, &b], pose.inverse(), &mut out).unwrap();
+        // image frame = the scan's own frame (here the radar frame): identity warp.
+        let f = a.world_from_image();
+        assert!((f.yaw_rad - 0.7).abs() < 1e-12 && (f.x_m - 10.0).abs() < 1e-12 && (f.y_m + 4.0).abs() < 1e-12, "{f:?}");
+        let frac = stage.integrate_into(&[&a, &b], a.world_from_image().inverse(), &mut out).unwrap();
         assert!(frac > 0.3);
         let mut checked = 0;
         for (o, &l) in out.iter().zip(&a.linear) {

@@ -352,11 +352,15 @@ fn pow2_poly(t: f32) -> f32 {
         L * L * L * L * L * L / 720.0,
         L * L * L * L * L * L * L / 5040.0,
     ];
-    // Round to nearest by the 1.5·2^23 trick (vectorises without SSE4.1 `round`).
-    let n = (t + 12_582_912.0) - 12_582_912.0;
+    // Round to nearest by the 1.5·2^23 trick (vectorises without SSE4.1 `round`); the sum's
+    // low mantissa bits are n itself, so 2^n comes from integer lanes too (no float → int
+    // conversion, whose saturating semantics keep LLVM from vectorising the loop).
+    let big = t + 12_582_912.0;
+    let n = big - 12_582_912.0;
     let f = t - n;
     let p = C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * (C[5] + f * (C[6] + f * C[7]))))));
-    p * f32::from_bits((((n as i32) + 127) as u32) << 23)
+    let ni = (big.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    p * f32::from_bits((ni.wrapping_add(127) as u32) << 23)
 }
 
 /// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
@@ -389,14 +393,17 @@ pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
     let mut valid = 0usize;
     for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
         let mut ok = true;
+        let mut n_ok = 0u32;
         for (d, &v) in d.iter_mut().zip(s) {
-            let finite = v.is_finite();
+            // `abs() < ∞` is false for NaN and ±∞: one packed compare.
+            let finite = v.abs() < f32::INFINITY;
             let t = if finite { v * k2 } else { 0.0 };
             ok &= t.abs() <= 125.0;
             let e = pow2_poly(t.clamp(-125.0, 125.0));
             *d = if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 };
-            valid += finite as usize;
+            n_ok += finite as u32;
         }
+        valid += n_ok as usize;
         if !ok {
             for (d, &v) in d.iter_mut().zip(s) {
                 *d = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };

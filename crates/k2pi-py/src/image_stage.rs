@@ -57,7 +57,8 @@ pub struct PyImageStage {
 impl PyImageStage {
     #[new]
     #[pyo3(signature = (range_m, azimuths, width, cell_m, *, gate_min_m = 4.0, max_azimuth_gap_rad = 4f64.to_radians(),
-        height_difference_m = 0.0, motion_compensation = true, normalise = false, highpass_sigma_m = 0.0, floor_db = 0.0))]
+        height_difference_m = 0.0, motion_compensation = true, normalise = false, highpass_sigma_m = 0.0, floor_db = 0.0,
+        north_up = true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -72,6 +73,7 @@ impl PyImageStage {
         normalise: bool,
         highpass_sigma_m: f64,
         floor_db: f32,
+        north_up: bool,
     ) -> PyResult<Self> {
         let r = array_arg::<f64>(range_m, "range_m", "float64", 1)?;
         let rs = slice(&r, "range_m")?;
@@ -86,9 +88,17 @@ impl PyImageStage {
             normalise,
             highpass_sigma_m,
             floor_db,
+            north_up,
         };
         let inner = py.detach(|| ImageStage::new(rs, cfg)).py()?;
         Ok(Self { inner })
+    }
+
+    /// `True` if scan images are drawn north-up at the radar's mid position (else in the
+    /// radar frame at mid time).
+    #[getter]
+    fn north_up(&self) -> bool {
+        self.inner.config().north_up
     }
 
     /// (azimuths per revolution, width) of the plan.
@@ -158,7 +168,8 @@ impl PyImageStage {
     }
 }
 
-/// One scan image: linear power (0 = empty) in its own frame, and that frame's pose.
+/// One scan image: linear power (0 = empty) drawn north-up at the radar's mid position, the
+/// radar's pose at mid time (`world_from_radar`) and the image grid's (`world_from_image`).
 #[pyclass(name = "ScanImage", module = "k2pi._core", frozen)]
 #[derive(Debug)]
 pub struct PyScanImage {
@@ -176,6 +187,14 @@ impl PyScanImage {
     #[getter]
     fn world_from_radar(&self) -> (f64, f64, f64) {
         let p = self.inner.world_from_radar();
+        (p.x_m, p.y_m, p.yaw_rad)
+    }
+    /// The pose of the image's own grid (x right, y up, origin at the centre) in the world,
+    /// (x_m, y_m, yaw_rad): north-up at the radar's mid position when it was made
+    /// (`world_from_radar ∘ radar_from_image`; a `moved` image turns with its radar).
+    #[getter]
+    fn world_from_image(&self) -> (f64, f64, f64) {
+        let p = self.inner.world_from_image();
         (p.x_m, p.y_m, p.yaw_rad)
     }
     /// A copy of this scan with its frame at `world_from_radar` (x_m, y_m, yaw_rad).
