@@ -154,7 +154,8 @@ fn integration(c: &mut Criterion) {
 /// in thread CPU time: the motion-compensated scan image of one revolution (driving at
 /// 4 m/s, heading 30°, turning 3°/s), and the integrated image of three such scans (the
 /// pipeline's `match_scans = 3`) in the north-up frame at the last pose, the middle scan
-/// re-registered with a 0.3° yaw correction as the filter does.
+/// re-registered with a 0.3° yaw correction as the filter does; the same with the scans in
+/// the radar frame (`north_up = false`: rotations by the yaw, per-cell gathers).
 fn image_stage(c: &mut Criterion) {
     let n = 360;
     let r: Vec<f64> = (0..389).map(|g| 3.0 + 0.25 * g as f64).collect();
@@ -185,6 +186,22 @@ fn image_stage(c: &mut Criterion) {
     let mut img = vec![0.0f32; 1024 * 1024];
     c.bench_function("image_stage/integrate_3_scans_highpass/1024,c=0.2", |b| {
         b.iter_custom(|it| cpu_iter(it, || { black_box(stage.integrate_into(&[&scans[0], &moved, &scans[2]], image_from_world, &mut img).expect("integrate")); }))
+    });
+    // The same scans drawn in the radar frame (`north_up = false`, the layout before): the
+    // warps rotate by the vehicle's yaw, per-cell gathers.
+    let mut radar_stage = ImageStage::new(&r, ImageStageConfig { north_up: false, ..cfg }).expect("image stage");
+    let mut radar_scans: Vec<ScanImage> = (0..3).map(|_| ScanImage::new(1024)).collect();
+    for (k, (scan, power)) in radar_scans.iter_mut().zip(&powers).enumerate() {
+        let rows: Vec<Pose2> = (0..n).map(|a| pose_at(k as f64 + a as f64 / n as f64)).collect();
+        radar_stage.scan_image_into(&az, power, pose_at(k as f64 + 0.5), &rows, scan).expect("scan image");
+    }
+    let radar_moved = radar_scans[1].moved(radar_scans[1].world_from_radar().compose(&Pose2::new(0.0, 0.0, 0.3f64.to_radians())));
+    c.bench_function("image_stage/integrate_3_scans_highpass_radar_frame/1024,c=0.2", |b| {
+        b.iter_custom(|it| {
+            cpu_iter(it, || {
+                black_box(radar_stage.integrate_into(&[&radar_scans[0], &radar_moved, &radar_scans[2]], image_from_world, &mut img).expect("integrate"));
+            })
+        })
     });
     if std::env::var_os("K2PI_BENCH_SPLIT").is_some() {
         let mut plain = ImageStage::new(&r, ImageStageConfig { highpass_sigma_m: 0.0, ..cfg }).expect("image stage");

@@ -503,12 +503,18 @@ impl ImageStage {
             for (s, m) in scans.iter().zip(&self.maps) {
                 warp_row_within(&s.linear, w, Some(&s.spans), s.reach_px, m, i, acc, cnt);
             }
+            // A u32 count and plain compares (the sums are never NaN) keep this loop 4 lanes
+            // wide: a usize count and f32::max's NaN rules made it 2.
+            let mut n_ok = 0u32;
             for ((o, &a), &c) in o_row.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
                 let ok = c > 0.5;
-                valid += ok as usize;
-                let db = fast_db(a.max(1e-30) / c.max(1e-6));
+                n_ok += ok as u32;
+                let a1 = if a > 1e-30 { a } else { 1e-30 };
+                let c1 = if c > 1e-6 { c } else { 1e-6 };
+                let db = fast_db(a1 / c1);
                 *o = if ok { db } else { f32::NAN };
             }
+            valid += n_ok as usize;
         }
         let floor = self.cfg.floor_db;
         if let Some(blur) = self.blur.as_mut() {
@@ -1074,9 +1080,10 @@ impl Blur {
             fir2(fa, &mut self.tmp_a, w, &self.taps, &mut self.pad);
             fir2(fb, &mut self.tmp_b, w, &self.taps, &mut self.pad);
             for ((o, &bf), &bw) in img.iter_mut().zip(fa.iter()).zip(fb.iter()) {
-                if !o.is_nan() {
-                    *o = (*o - bf / bw.max(1e-6)).max(floor);
-                }
+                let bw = if bw > 1e-6 { bw } else { 1e-6 };
+                let v = *o - bf / bw;
+                let v = if v > floor { v } else { floor };
+                *o = if o.is_nan() { *o } else { v };
             }
             return;
         }
@@ -1105,7 +1112,9 @@ impl Blur {
             for ((((o, &a0), &a1), &b0), &b1) in o_row.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
                 let bf = a0 + fy * (a1 - a0);
                 let bw = b0 + fy * (b1 - b0);
-                let v = (*o - bf / bw.max(1e-6)).max(floor);
+                let bw = if bw > 1e-6 { bw } else { 1e-6 };
+                let v = *o - bf / bw;
+                let v = if v > floor { v } else { floor };
                 *o = if o.is_nan() { *o } else { v };
             }
         }
