@@ -56,7 +56,7 @@ def _revolutions(scenario: str, seed: int, cache: str | None) -> tuple[Any, list
         for i, r in enumerate(revs):
             for f in _FIELDS:
                 arrays[f"{i}_{f}"] = np.asarray(getattr(r, f))
-        tmp = path.with_suffix(".tmp.npz")
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")  # two workers may simulate one seed
         np.savez(tmp, **arrays)
         os.replace(tmp, path)
     return sim.config, revs
@@ -136,6 +136,25 @@ def _perturbed(revs: list[Any], eps_rad: float) -> list[Any]:
     return out
 
 
+def _smoothed_ate(slam: Any, anchors: list[tuple[int, int, np.ndarray]]) -> float:
+    """ATE (SE(2)-aligned RMSE) of a diagnostic, smoothed trajectory: each revolution's pose
+    re-expressed relative to the newest landmark frame of its time, at that frame's FINAL
+    estimate (the loop closures' corrections reach back through the frames, which are in the
+    state). Not what the pipeline reports (its trajectory is the filter's, causal)."""
+    from k2pi.evaluation import evaluate, se2_to_se3
+    from k2pi.pipeline import compose, inverse
+
+    by_rev = {a[0]: a for a in anchors}
+    rs = [r for r in slam.results if r.true_pose is not None and r.revolution in by_rev]
+    if len(rs) < 3:
+        return math.nan
+    est = np.array([compose(np.array(slam.ekf.frame_pose(by_rev[r.revolution][1])), compose(inverse(by_rev[r.revolution][2]), r.pose)) for r in rs])
+    gt = np.array([r.true_pose for r in rs])
+    t = np.array([r.t_s for r in rs])
+    to3 = lambda p: se2_to_se3(p[:, 0], p[:, 1], p[:, 2])  # noqa: E731
+    return float(evaluate(t, to3(est), t, to3(gt), align_mode="se2")["ate"]["rmse_m"])
+
+
 def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cache: str | None, log_dir: str | None, config: str | None, perturb_rad: float = 0.0) -> dict[str, Any]:
     try:
         os.nice(5)
@@ -162,9 +181,15 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
             return inner(image, valid, psi_k, index, t_s, *rest)
 
         slam._match_and_update = logged  # type: ignore[method-assign]
-    slam.run(revs)
+    anchors: list[tuple[int, int, np.ndarray]] = []  # (revolution, newest frame, its pose then)
+    for rev in revs:
+        r = slam.step(rev)
+        if slam.frames and slam.ekf is not None:
+            f = slam.frames[-1].index
+            anchors.append((r.revolution, f, np.array(slam.ekf.frame_pose(f))))
     cpu = time.process_time() - t0
     m = metrics(slam)
+    smoothed = _smoothed_ate(slam, anchors)
     log = _match_log(slam)
     if log_dir:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
@@ -182,7 +207,7 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
     return {
         "scenario": Path(scenario).stem, "seed": seed, "perturb_rad": perturb_rad, "cpu_s": cpu,
         "ate": m["slam"]["ate"]["rmse_m"], "ate_dr": m["dead_reckoning"]["ate"]["rmse_m"],
-        "ratio": m["ate_ratio_dead_reckoning_over_slam"], "nees_in": m["nees"]["within_95_3dof"],
+        "ratio": m["ate_ratio_dead_reckoning_over_slam"], "ate_smoothed": smoothed, "nees_in": m["nees"]["within_95_3dof"],
         "nees_mean": m["nees"]["mean_3dof"], "nees_above": m["nees"]["above_95_3dof"],
         "loop_pct": m["final_position_error_started_together_pct"], "frames": len(slam.frames),
         "loop_closures": slam.counts.get("loop_closures", 0), "matches": _summary(log),
@@ -212,13 +237,13 @@ def main(argv: list[str] | None = None) -> int:
         rows = [f.result() for f in futs]
     wall = time.perf_counter() - t0
     print(f"# {a.scenario}, overrides {a.set or 'none'}; wall {wall:.0f} s; load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}")
-    print("| run | ATE SLAM | ATE DR | ratio | NEES in bounds (mean, above) | loop | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | ATE SLAM | ATE DR | ratio | (ATE frame-smoothed) | NEES in bounds (mean, above) | loop | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         mm = r["matches"]
         ex_, ey_, eyaw = mm["accepted_error_rms"]
         print(
-            f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | "
+            f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | ({r['ate_smoothed']:.3f} m) | "
             f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_above']:.1f} %) | {r['loop_pct']:.3f} % | {r['frames']} | "
             f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']} | {mm['accepted_wrong']} | {mm['gated_right']} | "
             f"{ex_:.3f}, {ey_:.3f} / {math.degrees(eyaw):.2f} | {r['cpu_s']:.0f} |"

@@ -1,13 +1,15 @@
 """The full ``park`` evaluation (issue 4 §4) on a seed the pipeline was not tuned on
-(tuning used seed 0; this is seed 2). Slow: one ≈1 km, ≈330 s drive simulated and processed.
+(development used seeds 0-3; this is held-out seed 4). Slow: one ≈1 km, ≈330 s drive simulated
+and processed.
 
-The issue's targets, asserted as they stand: ATE RMSE ≤ 0.5 m and ≥ 5× below dead
-reckoning, NEES inside the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses, the loop closing to
-≤ 0.3 % of the distance. Met on this seed (0.28 m, 14×, 98.5 %) before the faster matcher
-landed, NOT after it (ATE 0.74 m): kept as a non-strict xfail. The run is chaotic in the matcher's last bits (before that
-covariance, 1e-6 rad perturbations of the rotation candidates moved NEES between 86 and 94 %
-and the ATE between 0.24 and 0.44 m), and the targets are not met on every seed (seed 1: ATE
-0.65 m; seed 3: NEES 67 %) — docs/pipeline.md has the table."""
+What is asserted strictly: the loop closes to ≤ 0.3 % of the distance, the SLAM ATE is ≤ 1 m
+and ≥ 3× below dead reckoning (a regression guard), and the filter's NEES is inside the
+two-sided 95 % χ²₃ bounds on ≥ 90 % of poses (the issue's target; 99.1 / 99.4 % measured on
+this seed without and with the 1-µrad chaos probe of scripts/park_sweep.py).
+
+The issue's ATE targets (≤ 0.5 m and ≥ 5× below dead reckoning) stay a non-strict xfail: met on
+this seed (0.25 / 0.40 m, 10.8 / 6.7×) but not on held-out seeds 5-7 (0.51-1.22 m), and the
+result is chaotic in the matcher's last bits (docs/pipeline.md, "Session 3")."""
 
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from k2pi.cli import main
 
 from test_pipeline_bad_input import check_outputs
 
-SEED = 2
+SEED = 4
 
 pytestmark = pytest.mark.slow
 
@@ -36,15 +38,17 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     m = park_report["metrics"]
     assert m["path_length_m"] > 900
     assert m["final_position_error_started_together_pct"] <= 0.3
-    # What holds robustly on every seed and matcher build measured in session 2 (ATE 0.24-0.74 m,
-    # 5.3-14x below dead reckoning): a regression guard, looser than the issue's targets below.
+    # A regression guard looser than the issue's ATE targets below (held-out seeds 4-7 measured
+    # 0.25-1.22 m, 2.3-10.8x; this seed 0.25 / 0.40 m).
     assert m["slam"]["ate"]["rmse_m"] <= 1.0
     assert m["ate_ratio_dead_reckoning_over_slam"] >= 3.0
+    # The issue's NEES target, strictly.
+    assert m["nees"]["within_95_3dof"] >= 0.9
     assert park_report["counts"]["loop_closures"] >= 1
     assert park_report["landmark_frames"] >= 40
 
 
-@pytest.mark.xfail(strict=False, reason="issue 4 §4 targets not met robustly: seed 2 gave ATE 0.28 m / NEES 98.5 % with one matcher build and ATE 0.74 m with the next (f32 rounding only; docs/pipeline.md)")
+@pytest.mark.xfail(strict=False, reason="issue 4 §4 ATE targets not met robustly: held-out seeds 4-7 gave 0.25-0.40 / 0.51 / 1.14-1.22 / 0.57-0.83 m (docs/pipeline.md, Session 3)")
 def test_park_issue_targets(park_report: dict[str, Any]) -> None:
     m = park_report["metrics"]
     assert m["slam"]["ate"]["rmse_m"] <= 0.5

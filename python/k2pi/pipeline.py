@@ -391,6 +391,22 @@ def inverse(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rotation_floor(z: np.ndarray, sigma_rad: float) -> np.ndarray:
+    """Covariance of a relative pose ``z = frame_from_vehicle`` whose images are rotated
+    against each other by an error of σ (rad) about the frame's origin: σ² on the angle, the
+    translation moved sideways by ``|t|·σ`` (measured: the errors of matches against older
+    frames are ``(ε, |t|·ε)``), the two correlated."""
+    sy2 = sigma_rad * sigma_rad
+    zt = np.asarray(z, dtype=np.float64)[:2]
+    dist = float(np.hypot(*zt))
+    perp = np.array([-zt[1], zt[0]]) / dist if dist > 1e-9 else np.zeros(2)
+    out = np.zeros((3, 3))
+    out[:2, :2] = dist * dist * sy2 * np.outer(perp, perp)
+    out[2, 2] = sy2
+    out[:2, 2] = out[2, :2] = dist * sy2 * perp
+    return out
+
+
 def _rot3(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -1242,6 +1258,10 @@ class ScanSlam:
     def _match_and_update(
         self, image: np.ndarray, valid: float, psi_k: float, index: int, t_s: float, frames: list[LandmarkFrame] | None = None,
     ) -> list[dict[str, Any]]:
+        """Matches this revolution's image against the candidate frames, all with the prior
+        state (the rotation prior and candidate grid of one match do not depend on the update
+        made with another: one path less by which the last bits of one match move the
+        next), then updates the EKF with each accepted match in turn."""
         assert self.ekf is not None
         m = self.config.matching
         cell = self.config.imaging.cell_m
@@ -1249,8 +1269,10 @@ class ScanSlam:
         if valid < 0.05:
             self._event("image_empty", index, t_s, f"only {100 * valid:.1f} % of the image has data")
             return out
+        pending: list[tuple[dict[str, Any], LandmarkFrame, np.ndarray, np.ndarray]] = []
         for f in self._candidate_frames() if frames is None else frames:
             rec: dict[str, Any] = {"frame": f.index, "accepted": False}
+            out.append(rec)
             # Predicted image rotation: rho = psi_j + dtheta - psi_k with dtheta = theta_c - theta_j.
             zp = np.array(self.ekf.predicted_measurement(f.index))
             rho_pred = float(wrap(f.psi_rad + zp[2] - psi_k))
@@ -1268,13 +1290,11 @@ class ScanSlam:
             except K2piError as exc:
                 self._event("match_failed", index, t_s, f"frame {f.index}: {exc}")
                 rec["reason"] = "match failed"
-                out.append(rec)
                 continue
             rec["psr"] = float(res.psr)
             if not res.accepted:
                 self._count("match_rejected_psr")
                 rec["reason"] = f"psr {res.psr:.1f} < {m.min_psr}"
-                out.append(rec)
                 continue
             # frame_from_vehicle = (0,0,-psi_j) ∘ M ∘ (0,0,psi_k)
             z = compose(compose(np.array([0.0, 0.0, -f.psi_rad]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
@@ -1282,17 +1302,13 @@ class ScanSlam:
             r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
             # Floors: the peak shape knows nothing of the compass error inside each image; a
             # rotation error σ_ψ of the image moves the shift τ sideways by |τ|·σ_ψ.
-            sy = math.radians(m.min_yaw_std_deg)
-            zt = z[:2]
-            dist = float(np.hypot(*zt))
-            perp = np.array([-zt[1], zt[0]]) / dist if dist > 1e-9 else np.zeros(2)
-            r[:2, :2] += np.eye(2) * m.min_translation_std_m**2 + (dist * sy) ** 2 * np.outer(perp, perp)
-            r[2, 2] += sy**2
-            r[:2, 2] += dist * sy * sy * perp
-            r[2, :2] += dist * sy * sy * perp
-            r = 0.5 * (r + r.T)
+            r = r + _rotation_floor(z, math.radians(m.min_yaw_std_deg))
+            r[:2, :2] += np.eye(2) * m.min_translation_std_m**2
             rec["z"] = [float(v) for v in z]
             rec["z_predicted"] = [float(v) for v in zp]
+            pending.append((rec, f, z, r))
+        for rec, f, z, r in pending:
+            r = 0.5 * (r + r.T)
             rec["r"] = [[float(v) for v in row] for row in r]
             try:
                 if not np.all(np.isfinite(r)) or np.min(np.linalg.eigvalsh(r)) <= 0:
@@ -1301,7 +1317,6 @@ class ScanSlam:
             except (K2piError, ValueError) as exc:
                 self._event("update_failed", index, t_s, f"frame {f.index}: {exc}")
                 rec["reason"] = "ill-conditioned update"
-                out.append(rec)
                 continue
             rec["mahalanobis2"] = float(outcome.mahalanobis2)
             if outcome.accepted:
@@ -1312,7 +1327,6 @@ class ScanSlam:
             else:
                 self._count("updates_gated")
                 rec["reason"] = f"gated: d² = {outcome.mahalanobis2:.1f}"
-            out.append(rec)
         if not out:
             self._count("revolutions_without_overlap")
         return out
