@@ -8,7 +8,7 @@ two-sided 95 % χ²₃ bounds on ≥ 90 % of poses (the issue's target; 99.1 / 9
 this seed without and with the 1-µrad chaos probe of scripts/park_sweep.py).
 
 The issue's ATE targets (≤ 0.5 m and ≥ 5× below dead reckoning) stay a non-strict xfail: met on
-this seed (0.25 / 0.40 m, 10.8 / 6.7×) but not on held-out seeds 5-7 (0.51-1.22 m), and the
+this seed (0.47 / 0.40 m, 5.7 / 6.7×) but not robustly on held-out seeds 5-7 (0.49-1.30 m), and the
 result is chaotic in the matcher's last bits (docs/pipeline.md, "Session 3")."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     assert m["path_length_m"] > 900
     assert m["final_position_error_started_together_pct"] <= 0.3
     # A regression guard looser than the issue's ATE targets below (held-out seeds 4-7 measured
-    # 0.25-1.22 m, 2.3-10.8x; this seed 0.25 / 0.40 m).
+    # 0.40-1.30 m, 2.1-6.7x; this seed 0.47 / 0.40 m).
     assert m["slam"]["ate"]["rmse_m"] <= 1.0
     assert m["ate_ratio_dead_reckoning_over_slam"] >= 3.0
     # The issue's NEES target, strictly.
@@ -48,7 +48,7 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     assert park_report["landmark_frames"] >= 40
 
 
-@pytest.mark.xfail(strict=False, reason="issue 4 §4 ATE targets not met robustly: held-out seeds 4-7 gave 0.25-0.40 / 0.51 / 1.14-1.22 / 0.57-0.83 m (docs/pipeline.md, Session 3)")
+@pytest.mark.xfail(strict=False, reason="issue 4 §4 ATE targets not met robustly: held-out seeds 4-7 gave 0.40-0.47 / 0.51-0.56 / 1.09-1.30 / 0.49-0.89 m (docs/pipeline.md, Session 3)")
 def test_park_issue_targets(park_report: dict[str, Any]) -> None:
     m = park_report["metrics"]
     assert m["slam"]["ate"]["rmse_m"] <= 0.5
