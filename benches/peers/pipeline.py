@@ -16,14 +16,15 @@ Stages (each timed alone, then the whole step):
    then cv2.remap with precomputed maps — the best polar2cart peer);
 3. integration of 3 scans: rigid warps of power and mask (peer: cv2.warpAffine), mean in
    linear power, normalised Gaussian high-pass (peer: cv2.GaussianBlur), floor;
-4. matching with rotation against the stored frame: peer A = 5 candidates × (cv2.warpAffine
+4. matching with rotation against the stored frame (k2pi: `RotationSearch(downsample=4)`, as
+   `benches/slam_step.rs`): peer A = 5 candidates × (cv2.warpAffine
    derotation + pyFFTW phase correlation with the cached reference spectrum), parabolic
    refinement over the angle; peer B = cv2 Fourier–Mellin (the `rotsearch` peer);
 5. EKF predict + 2 updates, k = 300 (peer: `ekf.StructuredEkf(blas=True)`).
 
 The "best peers" line sums the fastest peer of each stage. Single thread, medians, one run.
 
-    python benches/peers/pipeline.py [--repeats 15]
+    python benches/peers/pipeline.py [--repeats 15] [--clock cpu]
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
-from _timing import median_ms  # noqa: E402
+from _timing import median_ms, set_clock  # noqa: E402
 from ekf import StructuredEkf  # noqa: E402
 from phasecorr import _subpixel  # noqa: E402
 from range_fft import workload_config  # noqa: E402
@@ -138,7 +139,11 @@ class K2piStep:
         self.inp = inp
         self.stage = ImageStage(inp.range_m, inp.n_az, W, CELL_M, gate_min_m=4.0, height_difference_m=inp.dh,
                                 highpass_sigma_m=HIGHPASS_M, floor_db=0.0)
-        self.search = k2pi.RotationSearch(W, W, mode="phase", window=True, min_psr=25.0, covariance_scale=10.0, refine_steps=2)
+        # The same matcher as benches/slam_step.rs: coarse to fine (angle search on 4×4 block
+        # averages, one full-resolution derotation + windowed phase correlation + joint Newton).
+        self.search = k2pi.RotationSearch(
+            W, W, mode="phase", window=True, min_psr=25.0, covariance_scale=10.0, refine_steps=2, downsample=4
+        )
         x0, p0, _u, q, r, _zs, _zl = ekf_inputs(K)
         self.q, self.r = q, r
         self.ekf = k2pi.TrajectoryEkf.from_state(x0, p0)
@@ -331,7 +336,9 @@ class PeerStep:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall", help="wall time or thread CPU time")
     args = ap.parse_args()
+    print(set_clock(args.clock))
     rep = args.repeats
     inp = Inputs()
     ks, ps = K2piStep(inp), PeerStep(inp)
@@ -401,7 +408,7 @@ def main() -> None:
         ("1 range, both ramps (N=1024)", t_k_range, t_p_range, "pyFFTW rfft + numpy dB (no Doppler)"),
         ("2 motion-compensated scan image", t_k_scan, t_p_scan, "numpy + cv2.remap ×2"),
         ("3 integrate 3 scans + high-pass", t_k_int, t_p_int, "cv2.warpAffine ×6 + cv2.GaussianBlur ×2"),
-        ("4 match with rotation (5 candidates)", t_k_match, t_p_bf, "cv2.warpAffine + pyFFTW phase corr ×5"),
+        ("4 match with rotation (5 candidates)", t_k_match, t_p_bf, "cv2.warpAffine + pyFFTW phase corr ×5 (k2pi: coarse to fine, f=4)"),
         ("4' (cv2 Fourier–Mellin)", float("nan"), t_p_fm, "cv2 Fourier–Mellin"),
         ("5 EKF predict + 2 updates (k=300)", t_k_ekf, t_p_ekf, "structured numpy EKF, in-place dgemm"),
     ]

@@ -8,8 +8,10 @@ Inputs exactly as WORKLOADS.md defines them (`slam_inputs.rotsearch_pair`,
     python benches/peers/rotsearch.py [--sizes 512 1024] [--repeats 7] [--clock cpu]
 
 Extra k2pi rows: `RotationSearch(downsample=W/256)` over the 21 candidates (the angle search
-on block averages, the translation at full size), and the pipeline's call (5 candidates
-±1° around a prior 0.2° off, refine_steps=2) at full size and with `downsample=W/256`.
+on block averages, then one full-size derotation, windowed phase correlation and the joint
+(θ, t) Newton step), and the pipeline's call (5 candidates ±1° around a prior 0.2° off,
+refine_steps=2) at full size and with `downsample=W/256` (the matcher of
+`benches/slam_step.rs` at 1024²).
 """
 
 from __future__ import annotations
@@ -104,13 +106,13 @@ def main() -> None:
         rs = k2pi.RotationSearch(w, w, downsample=f)
         rs.set_reference(a)
         ms, m = median_ms(lambda: rs.match(b, cr), 3, 1)
-        rows.append((f"k2pi RotationSearch downsample={f} (21 cand.)", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
+        rows.append((f"k2pi RotationSearch downsample={f} + joint step (21 c.)", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
         c5 = list(np.deg2rad(th - 0.2 + np.arange(-1.0, 1.01, 0.5)))
         for ds in sorted({1, f}):
             rs = k2pi.RotationSearch(w, w, downsample=ds, refine_steps=2)
             rs.set_reference(a)
             ms, m = median_ms(lambda: rs.match(b, c5), max(3, args.repeats // 2), 1)
-            rows.append((f"k2pi RotationSearch pipeline call, downsample={ds}", ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
+            rows.append((f"k2pi RotationSearch 5 cand., downsample={ds}" + (" + joint" if ds > 1 else ""), ms, check(np.rad2deg(m.theta_rad), m.dy_px, m.dx_px)))
         ms, r = median_ms(lambda: cv2_fourier_mellin(a, b), args.repeats)
         rows.append(("cv2 Fourier–Mellin (warpPolar + phaseCorrelate)", ms, check(*r)))
         ms, r = median_ms(lambda: cv2_bruteforce(a, b, cands), 1, 1)

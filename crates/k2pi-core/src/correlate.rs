@@ -167,6 +167,8 @@ pub struct Correlator {
     /// The same, planar (re, im of `D A`, then of `D² A`), for the vectorised pass.
     rot_planar: [Vec<f32>; 4],
     has_rot: bool,
+    /// Gradient (∂c/∂dy, ∂c/∂dx) of the cross-correlation at the last full match's shift.
+    last_gradient: (f64, f64),
 }
 
 impl std::fmt::Debug for Correlator {
@@ -315,6 +317,7 @@ impl Correlator {
             rot2_spec: Vec::new(),
             rot_planar: [Vec::new(), Vec::new(), Vec::new(), Vec::new()],
             has_rot: false,
+            last_gradient: (0.0, 0.0),
             plan,
         })
     }
@@ -719,6 +722,7 @@ impl Correlator {
         // the sub-cell maximum of the likelihood, free of the interpolation bias of a 3-point fit.
         let (iy, ix) = (signed_bin(py, h), signed_bin(px, w));
         let mut taylor = self.spectral_taylor(dy, dx);
+        let mut taylor_at = (dy, dx);
         let mut cross = taylor.0;
         for _ in 0..self.cfg.newton_steps {
             let (c0, gy, gx, hyy, hxx, hxy) = taylor;
@@ -742,9 +746,13 @@ impl Correlator {
                 break;
             }
             taylor = self.spectral_taylor(dy, dx);
+            taylor_at = (dy, dx);
             cross = taylor.0;
         }
-        let (_, _, _, hyy, hxx, hxy) = taylor;
+        let (_, gy0, gx0, hyy, hxx, hxy) = taylor;
+        // The gradient at the returned shift (second-order expansion from the last evaluation).
+        let (ey, ex) = (dy - taylor_at.0, dx - taylor_at.1);
+        self.last_gradient = (gy0 + hyy * ey + hxy * ex, gx0 + hxy * ey + hxx * ex);
         let n_valid = self.ref_valid.min(self.cur_valid).max(1) as f64;
         let residual_var = ((self.ref_energy + self.cur_energy - 2.0 * cross) / n_valid).max(1e-30);
         let info = Matrix2::new(-hyy, -hxy, -hxy, -hxx);
@@ -1116,21 +1124,55 @@ pub fn rotate_bilinear_with(
                     *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
                 }
                 let row = &mut dst[r * width + c0..r * width + c1];
-                for ((((out, &i), &fx), &fy), &ok) in
-                    row.iter_mut().zip(&scratch.idx[..n]).zip(&scratch.fx[..n]).zip(&scratch.fy[..n]).zip(&scratch.ok[..n])
-                {
-                    let i = i as usize;
-                    let (v00, v01) = (src[i], src[i + 1]);
-                    let (v10, v11) = (src[i + width], src[i + width + 1]);
-                    let top = v00 + fx * (v01 - v00);
-                    let bot = v10 + fx * (v11 - v10);
-                    let v = top + fy * (bot - top);
-                    *out = if ok { v } else { f32::NAN };
-                }
+                gather_bilinear(src, width, &scratch.idx[..n], &scratch.fx[..n], &scratch.fy[..n], &scratch.ok[..n], row);
             }
         }
     }
     Ok(())
+}
+
+/// The bilinear taps of one output row segment: `out[k]` from the 2×2 cells at `idx[k]`
+/// (top-left, row-major in an image `width` wide) with weights `fx[k]`, `fy[k]`; NaN where not
+/// `ok[k]`. Runs of 8 whose cells are consecutive (a small rotation: the same source row for
+/// many columns) load contiguously and vectorise; other lanes take the scalar path. The
+/// arithmetic is the same in both, so the values are.
+fn gather_bilinear(src: &[f32], width: usize, idx: &[u32], fx: &[f32], fy: &[f32], ok: &[bool], out: &mut [f32]) {
+    const L: usize = 8;
+    let n = out.len().min(idx.len()).min(fx.len()).min(fy.len()).min(ok.len());
+    let tap = |i: usize, fx: f32, fy: f32| -> f32 {
+        let (v00, v01) = (src[i], src[i + 1]);
+        let (v10, v11) = (src[i + width], src[i + width + 1]);
+        let top = v00 + fx * (v01 - v00);
+        let bot = v10 + fx * (v11 - v10);
+        top + fy * (bot - top)
+    };
+    let mut k = 0;
+    while k + L <= n {
+        let i0 = idx[k] as usize;
+        if idx[k + L - 1] as usize == i0 + L - 1 && i0 + width + L < src.len() {
+            let a = &src[i0..i0 + L + 1];
+            let b = &src[i0 + width..i0 + width + L + 1];
+            let (fxs, fys, oks) = (&fx[k..k + L], &fy[k..k + L], &ok[k..k + L]);
+            let o = &mut out[k..k + L];
+            for l in 0..L {
+                let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
+                let top = v00 + fxs[l] * (v01 - v00);
+                let bot = v10 + fxs[l] * (v11 - v10);
+                let v = top + fys[l] * (bot - top);
+                o[l] = if oks[l] { v } else { f32::NAN };
+            }
+        } else {
+            for l in k..k + L {
+                let v = tap(idx[l] as usize, fx[l], fy[l]);
+                out[l] = if ok[l] { v } else { f32::NAN };
+            }
+        }
+        k += L;
+    }
+    for l in k..n {
+        let v = tap(idx[l] as usize, fx[l], fy[l]);
+        out[l] = if ok[l] { v } else { f32::NAN };
+    }
 }
 
 /// Row `r` of [`rotate_bilinear_with`]'s output (`theta_rad` as there; same arithmetic, so the
@@ -1177,15 +1219,7 @@ fn rotate_row(src: &[f32], height: usize, width: usize, sin_cos: (f64, f64), r: 
         *fy = sy - y0;
         *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
     }
-    for ((((o, &i), &fx), &fy), &ok) in out[..width].iter_mut().zip(&scratch.idx[..width]).zip(&scratch.fx[..width]).zip(&scratch.fy[..width]).zip(&scratch.ok[..width]) {
-        let i = i as usize;
-        let (v00, v01) = (src[i], src[i + 1]);
-        let (v10, v11) = (src[i + width], src[i + width + 1]);
-        let top = v00 + fx * (v01 - v00);
-        let bot = v10 + fx * (v11 - v10);
-        let v = top + fy * (bot - top);
-        *o = if ok { v } else { f32::NAN };
-    }
+    gather_bilinear(src, width, &scratch.idx[..width], &scratch.fx[..width], &scratch.fy[..width], &scratch.ok[..width], &mut out[..width]);
     true
 }
 
@@ -1362,6 +1396,9 @@ pub struct RotationSearch {
     /// `refine_steps`): the joint steps take over the refinement (default 0: one three-point
     /// fit at half the candidate step).
     pub newton_coarse_refine_steps: usize,
+    /// Derotate inside the row loading of the FFT ([`Correlator::match_rotated`]: the mean
+    /// removed is the unrotated image's). On for the coarse level of a downsampled search.
+    fused_derotation: bool,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -1419,6 +1456,7 @@ impl RotationSearch {
             newton_rotation_variance_scale: 60.0,
             newton_translation_scale: 1.5,
             newton_coarse_refine_steps: 0,
+            fused_derotation: false,
         })
     }
 
@@ -1439,7 +1477,8 @@ impl RotationSearch {
                     format!("the image size {height}×{width} must be divisible by the factor {factor}"),
                 ));
             }
-            let coarse = Self::new(height / factor, width / factor, cfg)?;
+            let mut coarse = Self::new(height / factor, width / factor, cfg)?;
+            coarse.fused_derotation = true;
             s.small = vec![0.0; (height / factor) * (width / factor)];
             s.coarse = Some(Box::new(coarse));
             s.downsample = factor;
@@ -1492,9 +1531,12 @@ impl RotationSearch {
     /// Derotates `image` by `theta` and matches it; `full` = false is a score-only evaluation
     /// (phase mode only: cross mode needs the Newton step for its score).
     fn eval(&mut self, image: &[f32], theta: f64, region: SearchRegion, full: bool) -> Result<TranslationMatch> {
+        let full = full || self.correlator.cfg.mode == CorrelationMode::Cross;
+        if self.fused_derotation {
+            return self.correlator.match_rotated(image, -theta, region, full, &mut self.rot_scratch);
+        }
         let (h, w) = (self.correlator.height(), self.correlator.width());
         rotate_bilinear_with(image, h, w, -theta, &mut self.rotated, &mut self.rot_scratch)?;
-        let full = full || self.correlator.cfg.mode == CorrelationMode::Cross;
         let rotated = std::mem::take(&mut self.rotated);
         let r = self.correlator.match_internal(&rotated, region, full);
         self.rotated = rotated;
@@ -1612,6 +1654,8 @@ impl RotationSearch {
             };
             let ff = f as f64;
             let near = SearchRegion::Near { dy_px: dy_c * ff, dx_px: dx_c * ff, max_shift_px: 2 * f + 4 };
+            // (The translation Newton iterations stay: one joint step from the three-point fit
+            // instead was measured less accurate, 0.02 px and 0.003° on the 1024² workload.)
             let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch)?;
             (theta_c, fit.var_theta, m)
         } else {
@@ -1657,7 +1701,8 @@ impl RotationSearch {
     }
 
     /// The joint Newton step on `S(δ, t) = Σ A_δ(q) B(q + t)` at the last (derotated) match
-    /// `m` (its translation already at the maximum of `c(t)`, so `∂S/∂t ≈ 0`): returns
+    /// `m` (`∂S/∂t` is the correlator's gradient at `m`'s shift, ≈ 0 after its Newton
+    /// iterations): returns
     /// `(δ, dy', dx', covariance of (δ, dy', dx'))`, or None when the joint information is
     /// not positive definite or the step is larger than two cells at the image's edge (the
     /// linearisation does not hold: the caller keeps the search's own estimate).
@@ -1670,7 +1715,8 @@ impl RotationSearch {
         let info = Matrix3::new(-s2, -s1y, -s1x, -s1y, i2[0][0], i2[0][1], -s1x, i2[1][0], i2[1][1]);
         let Some(chol) = info.cholesky() else { return Ok(None) };
         let inv = chol.inverse();
-        let step = inv * nalgebra::Vector3::new(s1, 0.0, 0.0);
+        let (gy, gx) = self.correlator.last_gradient;
+        let step = inv * nalgebra::Vector3::new(s1, gy, gx);
         let radius = 0.5 * (self.correlator.height().max(self.correlator.width())) as f64;
         if !(step.iter().all(|v| v.is_finite()) && step[0].abs() * radius <= 2.0 && step[1].abs() <= 2.0 && step[2].abs() <= 2.0) {
             return Ok(None);
