@@ -100,6 +100,8 @@ struct Step {
     search: RotationSearch,
     psi_stored: f64,
     stored_pose: Pose2,
+    /// The stored frame's image (for the untimed comparison with the full search).
+    full_reference: Vec<f32>,
     ekf: TrajectoryEkf,
 }
 
@@ -219,6 +221,7 @@ fn setup() -> (Step, Vec<Revolution>) {
         search: RotationSearch::with_downsample(W, W, CorrelatorConfig::default(), DOWNSAMPLE).expect("search"),
         psi_stored: 0.0,
         stored_pose: Pose2::identity(),
+        full_reference: Vec::new(),
         ekf: ekf_filter(K_FRAMES),
     };
     // The stored landmark frame: revolutions STORED_REV−2..=STORED_REV integrated.
@@ -237,6 +240,7 @@ fn setup() -> (Step, Vec<Revolution>) {
             step.search.set_reference(&step.image).expect("reference");
             step.psi_stored = psi;
             step.stored_pose = end;
+            step.full_reference = step.image.clone();
         }
         if k + 2 >= TIMED_REV && k < TIMED_REV {
             step.scan_image(rev, k + 2 - TIMED_REV);
@@ -261,6 +265,19 @@ fn bench_step(c: &mut Criterion) {
     println!(
         "slam_step: park seed 1, rev {TIMED_REV} vs frame at rev {STORED_REV}: match ({:.2}, {:.2}) m, {:.2}°; dead reckoning ({:.2}, {:.2}) m, {:.2}°; {} azimuths x {} bins; {W}² cells of {CELL_M} m",
         z.x_m, z.y_m, z.yaw_rad.to_degrees(), dr_rel.x_m, dr_rel.y_m, dr_rel.yaw_rad.to_degrees(), rev.azimuths(), step.rp.bins()
+    );
+    // The true relative pose (the simulator's world_from_vehicle at both revolutions' ends), and
+    // the full-resolution search on the same images for comparison (untimed).
+    let true_end = |r: &Revolution| r.true_pose[r.true_pose.len() - 1];
+    let truth = true_end(&revs[STORED_REV]).between(&true_end(rev));
+    let mut full = RotationSearch::new(W, W, CorrelatorConfig::default()).expect("search");
+    full.set_reference(&step.full_reference).expect("reference");
+    std::mem::swap(&mut step.search, &mut full);
+    let (zf, _, _) = step.matching(psi, end);
+    std::mem::swap(&mut step.search, &mut full);
+    println!(
+        "slam_step: truth ({:.2}, {:.2}) m, {:.2}°; the full-resolution search: ({:.2}, {:.2}) m, {:.2}°",
+        truth.x_m, truth.y_m, truth.yaw_rad.to_degrees(), zf.x_m, zf.y_m, zf.yaw_rad.to_degrees()
     );
     let _ = &step.cfg;
 

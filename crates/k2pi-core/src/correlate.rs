@@ -1955,6 +1955,34 @@ mod tests {
     }
 
     #[test]
+    fn vectorised_bilinear_taps_equal_the_scalar_ones_bit_for_bit() {
+        let (h, w) = (12, 40);
+        let mut rng = Rng::new(31);
+        let src: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
+        // Contiguous runs, a run broken in the middle, and scattered cells.
+        let mut idx: Vec<u32> = (0..16).map(|k| (w + 3 + k) as u32).collect();
+        idx.extend((0..8).map(|k| (2 * w + 5 + k + usize::from(k >= 4)) as u32));
+        idx.extend((0..11).map(|k| ((k * 37) % ((h - 1) * w - 1)) as u32));
+        let n = idx.len();
+        let fx: Vec<f32> = (0..n).map(|_| rng.uniform() as f32).collect();
+        let fy: Vec<f32> = (0..n).map(|_| rng.uniform() as f32).collect();
+        let ok: Vec<bool> = (0..n).map(|k| k % 7 != 3).collect();
+        let mut out = vec![0.0f32; n];
+        gather_bilinear(&src, w, &idx, &fx, &fy, &ok, &mut out);
+        for k in 0..n {
+            let i = idx[k] as usize;
+            let top = src[i] + fx[k] * (src[i + 1] - src[i]);
+            let bot = src[i + w] + fx[k] * (src[i + w + 1] - src[i + w]);
+            let v = top + fy[k] * (bot - top);
+            if ok[k] {
+                assert_eq!(out[k].to_bits(), v.to_bits(), "{k}");
+            } else {
+                assert!(out[k].is_nan());
+            }
+        }
+    }
+
+    #[test]
     fn windowed_search_equals_the_full_search_near_the_peak() {
         let (h, w) = (96, 128);
         let mut rng = Rng::new(12);
