@@ -320,35 +320,27 @@ class Recording:
 
         Problems are reported at ``base`` + the offset in ``buf`` when ``exact`` (uncompressed
         chunk: a file offset), else at ``base`` (the compressed chunk's offset)."""
-        # Records are parsed with unpack_from on the chunk's buffer and message payloads are
-        # zero-copy views of it (binary decoders read them in place; the arrays they return
-        # keep the buffer alive).
-        view = memoryview(buf)
-        end = len(buf)
-        pos = 0
+        c = _Cur(buf)
         dropped = 0
-        rec_unpack, msg_unpack, msg_size = _REC.unpack_from, _MSG.unpack_from, _MSG.size
-        while pos < end:
-            at = pos if exact else 0
+        while c.pos < c.end:
+            at = c.pos if exact else 0
             try:
-                if end - pos < 9:
+                if c.end - c.pos < 9:
                     raise _Malformed("record header cut short")
-                op, length = rec_unpack(buf, pos)
-                start = pos + 9
-                stop = start + length
-                if stop > end:
+                op, length = _REC.unpack_from(buf, c.pos)
+                c.pos += 9
+                body = _Cur(buf, c.pos, c.pos + length)
+                if body.end > c.end:
                     raise _Malformed(f"record length {length} runs past the end of the chunk")
-                pos = stop
+                c.pos = body.end
                 if op in (OP_SCHEMA, OP_CHANNEL):
                     if not salvage:
-                        self._schema_channel(op, _Cur(buf, start, stop))
+                        self._schema_channel(op, body)
                     continue
                 if op != OP_MESSAGE:
                     continue
-                if length < msg_size:
-                    raise _Malformed(f"field of {msg_size} bytes runs past the end of its record")
-                cid, _seq, log_ns, _pub = msg_unpack(buf, start)
-                data = view[start + msg_size : stop]
+                cid, _seq, log_ns, _pub = _MSG.unpack(body.take(_MSG.size))
+                data = body.take(body.end - body.pos)
             except (_Malformed, struct.error) as exc:
                 self._problem(base + at, "corrupt-chunk",
                               f"records from here to the end of the chunk lost ({exc})")
@@ -379,8 +371,6 @@ class Recording:
         if topics is not None and topic not in topics:
             return _SKIP
         decoder = fmt.DECODERS.get(schema)
-        if schema not in fmt.SELF_CHECKED and not isinstance(data, bytes):
-            data = bytes(data)  # JSON and unknown payloads as bytes (binary ones read the view)
         if decoder is None:
             return Entry(topic, log_ns, fmt.UnknownMessage(topic, schema, data))
         try:
