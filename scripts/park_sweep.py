@@ -137,10 +137,12 @@ def _perturbed(revs: list[Any], eps_rad: float) -> list[Any]:
 
 
 def _smoothed_ate(slam: Any, anchors: list[tuple[int, int, np.ndarray]]) -> float:
-    """ATE (SE(2)-aligned RMSE) of a diagnostic, smoothed trajectory: each revolution's pose
-    re-expressed relative to the newest landmark frame of its time, at that frame's FINAL
-    estimate (the loop closures' corrections reach back through the frames, which are in the
-    state). Not what the pipeline reports (its trajectory is the filter's, causal)."""
+    """ATE (SE(2)-aligned RMSE) of an independent recomputation of the frame-smoothed
+    trajectory: each revolution's pose re-expressed relative to the newest landmark frame of
+    its time (recorded here, outside the pipeline, from the filter after each step), at that
+    frame's FINAL estimate. A cross-check of the pipeline's own
+    ``ScanSlam.smoothed_trajectory`` (``report.json`` ``metrics.smoothed``): the two agree to
+    rounding."""
     from k2pi.evaluation import evaluate, se2_to_se3
     from k2pi.pipeline import compose, inverse
 
@@ -207,7 +209,10 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
     return {
         "scenario": Path(scenario).stem, "seed": seed, "perturb_rad": perturb_rad, "cpu_s": cpu,
         "ate": m["slam"]["ate"]["rmse_m"], "ate_dr": m["dead_reckoning"]["ate"]["rmse_m"],
-        "ratio": m["ate_ratio_dead_reckoning_over_slam"], "ate_smoothed": smoothed, "nees_in": m["nees"]["within_95_3dof"],
+        "ratio": m["ate_ratio_dead_reckoning_over_slam"], "ate_smoothed_check": smoothed,
+        "ate_smoothed": m["smoothed"]["slam"]["ate"]["rmse_m"], "ratio_smoothed": m["smoothed"]["ate_ratio_dead_reckoning_over_slam"],
+        "loop_pct_smoothed": m["smoothed"]["final_position_error_started_together_pct"],
+        "rpe_smoothed": m["smoothed"]["slam"]["rpe"], "kitti_smoothed": m["smoothed"]["slam"]["kitti"], "nees_in": m["nees"]["within_95_3dof"],
         "nees_mean": m["nees"]["mean_3dof"], "nees_above": m["nees"]["above_95_3dof"],
         "loop_pct": m["final_position_error_started_together_pct"], "frames": len(slam.frames),
         "loop_closures": slam.counts.get("loop_closures", 0), "matches": _summary(log),
@@ -237,26 +242,29 @@ def main(argv: list[str] | None = None) -> int:
         rows = [f.result() for f in futs]
     wall = time.perf_counter() - t0
     print(f"# {a.scenario}, overrides {a.set or 'none'}; wall {wall:.0f} s; load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}")
-    print("| run | ATE SLAM | ATE DR | ratio | (ATE frame-smoothed) | NEES in bounds (mean, above) | loop | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | ATE smoothed (check) | ratio smoothed | ATE causal | ATE DR | ratio causal | NEES in bounds, causal (mean, above) | loop causal / smoothed | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         mm = r["matches"]
         ex_, ey_, eyaw = mm["accepted_error_rms"]
         print(
-            f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | ({r['ate_smoothed']:.3f} m) | "
-            f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_above']:.1f} %) | {r['loop_pct']:.3f} % | {r['frames']} | "
+            f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate_smoothed']:.3f} m ({r['ate_smoothed_check']:.3f}) | "
+            f"{r['ratio_smoothed']:.1f}x | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | "
+            f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_above']:.1f} %) | {r['loop_pct']:.3f} / {r['loop_pct_smoothed']:.3f} % | {r['frames']} | "
             f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']} | {mm['accepted_wrong']} | {mm['gated_right']} | "
             f"{ex_:.3f}, {ey_:.3f} / {math.degrees(eyaw):.2f} | {r['cpu_s']:.0f} |"
         )
     if len(a.perturb) > 1:
-        print("\nper seed over the perturbations: ATE mean [min, max]; NEES in bounds [min, max]")
+        print("\nper seed over the perturbations: ATE causal / smoothed mean [min, max]; NEES in bounds [min, max]")
         for seed in a.seeds:
             rr = [r for r in rows if r["seed"] == seed]
             at = [r["ate"] for r in rr]
+            st = [r["ate_smoothed"] for r in rr]
             nn = [100 * r["nees_in"] for r in rr]
-            print(f"  seed {seed}: ATE {np.mean(at):.3f} m [{min(at):.3f}, {max(at):.3f}]  NEES [{min(nn):.1f}, {max(nn):.1f}] %")
-        at = [r["ate"] for r in rows]
-        print(f"  all: ATE mean {np.mean(at):.3f} m, RMS {math.sqrt(np.mean(np.square(at))):.3f} m, max {max(at):.3f} m")
+            print(f"  seed {seed}: ATE {np.mean(at):.3f} m [{min(at):.3f}, {max(at):.3f}] / {np.mean(st):.3f} m [{min(st):.3f}, {max(st):.3f}]  NEES [{min(nn):.1f}, {max(nn):.1f}] %")
+    at = [r["ate"] for r in rows]
+    st = [r["ate_smoothed"] for r in rows]
+    print(f"\n  all: ATE causal mean {np.mean(at):.3f} m, max {max(at):.3f} m; smoothed mean {np.mean(st):.3f} m, max {max(st):.3f} m")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -43,6 +43,12 @@ def _results_equal(a, b) -> None:
     if a.true_pose is not None:
         assert np.array_equal(a.true_pose, b.true_pose)
     assert a.matches == b.matches and a.new_frame == b.new_frame and a.skipped == b.skipped
+    assert a.anchor == b.anchor
+    for f in ("relative", "relative_covariance"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert (x is None) == (y is None), f
+        if x is not None:
+            assert np.array_equal(x, y) and y.dtype == np.float64, f
 
 
 def test_outputs_from_the_step_log_equal_the_in_memory_ones(park_revs, tmp_path: Path) -> None:
@@ -69,6 +75,10 @@ def test_outputs_from_the_step_log_equal_the_in_memory_ones(park_revs, tmp_path:
         _results_equal(a, b)
     for x, y in zip(mem.trajectory(), bnd.trajectory()):
         assert np.array_equal(x, y)
+    # The frame-smoothed trajectory too (from the log's anchors and the final frames).
+    assert sum(r.anchor is not None for r in mem.results) >= N_FULL - 1
+    for x, y in zip(mem.smoothed_trajectory(), bnd.smoothed_trajectory()):
+        assert np.array_equal(x, y)
     ga, gb = mem.global_map(), bnd.global_map()
     assert np.array_equal(ga["mean_db"], gb["mean_db"], equal_nan=True)
     assert ga["origin_xy_m"] == gb["origin_xy_m"] and np.array_equal(ga["counts"], gb["counts"])
@@ -80,6 +90,7 @@ def test_outputs_from_the_step_log_equal_the_in_memory_ones(park_revs, tmp_path:
     files = sorted(p.name for p in out_a.iterdir())
     assert sorted(p.name for p in out_b.iterdir()) == sorted(files + ["steps.jsonl"])
     for name in ("trajectory.tum", "trajectory.kitti", "trajectory_times.txt", "dead_reckoning.tum",
+                 "trajectory_smoothed.tum", "trajectory_smoothed.kitti",
                  "ground_truth.tum", "map.png", "map.pgm", "map.yaml", "fig5.png"):
         assert (out_a / name).read_bytes() == (out_b / name).read_bytes(), name
     timing = {"wall_time_s", "speed_x_real_time", "timings_s", "timings_ms_per_revolution", "files"}

@@ -54,6 +54,11 @@ def check_outputs(out: Path, revolutions_expected: int | None = None) -> dict[st
     assert np.allclose(tum["x_m"], kitti["x_m"], atol=1e-4)
     assert np.allclose(tum["t_s"], kitti["t_s"], atol=1e-6)
     assert np.all(np.diff(tum["t_s"]) > 0)
+    smoothed = read_tum(out / "trajectory_smoothed.tum")
+    sk = read_kitti(out / "trajectory_smoothed.kitti", out / "trajectory_times.txt")
+    assert len(smoothed) == len(sk) == n
+    assert np.array_equal(smoothed["t_s"], tum["t_s"]) and np.allclose(smoothed["x_m"], sk["x_m"], atol=1e-4)
+    assert np.all(np.isfinite(smoothed["x_m"]))
     with Image.open(out / "map.png") as im:
         im.load()
         w, h = im.size

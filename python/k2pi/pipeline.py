@@ -422,6 +422,43 @@ def _rot3(yaw: float) -> np.ndarray:
 DR_HISTORY_S = 10.0
 
 
+def relative_pose(ekf: Any, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """(frame_from_vehicle (3,), its 3×3 covariance) of landmark frame ``j`` in the filter's
+    current state: z = inverse(F) ∘ V, Σ = J P Jᵀ over the joint (vehicle, frame) block of the
+    covariance, J = [∂z/∂V, ∂z/∂F]; with z = (R(−ψ_F)(p_V − p_F), ψ_V − ψ_F):
+    ∂z/∂V = blockdiag(R(−ψ_F), 1), ∂z/∂F = [[−R(−ψ_F), (z_y, −z_x)ᵀ], [0 0 −1]]."""
+    v = np.array(ekf.vehicle_pose, dtype=np.float64)
+    f = np.array(ekf.frame_pose(j), dtype=np.float64)
+    z = compose(inverse(f), v)
+    c, s = math.cos(f[2]), math.sin(f[2])
+    jac = np.zeros((3, 6))
+    jac[:2, :2] = [[c, s], [-s, c]]
+    jac[2, 2] = 1.0
+    jac[:2, 3:5] = [[-c, -s], [s, -c]]
+    jac[0, 5], jac[1, 5], jac[2, 5] = z[1], -z[0], -1.0
+    p = np.asarray(ekf.covariance)
+    k = 3 + 3 * int(j)
+    idx = np.r_[0:3, k:k + 3]
+    blk = p[np.ix_(idx, idx)]
+    cov = jac @ blk @ jac.T
+    return z, 0.5 * (cov + cov.T)
+
+
+def anchored_poses(
+    poses: np.ndarray, anchors: np.ndarray, relative: np.ndarray, frame_poses: dict[int, np.ndarray] | Any,
+) -> np.ndarray:
+    """The frame-smoothed poses: row i is ``frame_poses[anchors[i]] ∘ relative[i]`` (the pose
+    relative to the newest landmark frame of its time, at that frame's estimate in
+    ``frame_poses``, e.g. the final one), or ``poses[i]`` unchanged where ``anchors[i] < 0``
+    (no frame yet, or an old log without the fields). ``frame_poses``: anything indexable by a
+    frame index giving world_from_frame (3,)."""
+    out = np.array(poses, dtype=np.float64, copy=True).reshape(-1, 3)
+    for i, a in enumerate(np.asarray(anchors, dtype=np.int64)):
+        if a >= 0:
+            out[i] = compose(np.asarray(frame_poses[int(a)], dtype=np.float64), np.asarray(relative[i], dtype=np.float64))
+    return out
+
+
 @dataclass
 class LandmarkFrame:
     """A landmark frame: its index in the EKF state, its stored image (image frame ``I_j``,
@@ -449,6 +486,17 @@ class StepResult:
     matches: list[dict[str, Any]]
     new_frame: int | None
     skipped: str | None  # why the revolution was not imaged/matched (prediction only)
+    # The pose relative to the newest landmark frame of this step (after its update and any
+    # frame it created): ``anchor`` = that frame's EKF index (None before the first frame),
+    # ``relative`` = frame_from_vehicle = inverse(world_from_frame) ∘ world_from_vehicle, both
+    # estimates taken right after this revolution; ``relative_covariance`` its 3×3 from the
+    # joint 6×6 (vehicle, frame) block of the filter's covariance. A global rotation of the
+    # whole estimate does not change it, so no compass-bias "consider" term enters. Re-placed
+    # at the frame's final estimate this is the frame-smoothed trajectory
+    # (:meth:`ScanSlam.smoothed_trajectory`).
+    anchor: int | None = None
+    relative: np.ndarray | None = None
+    relative_covariance: np.ndarray | None = None
 
 
 class ScanSlam:
@@ -929,16 +977,24 @@ class ScanSlam:
                 k = int(np.argmin(np.abs(ta - t_s))) if ta.shape == (len(p),) and np.all(np.isfinite(ta)) else len(p) - 1
                 if np.all(np.isfinite(p[k])):
                     tp = np.array(p[k], dtype=np.float64)
+        pose = np.array(self.ekf.vehicle_pose)
+        anchor = rel = rel_cov = None
+        if self.frames:
+            anchor = int(self.frames[-1].index)
+            rel, rel_cov = relative_pose(self.ekf, anchor)
         r = StepResult(
             revolution=index,
             t_s=t_s,
-            pose=np.array(self.ekf.vehicle_pose),
+            pose=pose,
             covariance=self._reported_covariance(),
             dead_reckoning=np.array(dr if dr is not None else self._prev_dr),
             true_pose=tp,
             matches=matches,
             new_frame=new_frame,
             skipped=skipped,
+            anchor=anchor,
+            relative=rel,
+            relative_covariance=rel_cov,
         )
         if skipped is None or skipped != "out of order":
             self._keep(r)
@@ -1398,6 +1454,20 @@ class ScanSlam:
             return None
         return self._xy_lo.copy(), self._xy_hi.copy()
 
+    def smoothed_trajectory(self, arrays: StepArrays | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t_s (n,), poses (n, 3)) of the frame-smoothed estimate, one per processed
+        revolution: each revolution's pose relative to the newest landmark frame of its time
+        (``StepResult.relative``, taken right after its update) re-placed at that frame's
+        *final* estimate, so the corrections of later loop closures, which move the frames
+        (they are in the state), reach back to every pose anchored to them. Poses before the
+        first frame are the filter's. Not causal: it is the run's final estimate, for output
+        after the run; :meth:`trajectory` is the causal (online) filter's. From the step log
+        when a window is kept (``arrays``: the run's :class:`StepArrays` if already read)."""
+        if self.n_results == 0 and arrays is None:
+            return np.zeros(0), np.zeros((0, 3))
+        a = self.result_arrays() if arrays is None else arrays
+        return a.t_s, anchored_poses(a.pose, a.anchor, a.relative, _FramePoses(self.ekf))
+
     def smoothed_frame_poses(self) -> np.ndarray:
         assert self.ekf is not None
         return np.array([self.ekf.frame_pose(f.index) for f in self.frames]) if self.frames else np.zeros((0, 3))
@@ -1458,6 +1528,22 @@ class ScanSlam:
         with np.errstate(invalid="ignore", divide="ignore"):
             mean_db = np.where(cnt > 0, 10.0 * np.log10(np.maximum(acc / np.maximum(cnt, 1), 1e-30)), np.nan).astype(np.float32)
         return {"mean_db": mean_db, "counts": cnt, "origin_xy_m": (float(x0), float(y1 - ny * cell)), "cell_m": cell}
+
+
+class _FramePoses:
+    """frame index → its current world_from_frame in ``ekf`` (looked up once each)."""
+
+    def __init__(self, ekf: Any) -> None:
+        self._ekf = ekf
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, j: int) -> np.ndarray:
+        p = self._cache.get(j)
+        if p is None:
+            if self._ekf is None or not 0 <= j < int(self._ekf.num_frames):
+                raise InvalidInputError(f"landmark frame {j} is not in the filter's state (the step log does not belong to this run?)")
+            p = self._cache[j] = np.array(self._ekf.frame_pose(j), dtype=np.float64)
+        return p
 
 
 def _structured(rev: Any, name: str) -> np.ndarray:

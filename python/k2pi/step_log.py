@@ -9,7 +9,14 @@ flushed to the OS as each revolution completes)::
     {"revolution": 12, "t_s": 6.25, "pose": [x_m, y_m, yaw_rad],
      "covariance": [[...], [...], [...]], "dead_reckoning": [x_m, y_m, yaw_rad],
      "true_pose": [x_m, y_m, yaw_rad] | null, "matches": [{...}, ...],
-     "new_frame": 3 | null, "skipped": "why" | null}
+     "new_frame": 3 | null, "skipped": "why" | null,
+     "anchor": 5 | null, "relative": [x_m, y_m, yaw_rad] | null,
+     "relative_covariance": [[...], [...], [...]] | null}
+
+``anchor`` / ``relative`` / ``relative_covariance``: the newest landmark frame's index at that
+step and the pose relative to it (``frame_from_vehicle``) with its covariance — what the
+frame-smoothed trajectory is made of. Logs written before these fields existed read back with
+them None: those poses are unanchored (the smoothed trajectory keeps the filter's pose).
 
 Floats are written with Python's shortest round-trip repr, so reading a line back gives the
 bit-identical values (non-finite values appear as ``NaN`` / ``Infinity``, as Python's
@@ -45,6 +52,10 @@ def _plain(x: Any) -> Any:
     raise TypeError(f"{type(x).__name__} is not JSON serialisable")
 
 
+def _vec(x: Any) -> Any:
+    return None if x is None else np.asarray(x, dtype=np.float64).tolist()
+
+
 def encode_result(r: Any) -> str:
     """One :class:`~k2pi.pipeline.StepResult` as a JSON line (with its ``\\n``)."""
     d = {
@@ -57,6 +68,9 @@ def encode_result(r: Any) -> str:
         "matches": r.matches,
         "new_frame": None if r.new_frame is None else int(r.new_frame),
         "skipped": r.skipped,
+        "anchor": None if getattr(r, "anchor", None) is None else int(r.anchor),
+        "relative": _vec(getattr(r, "relative", None)),
+        "relative_covariance": _vec(getattr(r, "relative_covariance", None)),
     }
     return json.dumps(d, separators=(",", ":"), default=_plain) + "\n"
 
@@ -77,6 +91,9 @@ def decode_result(line: str) -> Any:
         matches=d["matches"],
         new_frame=d["new_frame"],
         skipped=d["skipped"],
+        anchor=None if d.get("anchor") is None else int(d["anchor"]),
+        relative=None if d.get("relative") is None else np.array(d["relative"], dtype=np.float64),
+        relative_covariance=None if d.get("relative_covariance") is None else np.array(d["relative_covariance"], dtype=np.float64),
     )
 
 
@@ -162,6 +179,9 @@ class StepArrays:
     has_truth: np.ndarray        # bool (n,)
     accepted: np.ndarray         # bool (n,): at least one match accepted
     new_frame: np.ndarray        # int64 (n,), -1 where none
+    anchor: np.ndarray           # int64 (n,): newest landmark frame at that step, -1 where none
+    relative: np.ndarray         # float64 (n, 3): frame_from_vehicle, NaN where unanchored
+    relative_covariance: np.ndarray  # float64 (n, 3, 3), NaN where unanchored
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -180,7 +200,11 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
     has: list[bool] = []
     acc: list[bool] = []
     nf: list[int] = []
+    anc: list[int] = []
+    rel: list[Any] = []
+    rcov: list[Any] = []
     nan3 = np.full(3, np.nan)
+    nan33 = np.full((3, 3), np.nan)
     for r in src:
         rev.append(int(r.revolution))
         t.append(float(r.t_s))
@@ -191,6 +215,13 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
         tp.append(nan3 if r.true_pose is None else np.asarray(r.true_pose, dtype=np.float64))
         acc.append(any(m.get("accepted", False) for m in r.matches))
         nf.append(-1 if r.new_frame is None else int(r.new_frame))
+        a = getattr(r, "anchor", None)
+        z = getattr(r, "relative", None)
+        anchored = a is not None and z is not None
+        anc.append(int(a) if anchored else -1)
+        rel.append(np.asarray(z, dtype=np.float64) if anchored else nan3)
+        zc = getattr(r, "relative_covariance", None)
+        rcov.append(np.asarray(zc, dtype=np.float64) if anchored and zc is not None else nan33)
     n = len(t)
     return StepArrays(
         revolution=np.array(rev, dtype=np.int64),
@@ -202,6 +233,9 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
         has_truth=np.array(has, dtype=bool),
         accepted=np.array(acc, dtype=bool),
         new_frame=np.array(nf, dtype=np.int64),
+        anchor=np.array(anc, dtype=np.int64),
+        relative=np.array(rel, dtype=np.float64).reshape(n, 3),
+        relative_covariance=np.array(rcov, dtype=np.float64).reshape(n, 3, 3),
     )
 
 

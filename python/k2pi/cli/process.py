@@ -3,15 +3,22 @@
 Writes to ``DIR`` (every file written whole, to a temporary name then renamed, and written
 even when the run stops early on bad data, so the folder is always complete and valid):
 
-- ``trajectory.tum``, ``trajectory.kitti`` + ``trajectory_times.txt``: the SLAM estimate,
-  one pose per revolution (``world_from_vehicle``; see ``k2pi.trajectory_io``);
+- ``trajectory.tum``, ``trajectory.kitti`` + ``trajectory_times.txt``: the SLAM estimate of
+  the causal (online) filter, one pose per revolution as estimated right after that
+  revolution (``world_from_vehicle``; see ``k2pi.trajectory_io``) — what ``k2pi live``
+  streams while it runs;
+- ``trajectory_smoothed.tum``, ``trajectory_smoothed.kitti`` (same times): the run's final,
+  frame-smoothed estimate — each pose relative to the newest landmark frame of its time,
+  re-placed at that frame's final estimate, so later loop closures correct it
+  (``ScanSlam.smoothed_trajectory``);
 - ``dead_reckoning.tum``: odometer + compass alone, same times; ``ground_truth.tum`` when
   the recording has the true pose;
 - ``map.png`` (the global radar map, north up), ``map.pgm`` + ``map.yaml`` (ROS map_server:
   dark = strong echo, 205 = unknown), ``fig5.png`` (the paper's Fig. 5: the map with the
   estimated pose every second, and the GPS / true track beside it);
-- ``report.json``: metrics (ATE/RPE/KITTI of SLAM and of dead reckoning, NEES, end-point
-  error) when a ground truth exists, per-stage timings, counts and the log of everything
+- ``report.json``: metrics (ATE/RPE/KITTI of the causal SLAM estimate, of the smoothed one
+  under ``metrics.smoothed``, and of dead reckoning; the NEES of the causal filter's
+  covariance; end-point error) when a ground truth exists, per-stage timings, counts and the log of everything
   skipped and why, the configuration used;
 - ``steps.jsonl``: every revolution's result (pose, covariance, dead reckoning, true pose,
   match records), one JSON line each, appended and flushed as the run goes
@@ -242,7 +249,22 @@ def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
     m_dr = evaluate(t, to3(dr), t, to3(gt), align_mode="se2")
     path = m_slam["path_length_m"]
     fe = float(np.hypot(*(est[-1, :2] - gt[-1, :2])))
+    smoothed = None
+    if hasattr(slam, "smoothed_trajectory"):
+        sm = slam.smoothed_trajectory(a)[1][k]
+        m_sm = evaluate(t, to3(sm), t, to3(gt), align_mode="se2")
+        fs = float(np.hypot(*(sm[-1, :2] - gt[-1, :2])))
+        smoothed = {
+            "trajectory": "frame-smoothed: each pose relative to the newest landmark frame of its time, at that frame's final estimate (trajectory_smoothed.tum)",
+            "slam": m_sm,
+            "ate_ratio_dead_reckoning_over_slam": float(m_dr["ate"]["rmse_m"] / max(m_sm["ate"]["rmse_m"], 1e-12)),
+            "final_position_error_m": fs,
+            "final_position_error_pct_of_distance": float(100 * fs / path) if path > 0 else math.nan,
+            "final_position_error_started_together_pct": float(100 * m_sm["final_position_error_m"] / path) if path > 0 else math.nan,
+            "anchored_fraction": float(np.mean(a.anchor[k] >= 0)),
+        }
     return {
+        "trajectory": "causal filter: each pose as estimated right after its revolution (trajectory.tum); the NEES is this filter's, with its reported covariance",
         "slam": m_slam,
         "dead_reckoning": m_dr,
         "ate_ratio_dead_reckoning_over_slam": float(m_dr["ate"]["rmse_m"] / max(m_slam["ate"]["rmse_m"], 1e-12)),
@@ -251,6 +273,7 @@ def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
         "final_position_error_pct_of_distance": float(100 * fe / path) if path > 0 else math.nan,
         "final_position_error_started_together_pct": float(100 * m_slam["final_position_error_m"] / path) if path > 0 else math.nan,
         "path_length_m": path,
+        "smoothed": smoothed,
     }
 
 
@@ -276,6 +299,12 @@ def write_outputs(
         os.replace(times, out / "trajectory_times.txt")
 
     _atomic(out / "trajectory.kitti", kitti)
+    sm = slam.smoothed_trajectory(arrays)[1] if hasattr(slam, "smoothed_trajectory") else est
+    _atomic(
+        out / "trajectory_smoothed.tum",
+        lambda p: write_tum(p, _traj(t, sm), comment="k2pi Scan-SLAM final estimate, frame-smoothed (poses re-placed at their landmark frame's final estimate)"),
+    )
+    _atomic(out / "trajectory_smoothed.kitti", lambda p: write_kitti(p, _traj(t, sm)))
     _atomic(out / "dead_reckoning.tum", lambda p: write_tum(p, _traj(t, dr), comment="k2pi dead reckoning (odometer + compass)"))
     if has_truth.any():
         _atomic(
@@ -287,7 +316,7 @@ def write_outputs(
     map_s = time.perf_counter() - t_map
     _write_map(out, gmap)
     try:
-        write_fig5(out / "fig5.png", slam, gmap, gps=gps, scene=scene, arrays=arrays)
+        write_fig5(out / "fig5.png", slam, gmap, gps=gps, scene=scene, arrays=arrays, smoothed=sm)
         fig_ok: str | None = None
     except Exception as exc:  # noqa: BLE001 - a figure must not lose the report
         fig_ok = f"{type(exc).__name__}: {exc}"
@@ -392,18 +421,20 @@ def _write_map(out: Path, gmap: dict[str, Any]) -> None:
 
 def write_fig5(
     path: Path, slam: Any, gmap: dict[str, Any], *, gps: np.ndarray | None = None, scene: np.ndarray | None = None,
-    arrays: Any = None,
+    arrays: Any = None, smoothed: np.ndarray | None = None,
 ) -> None:
     """The paper's Fig. 5: (a) the SLAM radar map with a white cross at the estimated pose
-    every ``output.pose_marker_interval_s``; (b) the GPS fixes and the true track (when known)
-    with the estimate, on the same axes."""
+    every ``output.pose_marker_interval_s`` — the final, frame-smoothed estimate (``smoothed``,
+    the rows of ``arrays``; the causal filter's poses when not given); (b) the GPS fixes and
+    the true track (when known) with the smoothed and the causal estimates, on the same axes."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     a = slam.result_arrays() if arrays is None else arrays
-    t, est = a.t_s, a.pose
+    t, causal = a.t_s, a.pose
+    est = causal if smoothed is None else np.asarray(smoothed)
     mean_db = gmap["mean_db"]
     cell = gmap["cell_m"]
     ox, oy = gmap["origin_xy_m"]
@@ -421,7 +452,7 @@ def write_fig5(
         for i in range(1, len(t)):
             if t[i] - t[keep[-1]] >= step - 1e-6:
                 keep.append(i)
-        ax.plot(est[keep, 0], est[keep, 1], "+", color="white", ms=4, mew=0.8, label="SLAM pose, every %g s" % step)
+        ax.plot(est[keep, 0], est[keep, 1], "+", color="white", ms=4, mew=0.8, label=("SLAM pose (smoothed), every %g s" if smoothed is not None else "SLAM pose, every %g s") % step)
     ax.set_title(f"(a) radar map by Scan-SLAM ({len(slam.frames)} landmark frames)")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -436,13 +467,15 @@ def write_fig5(
     if gps is not None and len(gps):
         ax2.plot(gps["x_m"], gps["y_m"], "+", color="tab:red", ms=4, label="GPS (1 Hz)")
     if len(t):
-        ax2.plot(est[:, 0], est[:, 1], "-", color="tab:blue", lw=1.0, label="SLAM estimate")
+        if smoothed is not None:
+            ax2.plot(causal[:, 0], causal[:, 1], "-", color="tab:purple", lw=0.6, alpha=0.6, label="SLAM, causal filter (online)")
+        ax2.plot(est[:, 0], est[:, 1], "-", color="tab:blue", lw=1.0, label="SLAM estimate (smoothed)" if smoothed is not None else "SLAM estimate")
         dr = a.dead_reckoning
         ax2.plot(dr[:, 0], dr[:, 1], ":", color="tab:orange", lw=1.0, label="dead reckoning")
     ax2.set_xlim(extent[0], extent[1])
     ax2.set_ylim(extent[2], extent[3])
     ax2.set_aspect("equal")
-    ax2.set_title("(b) GPS, true track, estimate and dead reckoning")
+    ax2.set_title("(b) GPS, true track, estimates and dead reckoning")
     ax2.set_xlabel("east (m)")
     ax2.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -460,13 +493,19 @@ def print_summary(report: dict[str, Any], out: Path) -> None:
     if m:
         s, d = m["slam"], m["dead_reckoning"]
         print(
-            f"ATE RMSE  SLAM {s['ate']['rmse_m']:.3f} m   dead reckoning {d['ate']['rmse_m']:.3f} m"
+            f"ATE RMSE  SLAM (causal filter) {s['ate']['rmse_m']:.3f} m   dead reckoning {d['ate']['rmse_m']:.3f} m"
             f"   ({m['ate_ratio_dead_reckoning_over_slam']:.1f}x lower)"
         )
         print(
             f"end point {m['final_position_error_m']:.3f} m = {m['final_position_error_pct_of_distance']:.3f} % of "
             f"{m['path_length_m']:.0f} m;  NEES within 95 % bounds on {100 * m['nees']['within_95_3dof']:.1f} % of poses"
         )
+        sm = m.get("smoothed")
+        if sm:
+            print(
+                f"ATE RMSE  SLAM smoothed {sm['slam']['ate']['rmse_m']:.3f} m ({sm['ate_ratio_dead_reckoning_over_slam']:.1f}x lower);"
+                f" the first line is the causal filter's"
+            )
         k = s["kitti"]
         if k.get("n_segments"):
             print(f"KITTI drift {k['translation_pct']:.3f} %  {k['rotation_deg_per_m']:.5f} deg/m")
