@@ -2,14 +2,14 @@
 (development used seeds 0-3; this is held-out seed 4). Slow: one ≈1 km, ≈330 s drive simulated
 and processed.
 
-What is asserted strictly: the loop closes to ≤ 0.3 % of the distance, the SLAM ATE is ≤ 1 m
-and ≥ 3× below dead reckoning (a regression guard), and the filter's NEES is inside the
-two-sided 95 % χ²₃ bounds on ≥ 90 % of poses (the issue's target; 99.1 / 99.4 % measured on
-this seed without and with the 1-µrad chaos probe of scripts/park_sweep.py).
-
-The issue's ATE targets (≤ 0.5 m and ≥ 5× below dead reckoning) stay a non-strict xfail: met on
-this seed (0.47 / 0.40 m, 5.7 / 6.7×) but not robustly on held-out seeds 5-7 (0.49-1.30 m), and the
-result is chaotic in the matcher's last bits (docs/pipeline.md, "Session 3")."""
+What is asserted strictly: the issue's ATE targets (≤ 0.5 m and ≥ 5× below dead reckoning) and
+the loop (≤ 0.3 %) on the frame-smoothed trajectory (``trajectory_smoothed.tum``,
+``metrics.smoothed``; 0.173 m, 15.5× on this seed, 0.15-0.37 m and 8.4-30× on seeds 0-7); the
+filter's NEES inside the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses (the causal filter's
+covariance, the issue's target; 99.1 % measured); and, on the causal trajectory
+(``trajectory.tum``), the loop and a regression guard (ATE ≤ 1 m, ≥ 3×: 0.43 m, 6.3× on this
+seed, 0.22-1.02 m on seeds 0-7, so the ATE targets are not met robustly by the causal filter;
+docs/pipeline.md, "Session 3")."""
 
 from __future__ import annotations
 
@@ -38,19 +38,22 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     m = park_report["metrics"]
     assert m["path_length_m"] > 900
     assert m["final_position_error_started_together_pct"] <= 0.3
-    # A regression guard looser than the issue's ATE targets below (held-out seeds 4-7 measured
-    # 0.40-1.30 m, 2.1-6.7x; this seed 0.47 / 0.40 m).
+    # The causal filter (trajectory.tum): a regression guard looser than the issue's ATE targets
+    # (seeds 0-7 on main 7c86706: 0.22-1.02 m, 2.9-20.8x; this seed 0.425 m, 6.3x).
     assert m["slam"]["ate"]["rmse_m"] <= 1.0
     assert m["ate_ratio_dead_reckoning_over_slam"] >= 3.0
-    # The issue's NEES target, strictly.
+    # The issue's NEES target, strictly (the causal filter's covariance).
     assert m["nees"]["within_95_3dof"] >= 0.9
     assert park_report["counts"]["loop_closures"] >= 1
     assert park_report["landmark_frames"] >= 40
 
 
-@pytest.mark.xfail(strict=False, reason="issue 4 §4 ATE targets not met robustly: held-out seeds 4-7 gave 0.40-0.47 / 0.51-0.56 / 1.09-1.30 / 0.49-0.89 m (docs/pipeline.md, Session 3)")
-def test_park_issue_targets(park_report: dict[str, Any]) -> None:
+def test_park_issue_targets_on_the_smoothed_trajectory(park_report: dict[str, Any]) -> None:
     m = park_report["metrics"]
-    assert m["slam"]["ate"]["rmse_m"] <= 0.5
-    assert m["ate_ratio_dead_reckoning_over_slam"] >= 5.0
-    assert m["nees"]["within_95_3dof"] >= 0.9
+    sm = m["smoothed"]
+    assert sm["anchored_fraction"] >= 0.99
+    assert sm["slam"]["ate"]["rmse_m"] <= 0.5
+    assert sm["ate_ratio_dead_reckoning_over_slam"] >= 5.0
+    assert sm["final_position_error_started_together_pct"] <= 0.3
+    # The smoothing uses every later loop closure: it should not be worse than the causal filter.
+    assert sm["slam"]["ate"]["rmse_m"] <= m["slam"]["ate"]["rmse_m"]
