@@ -212,7 +212,8 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
         "ratio": m["ate_ratio_dead_reckoning_over_slam"], "ate_smoothed_check": smoothed,
         "ate_smoothed": m["smoothed"]["slam"]["ate"]["rmse_m"], "ratio_smoothed": m["smoothed"]["ate_ratio_dead_reckoning_over_slam"],
         "loop_pct_smoothed": m["smoothed"]["final_position_error_started_together_pct"],
-        "rpe_smoothed": m["smoothed"]["slam"]["rpe"], "kitti_smoothed": m["smoothed"]["slam"]["kitti"], "nees_in": m["nees"]["within_95_3dof"],
+        "rpe_smoothed": m["smoothed"]["slam"]["rpe"], "kitti_smoothed": m["smoothed"]["slam"]["kitti"],
+        "rpe": m["slam"]["rpe"], "kitti": m["slam"]["kitti"], "nees_in": m["nees"]["within_95_3dof"],
         "nees_mean": m["nees"]["mean_3dof"], "nees_above": m["nees"]["above_95_3dof"],
         "loop_pct": m["final_position_error_started_together_pct"], "frames": len(slam.frames),
         "loop_closures": slam.counts.get("loop_closures", 0), "matches": _summary(log),
@@ -253,6 +254,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_above']:.1f} %) | {r['loop_pct']:.3f} / {r['loop_pct_smoothed']:.3f} % | {r['frames']} | "
             f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']} | {mm['accepted_wrong']} | {mm['gated_right']} | "
             f"{ex_:.3f}, {ey_:.3f} / {math.degrees(eyaw):.2f} | {r['cpu_s']:.0f} |"
+        )
+    print("\n| run | KITTI drift causal / smoothed (% , deg/m) | RPE per revolution causal / smoothed (m, deg RMS) |")
+    print("|---|---|---|")
+    for r in rows:
+        kc, ks, rc, rs = r["kitti"], r["kitti_smoothed"], r["rpe"], r["rpe_smoothed"]
+        print(
+            f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | "
+            f"{kc.get('translation_pct', math.nan):.3f} / {ks.get('translation_pct', math.nan):.3f} %, "
+            f"{kc.get('rotation_deg_per_m', math.nan):.4f} / {ks.get('rotation_deg_per_m', math.nan):.4f} | "
+            f"{rc['translation_rmse_m']:.3f} / {rs['translation_rmse_m']:.3f} m, {rc['rotation_rmse_deg']:.2f} / {rs['rotation_rmse_deg']:.2f}° |"
         )
     if len(a.perturb) > 1:
         print("\nper seed over the perturbations: ATE causal / smoothed mean [min, max]; NEES in bounds [min, max]")
