@@ -1071,22 +1071,9 @@ pub fn rotate_bilinear_with(
         rotate_bilinear_f64(src, height, width, theta_rad, dst);
         return Ok(());
     }
-    let cx = (width as f64 - 1.0) / 2.0;
-    let cy = (height as f64 - 1.0) / 2.0;
     // dst(q) = src(c + R(−θ)(q − c))
-    let (s, c) = theta_rad.sin_cos();
-    let (hm, wm) = ((height - 1) as f32, (width - 1) as f32);
-    let (xmax, ymax) = ((width - 2) as f32, (height - 2) as f32);
-    let wf = width as f32;
-    // x + ROUND − ROUND rounds x to an integer (|x| < 2²²); the low 23 mantissa bits of
-    // n + 2²³ are the integer n (0 ≤ n < 2²³).
-    const ROUND: f32 = 12_582_912.0; // 1.5·2²³
-    const TWO23: f32 = 8_388_608.0;
-    scratch.fx.resize(width, 0.0);
-    scratch.fy.resize(width, 0.0);
-    scratch.idx.resize(width, 0);
-    scratch.ok.resize(width, false);
-    let (cf, sf) = (c as f32, s as f32);
+    let geom = RotateTaps::new(height, width, theta_rad.sin_cos());
+    geom.resize(scratch, width);
     // Tiles of TILE_R rows × TILE_C columns: a rotated row reads a slanted line across many
     // source rows (one cache line and one page each); a tile's source footprint stays in L1.
     const TILE_R: usize = 16;
@@ -1096,39 +1083,95 @@ pub fn rotate_bilinear_with(
             let c1 = (c0 + TILE_C).min(width);
             let n = c1 - c0;
             for r in r0..(r0 + TILE_R).min(height) {
-                let qy = r as f64 - cy;
-                // src x = cx + c·qx + s·qy ; src y = cy − s·qx + c·qy, with qx = col − cx
-                let base_x = (cx + s * qy - c * cx) as f32;
-                let base_y = (cy + c * qy + s * cx) as f32;
-                for (k, (((ix, fx), fy), ok)) in scratch.idx[..n]
-                    .iter_mut()
-                    .zip(scratch.fx[..n].iter_mut())
-                    .zip(scratch.fy[..n].iter_mut())
-                    .zip(scratch.ok[..n].iter_mut())
-                    .enumerate()
-                {
-                    let colf = (c0 + k) as f32;
-                    let sx = base_x + cf * colf;
-                    let sy = base_y - sf * colf;
-                    *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
-                    // floor (an integer coordinate may round down by one: then the weight is 1),
-                    // clamped into the image so that every tap index is valid.
-                    let x0 = ((sx - 0.5) + ROUND) - ROUND;
-                    let y0 = ((sy - 0.5) + ROUND) - ROUND;
-                    let x0 = if x0 > 0.0 { x0 } else { 0.0 };
-                    let x0 = if x0 < xmax { x0 } else { xmax };
-                    let y0 = if y0 > 0.0 { y0 } else { 0.0 };
-                    let y0 = if y0 < ymax { y0 } else { ymax };
-                    *fx = sx - x0;
-                    *fy = sy - y0;
-                    *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
-                }
+                geom.fill(r, c0, n, scratch);
                 let row = &mut dst[r * width + c0..r * width + c1];
                 gather_bilinear(src, width, &scratch.idx[..n], &scratch.fx[..n], &scratch.fy[..n], &scratch.ok[..n], row);
             }
         }
     }
     Ok(())
+}
+
+/// The f32 source coordinates of a rotation about the image centre, shared by
+/// [`rotate_bilinear_with`] and [`rotate_row`] so that both compute the same taps.
+/// dst(q) = src(c + R(−θ)(q − c)): src x = cx + c·qx + s·qy, src y = cy − s·qx + c·qy, with
+/// qx = col − cx, qy = row − cy. Valid for images below 2²³ cells and 2²⁰ per side.
+#[derive(Clone, Copy)]
+struct RotateTaps {
+    cx: f64,
+    cy: f64,
+    s: f64,
+    c: f64,
+    sf: f32,
+    cf: f32,
+    hm: f32,
+    wm: f32,
+    xmax: f32,
+    ymax: f32,
+    wf: f32,
+}
+
+impl RotateTaps {
+    fn new(height: usize, width: usize, (s, c): (f64, f64)) -> Self {
+        RotateTaps {
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+            s,
+            c,
+            sf: s as f32,
+            cf: c as f32,
+            hm: (height - 1) as f32,
+            wm: (width - 1) as f32,
+            xmax: (width - 2) as f32,
+            ymax: (height - 2) as f32,
+            wf: width as f32,
+        }
+    }
+
+    fn resize(&self, scratch: &mut RotateScratch, width: usize) {
+        scratch.fx.resize(width, 0.0);
+        scratch.fy.resize(width, 0.0);
+        scratch.idx.resize(width, 0);
+        scratch.ok.resize(width, false);
+    }
+
+    /// The taps of output row `r`, columns `c0..c0 + n`, into `scratch[..n]`: cell index
+    /// (top-left of the 2×2, clamped into the image so that every tap index is valid),
+    /// weights, and whether the source point lies inside the image. One vectorised pass.
+    #[inline(always)]
+    fn fill(&self, r: usize, c0: usize, n: usize, scratch: &mut RotateScratch) {
+        // x + ROUND − ROUND rounds x to an integer (|x| < 2²²); the low 23 mantissa bits of
+        // n + 2²³ are the integer n (0 ≤ n < 2²³).
+        const ROUND: f32 = 12_582_912.0; // 1.5·2²³
+        const TWO23: f32 = 8_388_608.0;
+        let RotateTaps { cx, cy, s, c, sf, cf, hm, wm, xmax, ymax, wf } = *self;
+        let qy = r as f64 - cy;
+        let base_x = (cx + s * qy - c * cx) as f32;
+        let base_y = (cy + c * qy + s * cx) as f32;
+        for (k, (((ix, fx), fy), ok)) in scratch.idx[..n]
+            .iter_mut()
+            .zip(scratch.fx[..n].iter_mut())
+            .zip(scratch.fy[..n].iter_mut())
+            .zip(scratch.ok[..n].iter_mut())
+            .enumerate()
+        {
+            let colf = (c0 + k) as f32;
+            let sx = base_x + cf * colf;
+            let sy = base_y - sf * colf;
+            *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
+            // floor (an integer coordinate may round down by one: then the weight is 1),
+            // clamped into the image so that every tap index is valid.
+            let x0 = ((sx - 0.5) + ROUND) - ROUND;
+            let y0 = ((sy - 0.5) + ROUND) - ROUND;
+            let x0 = if x0 > 0.0 { x0 } else { 0.0 };
+            let x0 = if x0 < xmax { x0 } else { xmax };
+            let y0 = if y0 > 0.0 { y0 } else { 0.0 };
+            let y0 = if y0 < ymax { y0 } else { ymax };
+            *fx = sx - x0;
+            *fy = sy - y0;
+            *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
+        }
+    }
 }
 
 /// The bilinear taps of one output row segment: `out[k]` from the 2×2 cells at `idx[k]`
@@ -1182,43 +1225,9 @@ fn rotate_row(src: &[f32], height: usize, width: usize, sin_cos: (f64, f64), r: 
     if height * width >= 1 << 23 || height.max(width) >= 1 << 20 || height < 2 || width < 2 || out.len() < width || src.len() != height * width {
         return false;
     }
-    let cx = (width as f64 - 1.0) / 2.0;
-    let cy = (height as f64 - 1.0) / 2.0;
-    let (s, c) = sin_cos;
-    let (hm, wm) = ((height - 1) as f32, (width - 1) as f32);
-    let (xmax, ymax) = ((width - 2) as f32, (height - 2) as f32);
-    let wf = width as f32;
-    const ROUND: f32 = 12_582_912.0;
-    const TWO23: f32 = 8_388_608.0;
-    scratch.fx.resize(width, 0.0);
-    scratch.fy.resize(width, 0.0);
-    scratch.idx.resize(width, 0);
-    scratch.ok.resize(width, false);
-    let (cf, sf) = (c as f32, s as f32);
-    let qy = r as f64 - cy;
-    let base_x = (cx + s * qy - c * cx) as f32;
-    let base_y = (cy + c * qy + s * cx) as f32;
-    for (k, (((ix, fx), fy), ok)) in scratch.idx[..width]
-        .iter_mut()
-        .zip(scratch.fx[..width].iter_mut())
-        .zip(scratch.fy[..width].iter_mut())
-        .zip(scratch.ok[..width].iter_mut())
-        .enumerate()
-    {
-        let colf = k as f32;
-        let sx = base_x + cf * colf;
-        let sy = base_y - sf * colf;
-        *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
-        let x0 = ((sx - 0.5) + ROUND) - ROUND;
-        let y0 = ((sy - 0.5) + ROUND) - ROUND;
-        let x0 = if x0 > 0.0 { x0 } else { 0.0 };
-        let x0 = if x0 < xmax { x0 } else { xmax };
-        let y0 = if y0 > 0.0 { y0 } else { 0.0 };
-        let y0 = if y0 < ymax { y0 } else { ymax };
-        *fx = sx - x0;
-        *fy = sy - y0;
-        *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
-    }
+    let geom = RotateTaps::new(height, width, sin_cos);
+    geom.resize(scratch, width);
+    geom.fill(r, 0, width, scratch);
     gather_bilinear(src, width, &scratch.idx[..width], &scratch.fx[..width], &scratch.fy[..width], &scratch.ok[..width], &mut out[..width]);
     true
 }
