@@ -112,13 +112,7 @@ impl SpatialIntegrator {
     /// Mean power per cell in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
         self.mean_linear_into(out)?;
-        db_of_linear_in_place(out);
-        // NaN survives max() as the non-NaN operand, so restore emptiness explicitly.
-        for (o, &c) in out.iter_mut().zip(&self.counts) {
-            if c == 0 {
-                *o = f32::NAN;
-            }
-        }
+        db_of_mean_in_place(out, &self.counts);
         Ok(())
     }
 }
@@ -322,12 +316,7 @@ impl SlidingIntegrator {
     /// Mean power of the window in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
         self.mean_linear_into(out)?;
-        db_of_linear_in_place(out);
-        for (o, &c) in out.iter_mut().zip(&self.counts) {
-            if c == 0 {
-                *o = f32::NAN;
-            }
-        }
+        db_of_mean_in_place(out, &self.counts);
         Ok(())
     }
 }
@@ -411,6 +400,18 @@ pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
         }
     }
     valid
+}
+
+/// A mean linear power image (NaN where `counts` is 0) to dB in place, cells with no scan
+/// kept NaN: the dB conversion's max() turns NaN into its other operand, so emptiness is
+/// restored from the counts. Shared by both integrators.
+fn db_of_mean_in_place(out: &mut [f32], counts: &[u32]) {
+    db_of_linear_in_place(out);
+    for (o, &c) in out.iter_mut().zip(counts) {
+        if c == 0 {
+            *o = f32::NAN;
+        }
+    }
 }
 
 /// `x ← 10·log10(max(x, 1e-30))` in place. Polynomial ln on the mantissa (atanh series in
