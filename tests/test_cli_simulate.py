@@ -115,3 +115,72 @@ def test_simulate_interrupted_leaves_a_complete_recording(tmp_path):
     revs = list(rec.revolutions())
     assert rec.complete and rec.problems == [] and len(revs) >= 2
     assert [r.index for r in revs] == list(range(len(revs)))
+
+
+def test_a_burst_of_signals_while_stopping_still_leaves_a_complete_recording(tmp_path):
+    # Ctrl-C pressed again and again, then a SIGTERM, while the command stops and closes: the
+    # first signal asks it to stop between two revolutions, the later ones land in the rest of
+    # the loop, the writer's close (summary, footer) and the final prints. With Python's
+    # default handler each of them raised KeyboardInterrupt wherever it landed (exit code 1, a
+    # traceback, or a truncated file); now they are reported and ignored.
+    import signal
+    import time
+
+    out = tmp_path / "burst.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "k2pi.cli", "simulate", "park", "--out",
+                             str(out), "--truth", str(tmp_path / "t.tum")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    sent = 0
+    try:
+        deadline = time.monotonic() + 120
+        while (not out.exists() or out.stat().st_size < 3_000_000) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        end = time.monotonic() + 3.0
+        while proc.poll() is None and time.monotonic() < end:
+            proc.send_signal(signal.SIGINT if sent % 5 else signal.SIGTERM)
+            sent += 1
+            time.sleep(0.002)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert sent >= 2
+    # 130 from the command; a signal that arrives after it has closed everything and restored
+    # the default handlers may still end the interpreter on its way out (-SIGINT / -SIGTERM).
+    # (Which messages appear depends on where the burst's signals land: "already stopping"
+    # while closing, "k2pi simulate: interrupted" after the command returned.)
+    assert proc.returncode in (130, -signal.SIGINT, -signal.SIGTERM), stderr
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    rec = Recording(out)
+    revs = list(rec.revolutions())
+    assert rec.complete and rec.problems == [] and len(revs) >= 2
+    assert [r.index for r in revs] == list(range(len(revs)))
+    assert len(read_tum(tmp_path / "t.tum")) > 0
+
+
+def test_stop_on_signals_turns_signals_into_one_stop_request_and_restores_the_handlers():
+    import os
+    import signal
+    import threading
+
+    from k2pi.cli._interrupt import stop_on_signals
+
+    before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+    called = []
+    done = threading.Event()
+
+    def stop(reason):
+        called.append((reason, threading.current_thread() is threading.main_thread()))
+        done.set()
+
+    with stop_on_signals(stop, command="test") as received:
+        assert received == []
+        os.kill(os.getpid(), signal.SIGINT)   # no KeyboardInterrupt
+        os.kill(os.getpid(), signal.SIGTERM)  # no termination
+        os.kill(os.getpid(), signal.SIGINT)
+        assert done.wait(5.0)
+        assert received == ["interrupted", "SIGTERM", "interrupted"]
+    assert called == [("interrupted", False)]  # once, and not on the interrupted main thread
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before

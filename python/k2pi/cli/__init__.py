@@ -46,6 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     except K2piError as exc:
         print(f"k2pi {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Ctrl-C outside a command's own stop handling (cli/_interrupt.py), e.g. while it
+        # starts or after it has closed its files: the conventional status, no traceback.
+        print(f"k2pi {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

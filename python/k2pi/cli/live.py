@@ -21,10 +21,10 @@ connection (the end of a ``k2pi serve`` replay) instead of reconnecting.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 from pathlib import Path
+
+from k2pi.cli._interrupt import stop_on_signals
 
 
 def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
@@ -162,18 +162,16 @@ def run(args: argparse.Namespace) -> int:
     live = LiveSlam(link, slam, args.out, recorder=recorder, map_interval_s=args.map_interval,
                     on_revolution=None if args.quiet else
                     (lambda log: print(_line(log), file=sys.stderr, flush=True)))
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, lambda *_: live.stop("SIGTERM"))
     print(f"k2pi live: radar {args.radar}" + (f", sensors {args.sensors}" if args.sensors else "")
           + f" -> {args.out}" + (f", recording {args.record}" if args.record else ""),
           file=sys.stderr, flush=True)
+    # Ctrl-C / SIGTERM end the link (cli/_interrupt.py): the outputs are closed after the
+    # revolution in hand, never interrupted inside a write.
     try:
-        rep = live.run(duration_s=args.duration, stop_when_radar_closes=args.once)
+        with stop_on_signals(live.stop, command="k2pi live"):
+            rep = live.run(duration_s=args.duration, stop_when_radar_closes=args.once)
     finally:
         slam.close()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     print_live_summary(rep)
     return 0 if rep.get("error") is None else 1
 

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
+
+from k2pi.cli._interrupt import stop_on_signals
 
 
 def add_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
@@ -44,8 +45,6 @@ def run(args: argparse.Namespace) -> int:
                        sensor_udp=args.sensors_udp,
                        radar_config=load_radar_config(args.config) if args.config else None,
                        db_per_count=args.db_per_count, floor_db=args.floor_db)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda *_: rec.stop())
     if args.stop_with_parent is not None:
         threading.Thread(target=_stop_with_parent, args=(args.stop_with_parent, rec),
                          daemon=True).start()
@@ -54,10 +53,10 @@ def run(args: argparse.Namespace) -> int:
     if args.ready_line:
         def on_connected() -> None:
             print("k2pi record: connected", flush=True)
-    try:
+    # Ctrl-C / SIGTERM stop the recorder (the socket loop ends, the writer closes): never an
+    # exception inside a write or inside the close (cli/_interrupt.py).
+    with stop_on_signals(lambda _reason: rec.stop(), command="k2pi record"):
         rec.run(duration_s=args.duration, once=args.once, on_connected=on_connected)
-    except KeyboardInterrupt:
-        rec.stop()
     stats = {**rec.stats.as_dict(), "link": rec.client.stats.as_dict()}
     if args.stats_json:
         import json

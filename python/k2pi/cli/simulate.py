@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from k2pi.cli._interrupt import stop_on_signals
 from k2pi.errors import InvalidInputError
 
 
@@ -73,25 +74,27 @@ def run(args: argparse.Namespace) -> int:
     truth_rows = 0
     last_note = started
     truth_writer = None
-    interrupted = False
     if args.truth:  # opened first: a bad --truth path fails before anything is written
         truth_writer = TrajectoryWriter(
             args.truth, "tum",
             comment=f"k2pi simulate {sim.scenario_name} --seed {args.seed}: true "
                     "world_from_vehicle poses (x east, y north, yaw about z up)")
-    try:
-        # Chunks by data time only (no wall-clock rule): the same seed gives the same bytes.
-        with RecordingWriter(out, cfg, metadata=meta, source="simulator",
-                             compression=args.compression, flush_interval_s=None) as w:
-            scene = {"scene_points.npy": sim.scene_points()}
-            if hasattr(sim, "walls"):
-                scene["scene_walls.npy"] = sim.walls()
-            for name, arr in scene.items():
-                buf = io.BytesIO()
-                np.save(buf, np.asarray(arr), allow_pickle=False)
-                w.add_attachment(name, "application/x-npy", buf.getvalue())
-            try:
-                while revs < total_revs:
+    # A SIGINT/SIGTERM only marks `signals` (checked between revolutions) for the whole of the
+    # writing and closing: no signal lands inside a write or inside the closing footer, so an
+    # interrupted recording is complete up to its last revolution.
+    with stop_on_signals(command="k2pi simulate") as signals:
+        try:
+            # Chunks by data time only (no wall-clock rule): the same seed gives the same bytes.
+            with RecordingWriter(out, cfg, metadata=meta, source="simulator",
+                                 compression=args.compression, flush_interval_s=None) as w:
+                scene = {"scene_points.npy": sim.scene_points()}
+                if hasattr(sim, "walls"):
+                    scene["scene_walls.npy"] = sim.walls()
+                for name, arr in scene.items():
+                    buf = io.BytesIO()
+                    np.save(buf, np.asarray(arr), allow_pickle=False)
+                    w.add_attachment(name, "application/x-npy", buf.getvalue())
+                while revs < total_revs and not signals:
                     rev = sim.next_revolution()
                     if rev is None:
                         break
@@ -107,13 +110,12 @@ def run(args: argparse.Namespace) -> int:
                         print(f"  {revs}/{total_revs} revolutions, "
                               f"{_fmt_bytes(w.bytes_written)}, {rate:.2f}x real time",
                               file=sys.stderr, flush=True)
-            except KeyboardInterrupt:
-                interrupted = True  # the recording is closed properly below: still complete
-            messages = w.messages_written
-            by_topic = dict(w.messages_by_topic)
-    finally:
-        if truth_writer is not None:
-            truth_writer.close()
+                messages = w.messages_written
+                by_topic = dict(w.messages_by_topic)
+        finally:
+            if truth_writer is not None:
+                truth_writer.close()
+        interrupted = bool(signals)
     elapsed = time.perf_counter() - started
     sim_s = revs / cfg.rotation_rate_hz
     size = out.stat().st_size
