@@ -122,15 +122,18 @@ def read_tum(path):
 
 
 def test_every_revolution_is_received_and_tracked_at_10x(park_run, tmp_path, capsys):
-    path, truth, _ = park_run
+    path, truth, counts = park_run
     replay = Replay(path)
     out = tmp_path / "out"
     # A backlog larger than the run: nothing is skipped whatever the machine's speed.
     assert run_live(["--out", str(out), "--max-backlog", "64", "--map-interval", "0.3"],
                     replay) == 0
-    live = json.loads((out / "report.json").read_text())["live"]
+    report = json.loads((out / "report.json").read_text())
+    live = report["live"]
     assert live["revolutions_received"] == N_REV
     assert live["revolutions_processed"] == N_REV
+    # Every GPS fix sent over the sensor link (NMEA) reached Fig. 5's track.
+    assert counts["gps"] > 0 and report["gps_fixes"] == counts["gps"]
     assert live["revolutions_skipped"] == 0 and live["skipped_indices"] == []
     assert live["lost_packets"] == 0 and live["partial_revolutions"] == 0
     assert live["stop_reason"] == "radar closed the connection"

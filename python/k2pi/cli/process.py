@@ -328,6 +328,7 @@ def write_outputs(
     report: dict[str, Any] = {
         "source": source,
         "complete": error is None,
+        "gps_fixes": 0 if gps is None else len(gps),
         "error": error,
         "revolutions": n,
         "run_duration_s": run_s,

@@ -272,6 +272,7 @@ class LiveSlam:
         self._csv: Any = None
         self.recording: dict[str, Any] = {}
         self.recording_ready = False
+        self._gps: Any = None  # the GPS fixes for Fig. 5, spooled to a temporary file (run())
         self._axis_ok: tuple[Any, bool] = (None, False)
 
     def stop(self, reason: str = "stopped") -> None:
@@ -300,6 +301,9 @@ class LiveSlam:
                                                             stop_when_radar_closes),
                                  daemon=True, name="k2pi-live-watch")
         watch.start()
+        from k2pi.cli.process import _SpoolRows
+
+        self._gps = _SpoolRows()  # on disk as it comes, like k2pi process (bounded memory)
         traj = TrajectoryWriter(self.out / "trajectory.tum", "tum",
                                 comment="k2pi live Scan-SLAM estimate, appended per revolution")
         self._csv = open(self.out / "live_revolutions.csv", "w", encoding="utf-8")  # noqa: SIM115
@@ -370,6 +374,8 @@ class LiveSlam:
             index=int(bundle.index), t_s=bundle.t_s, encoder_angle_rad=az, spectra=spectra,
             range_axis_m=self.slam.range_m, spectrum_t_s=bundle.t_s, spectrum_azimuth_rad=az,
             odometer=bundle.odometer, compass=bundle.compass, gps=bundle.gps)
+        if self._gps is not None and len(bundle.gps):
+            self._gps.append(bundle.gps)
         t0 = time.monotonic()
         res = self.slam.step(rev)
         t1 = time.monotonic()
@@ -636,8 +642,10 @@ class LiveSlam:
         from k2pi.cli.process import write_outputs
 
         live = self.report()
+        gps = self._gps.read() if self._gps is not None else None
+        self._gps = None
         try:
-            write_outputs(self.slam, self.out, source="live", wall_s=self.wall_s,
+            write_outputs(self.slam, self.out, gps=gps, source="live", wall_s=self.wall_s,
                           error=self.error, extra={"live": live})
         except Exception as exc:  # noqa: BLE001 - the appended trajectory is still there
             live["error"] = live["error"] or f"outputs: {type(exc).__name__}: {exc}"
