@@ -204,6 +204,9 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
             pose=np.array([r.pose for r in rs]), truth=np.array([r.true_pose for r in rs]),
             dead_reckoning=np.array([r.dead_reckoning for r in rs]), covariance=np.array([r.covariance for r in rs]),
             prior=np.array([priors.get(r.revolution, [math.nan] * 3) for r in rs]),
+            gauge_relative=np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
+            gauge_covariance=np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
+            new_frame=np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
         )
     assert m is not None
     return {
@@ -215,9 +218,17 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
         "rpe_smoothed": m["smoothed"]["slam"]["rpe"], "kitti_smoothed": m["smoothed"]["slam"]["kitti"],
         "rpe": m["slam"]["rpe"], "kitti": m["slam"]["kitti"], "nees_in": m["nees"]["within_95_3dof"],
         "nees_mean": m["nees"]["mean_3dof"], "nees_above": m["nees"]["above_95_3dof"],
+        "nees_below": m["nees"]["below_95_3dof"],
+        "gnees": m["nees_gauge_fixed"],
         "loop_pct": m["final_position_error_started_together_pct"], "frames": len(slam.frames),
         "loop_closures": slam.counts.get("loop_closures", 0), "matches": _summary(log),
     }
+
+
+def _g(g: dict[str, Any] | None) -> str:
+    if not g:
+        return "-"
+    return f"{100 * g['within_95_3dof']:.1f} % ({g['mean_3dof']:.2f}, {100 * g['below_95_3dof']:.1f} %, {100 * g['above_95_3dof']:.1f} %)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -243,15 +254,15 @@ def main(argv: list[str] | None = None) -> int:
         rows = [f.result() for f in futs]
     wall = time.perf_counter() - t0
     print(f"# {a.scenario}, overrides {a.set or 'none'}; wall {wall:.0f} s; load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}")
-    print("| run | ATE smoothed (check) | ratio smoothed | ATE causal | ATE DR | ratio causal | NEES in bounds, causal (mean, above) | loop causal / smoothed | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | ATE smoothed (check) | ratio smoothed | ATE causal | ATE DR | ratio causal | NEES in bounds, causal (mean, below, above) | gauge-fixed NEES in bounds (mean, below, above) | loop causal / smoothed | frames | matches acc/gated/psr-rej | wrong acc | gated right | acc. err RMS x,y m / yaw deg | CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         mm = r["matches"]
         ex_, ey_, eyaw = mm["accepted_error_rms"]
         print(
             f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate_smoothed']:.3f} m ({r['ate_smoothed_check']:.3f}) | "
             f"{r['ratio_smoothed']:.1f}x | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | "
-            f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_above']:.1f} %) | {r['loop_pct']:.3f} / {r['loop_pct_smoothed']:.3f} % | {r['frames']} | "
+            f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_below']:.1f} %, {100 * r['nees_above']:.1f} %) | {_g(r['gnees'])} | {r['loop_pct']:.3f} / {r['loop_pct_smoothed']:.3f} % | {r['frames']} | "
             f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']} | {mm['accepted_wrong']} | {mm['gated_right']} | "
             f"{ex_:.3f}, {ey_:.3f} / {math.degrees(eyaw):.2f} | {r['cpu_s']:.0f} |"
         )

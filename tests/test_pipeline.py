@@ -148,6 +148,12 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     assert slam.counts.get("updates_accepted", 0) >= 40
     # One pose per revolution, the EKF covariance stays SPD.
     assert len(slam.results) == 45
+    # The gauge-fixed NEES covers every pose after frame 0's revolution; each is the pose
+    # relative to frame 0 as the filter held it then (the last one: the final state's).
+    g = m["nees_gauge_fixed"]
+    assert g is not None and g["n"] == 44 and g["gauge"].startswith("landmark frame 0")
+    last = slam.results[-1]
+    assert np.allclose(last.gauge_relative, compose(inverse(np.array(slam.ekf.frame_pose(0))), np.array(slam.ekf.vehicle_pose)), atol=1e-12)
     assert slam.ekf is not None and slam.ekf.is_positive_definite()
     gm = slam.global_map()
     assert np.isfinite(gm["mean_db"]).mean() > 0.2

@@ -6,7 +6,8 @@ What is asserted strictly: the issue's ATE targets (≤ 0.5 m and ≥ 5× below 
 the loop (≤ 0.3 %) on the frame-smoothed trajectory (``trajectory_smoothed.tum``,
 ``metrics.smoothed``; 0.177 m, 15.1× on this seed, 0.14-0.38 m and 7.2-31× on seeds 0-7, main 182074b); the
 filter's NEES inside the two-sided 95 % χ²₃ bounds on ≥ 90 % of poses (the causal filter's
-covariance, the issue's target; 99.1 % measured); and, on the causal trajectory
+covariance, the issue's target; 99.1 % measured, and 97.2 % for the gauge-fixed NEES relative
+to landmark frame 0 that the target is judged on); and, on the causal trajectory
 (``trajectory.tum``), the loop and a regression guard (ATE ≤ 1 m, ≥ 3×: 0.45 m, 6.0× on this
 seed, 0.22-1.07 m on seeds 0-7, so the ATE targets are not met robustly by the causal filter;
 docs/pipeline.md, "Session 3")."""
@@ -42,8 +43,11 @@ def test_park_loop_closes_and_beats_dead_reckoning(park_report: dict[str, Any]) 
     # (seeds 0-7 on main 182074b: 0.22-1.07 m, 3.1-20.6x; this seed 0.450 m, 6.0x).
     assert m["slam"]["ate"]["rmse_m"] <= 1.0
     assert m["ate_ratio_dead_reckoning_over_slam"] >= 3.0
-    # The issue's NEES target, strictly (the causal filter's covariance).
+    # The issue's NEES target, strictly (the causal filter's covariance), both ways: the plain
+    # world-frame NEES (99.1 % on this seed) and the gauge-fixed one, relative to landmark
+    # frame 0 (97.2 %; the one the target is judged on, docs/pipeline.md).
     assert m["nees"]["within_95_3dof"] >= 0.9
+    assert m["nees_gauge_fixed"]["within_95_3dof"] >= 0.9
     assert park_report["counts"]["loop_closures"] >= 1
     assert park_report["landmark_frames"] >= 40
 

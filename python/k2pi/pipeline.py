@@ -426,22 +426,11 @@ def relative_pose(ekf: Any, j: int) -> tuple[np.ndarray, np.ndarray]:
     """(frame_from_vehicle (3,), its 3×3 covariance) of landmark frame ``j`` in the filter's
     current state: z = inverse(F) ∘ V, Σ = J P Jᵀ over the joint (vehicle, frame) block of the
     covariance, J = [∂z/∂V, ∂z/∂F]; with z = (R(−ψ_F)(p_V − p_F), ψ_V − ψ_F):
-    ∂z/∂V = blockdiag(R(−ψ_F), 1), ∂z/∂F = [[−R(−ψ_F), (z_y, −z_x)ᵀ], [0 0 −1]]."""
-    v = np.array(ekf.vehicle_pose, dtype=np.float64)
-    f = np.array(ekf.frame_pose(j), dtype=np.float64)
-    z = compose(inverse(f), v)
-    c, s = math.cos(f[2]), math.sin(f[2])
-    jac = np.zeros((3, 6))
-    jac[:2, :2] = [[c, s], [-s, c]]
-    jac[2, 2] = 1.0
-    jac[:2, 3:5] = [[-c, -s], [s, -c]]
-    jac[0, 5], jac[1, 5], jac[2, 5] = z[1], -z[0], -1.0
-    p = np.asarray(ekf.covariance)
-    k = 3 + 3 * int(j)
-    idx = np.r_[0:3, k:k + 3]
-    blk = p[np.ix_(idx, idx)]
-    cov = jac @ blk @ jac.T
-    return z, 0.5 * (cov + cov.T)
+    ∂z/∂V = blockdiag(R(−ψ_F), 1), ∂z/∂F = [[−R(−ψ_F), (z_y, −z_x)ᵀ], [0 0 −1]]
+    (``TrajectoryEkf.relative_pose``: reads the four 3×3 blocks, O(1) in the number of frames)."""
+    z, cov = ekf.relative_pose(int(j))
+    cov = np.asarray(cov, dtype=np.float64)
+    return np.array(z, dtype=np.float64), 0.5 * (cov + cov.T)
 
 
 def anchored_poses(
@@ -497,6 +486,12 @@ class StepResult:
     anchor: int | None = None
     relative: np.ndarray | None = None
     relative_covariance: np.ndarray | None = None
+    # The same relative to landmark frame 0 (the gauge: the run's first frame, made at its
+    # first imaged revolution), for the gauge-fixed NEES (``report.json`` ``metrics.nees_gauge_fixed``):
+    # ``gauge_relative`` = frame0_from_vehicle, ``gauge_covariance`` its 3×3 from the joint
+    # (vehicle, frame 0) block. None before frame 0 exists.
+    gauge_relative: np.ndarray | None = None
+    gauge_covariance: np.ndarray | None = None
 
 
 class ScanSlam:
@@ -978,10 +973,11 @@ class ScanSlam:
                 if np.all(np.isfinite(p[k])):
                     tp = np.array(p[k], dtype=np.float64)
         pose = np.array(self.ekf.vehicle_pose)
-        anchor = rel = rel_cov = None
+        anchor = rel = rel_cov = g_rel = g_cov = None
         if self.frames:
             anchor = int(self.frames[-1].index)
             rel, rel_cov = relative_pose(self.ekf, anchor)
+            g_rel, g_cov = (rel, rel_cov) if anchor == 0 else relative_pose(self.ekf, 0)
         r = StepResult(
             revolution=index,
             t_s=t_s,
@@ -995,6 +991,8 @@ class ScanSlam:
             anchor=anchor,
             relative=rel,
             relative_covariance=rel_cov,
+            gauge_relative=g_rel,
+            gauge_covariance=g_cov,
         )
         if skipped is None or skipped != "out of order":
             self._keep(r)

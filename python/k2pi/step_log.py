@@ -11,12 +11,15 @@ flushed to the OS as each revolution completes)::
      "true_pose": [x_m, y_m, yaw_rad] | null, "matches": [{...}, ...],
      "new_frame": 3 | null, "skipped": "why" | null,
      "anchor": 5 | null, "relative": [x_m, y_m, yaw_rad] | null,
-     "relative_covariance": [[...], [...], [...]] | null}
+     "relative_covariance": [[...], [...], [...]] | null,
+     "gauge_relative": [x_m, y_m, yaw_rad] | null, "gauge_covariance": [[...], ...] | null}
 
 ``anchor`` / ``relative`` / ``relative_covariance``: the newest landmark frame's index at that
 step and the pose relative to it (``frame_from_vehicle``) with its covariance — what the
 frame-smoothed trajectory is made of. Logs written before these fields existed read back with
 them None: those poses are unanchored (the smoothed trajectory keeps the filter's pose).
+``gauge_relative`` / ``gauge_covariance``: the same relative to landmark frame 0 (the gauge
+of the gauge-fixed NEES); None before frame 0 and in older logs.
 
 Floats are written with Python's shortest round-trip repr, so reading a line back gives the
 bit-identical values (non-finite values appear as ``NaN`` / ``Infinity``, as Python's
@@ -71,6 +74,8 @@ def encode_result(r: Any) -> str:
         "anchor": None if getattr(r, "anchor", None) is None else int(r.anchor),
         "relative": _vec(getattr(r, "relative", None)),
         "relative_covariance": _vec(getattr(r, "relative_covariance", None)),
+        "gauge_relative": _vec(getattr(r, "gauge_relative", None)),
+        "gauge_covariance": _vec(getattr(r, "gauge_covariance", None)),
     }
     return json.dumps(d, separators=(",", ":"), default=_plain) + "\n"
 
@@ -94,6 +99,8 @@ def decode_result(line: str) -> Any:
         anchor=None if d.get("anchor") is None else int(d["anchor"]),
         relative=None if d.get("relative") is None else np.array(d["relative"], dtype=np.float64),
         relative_covariance=None if d.get("relative_covariance") is None else np.array(d["relative_covariance"], dtype=np.float64),
+        gauge_relative=None if d.get("gauge_relative") is None else np.array(d["gauge_relative"], dtype=np.float64),
+        gauge_covariance=None if d.get("gauge_covariance") is None else np.array(d["gauge_covariance"], dtype=np.float64),
     )
 
 
@@ -182,6 +189,8 @@ class StepArrays:
     anchor: np.ndarray           # int64 (n,): newest landmark frame at that step, -1 where none
     relative: np.ndarray         # float64 (n, 3): frame_from_vehicle, NaN where unanchored
     relative_covariance: np.ndarray  # float64 (n, 3, 3), NaN where unanchored
+    gauge_relative: np.ndarray   # float64 (n, 3): frame0_from_vehicle, NaN before frame 0 (or old logs)
+    gauge_covariance: np.ndarray  # float64 (n, 3, 3), NaN where gauge_relative is
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -203,6 +212,8 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
     anc: list[int] = []
     rel: list[Any] = []
     rcov: list[Any] = []
+    grel: list[Any] = []
+    gcov: list[Any] = []
     nan3 = np.full(3, np.nan)
     nan33 = np.full((3, 3), np.nan)
     for r in src:
@@ -222,6 +233,10 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
         rel.append(np.asarray(z, dtype=np.float64) if anchored else nan3)
         zc = getattr(r, "relative_covariance", None)
         rcov.append(np.asarray(zc, dtype=np.float64) if anchored and zc is not None else nan33)
+        gz, gc = getattr(r, "gauge_relative", None), getattr(r, "gauge_covariance", None)
+        gauged = gz is not None and gc is not None
+        grel.append(np.asarray(gz, dtype=np.float64) if gauged else nan3)
+        gcov.append(np.asarray(gc, dtype=np.float64) if gauged else nan33)
     n = len(t)
     return StepArrays(
         revolution=np.array(rev, dtype=np.int64),
@@ -236,6 +251,8 @@ def step_arrays(results: Iterable[Any] | str | os.PathLike[str]) -> StepArrays:
         anchor=np.array(anc, dtype=np.int64),
         relative=np.array(rel, dtype=np.float64).reshape(n, 3),
         relative_covariance=np.array(rcov, dtype=np.float64).reshape(n, 3, 3),
+        gauge_relative=np.array(grel, dtype=np.float64).reshape(n, 3),
+        gauge_covariance=np.array(gcov, dtype=np.float64).reshape(n, 3, 3),
     )
 
 

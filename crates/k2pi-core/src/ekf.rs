@@ -303,6 +303,31 @@ impl TrajectoryEkf {
         Ok(Pose2 { x_m: z[0], y_m: z[1], yaw_rad: z[2] })
     }
 
+    /// The vehicle pose relative to frame `j`, `frame_from_vehicle = inverse(F_j) ∘ V`, and its
+    /// 3×3 covariance `H P Hᵀ` over the joint 6×6 (vehicle, frame `j`) block, cross-covariances
+    /// included (`H = [H_c, H_j]`, the measurement Jacobians). Both are invariant to a rigid
+    /// motion of the whole estimate (state and covariance): what the filter claims about the
+    /// vehicle *relative to* frame `j`, independent of the unobservable global pose (the gauge).
+    /// Reads only the four 3×3 blocks: O(1) in the number of frames.
+    pub fn relative_pose(&self, j: usize) -> Result<(Pose2, [[f64; 3]; 3])> {
+        self.check_frame(j)?;
+        let o = 3 + 3 * j;
+        let (z, hc, hj) = self.h(j);
+        let pcc = mat3(&self.block(0, 0));
+        let pcj = mat3(&self.block(0, o));
+        let pjj = mat3(&self.block(o, o));
+        let cross = hc * pcj * hj.transpose();
+        let s = hc * pcc * hc.transpose() + cross + cross.transpose() + hj * pjj * hj.transpose();
+        let s = (s + s.transpose()) * 0.5;
+        let mut out = [[0.0; 3]; 3];
+        for (r, row) in out.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = s[(r, c)];
+            }
+        }
+        Ok((Pose2 { x_m: z[0], y_m: z[1], yaw_rad: z[2] }, out))
+    }
+
     /// Update with a relative pose measurement `z = frame_from_vehicle` of frame `j` and its
     /// covariance `r` (3×3, PD). Gated by [`Self::gate_mahalanobis2`]; a rejected measurement
     /// leaves the filter unchanged and is reported, not an error.
@@ -557,6 +582,75 @@ mod tests {
         assert!(f.augment_with([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
         assert!(f.augment_with([[f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]).is_err());
         assert_eq!(f.num_frames(), 4, "a rejected registration covariance adds no frame");
+    }
+
+    /// `relative_pose` equals the dense `H P Hᵀ` and is unchanged by a rigid motion of the
+    /// whole estimate (every pose moved, the covariance transformed with the same Jacobian).
+    #[test]
+    fn relative_pose_is_dense_hph_and_gauge_invariant() {
+        let mut rng = Rng::new(42);
+        let f = random_filter(&mut rng, 6);
+        let n = f.dim();
+        for j in [0usize, 3, 5] {
+            let (z, s) = f.relative_pose(j).unwrap();
+            let zh = f.predicted_measurement(j).unwrap();
+            assert_eq!((z.x_m, z.y_m, z.yaw_rad), (zh.x_m, zh.y_m, zh.yaw_rad));
+            let o = 3 + 3 * j;
+            let x = f.state();
+            let (sn, cs) = x[o + 2].sin_cos();
+            let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
+            let mut h = DMatrix::zeros(3, n);
+            h[(0, 0)] = cs;
+            h[(0, 1)] = sn;
+            h[(1, 0)] = -sn;
+            h[(1, 1)] = cs;
+            h[(2, 2)] = 1.0;
+            h[(0, o)] = -cs;
+            h[(0, o + 1)] = -sn;
+            h[(0, o + 2)] = -sn * ddx + cs * ddy;
+            h[(1, o)] = sn;
+            h[(1, o + 1)] = -cs;
+            h[(1, o + 2)] = -cs * ddx - sn * ddy;
+            h[(2, o + 2)] = -1.0;
+            let sd = &h * f.covariance() * h.transpose();
+            for r in 0..3 {
+                for c in 0..3 {
+                    assert!((s[r][c] - sd[(r, c)]).abs() < 1e-15, "frame {j} ({r}, {c})");
+                }
+            }
+        }
+        // A rigid motion g of the world: every pose p ↦ g ∘ p; its Jacobian per pose is
+        // blockdiag(R(φ), 1), so P ↦ T P Tᵀ with T block-diagonal.
+        let (phi, tx, ty) = (0.7f64, 12.0, -3.0);
+        let (sp, cp) = phi.sin_cos();
+        let x = f.state();
+        let mut xg = x.clone();
+        let mut t = DMatrix::zeros(n, n);
+        for k in (0..n).step_by(3) {
+            xg[k] = cp * x[k] - sp * x[k + 1] + tx;
+            xg[k + 1] = sp * x[k] + cp * x[k + 1] + ty;
+            xg[k + 2] = wrap_angle(x[k + 2] + phi);
+            t[(k, k)] = cp;
+            t[(k, k + 1)] = -sp;
+            t[(k + 1, k)] = sp;
+            t[(k + 1, k + 1)] = cp;
+            t[(k + 2, k + 2)] = 1.0;
+        }
+        let pg = &t * f.covariance() * t.transpose();
+        let pr: Vec<f64> = (0..n * n).map(|i| pg[(i / n, i % n)]).collect();
+        let g = TrajectoryEkf::from_state(xg.as_slice(), &pr).unwrap();
+        for j in 0..f.num_frames() {
+            let (z, s) = f.relative_pose(j).unwrap();
+            let (zg, sg) = g.relative_pose(j).unwrap();
+            assert!((z.x_m - zg.x_m).abs() < 1e-12 && (z.y_m - zg.y_m).abs() < 1e-12);
+            assert!(wrap_angle(z.yaw_rad - zg.yaw_rad).abs() < 1e-12);
+            for r in 0..3 {
+                for c in 0..3 {
+                    assert!((s[r][c] - sg[r][c]).abs() < 1e-12 * (1.0 + s[r][c].abs()), "frame {j} ({r}, {c})");
+                }
+            }
+        }
+        assert!(f.relative_pose(6).is_err());
     }
 
     proptest! {

@@ -464,6 +464,12 @@ impl PyTrajectoryEkf {
     fn frame_covariance<'py>(&self, py: Python<'py>, j: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
         Ok(mat3_out(py, &self.inner.frame_covariance(j).py()?))
     }
+    /// (`frame_from_vehicle` (x_m, y_m, yaw_rad) of frame `j`, its 3×3 covariance H P Hᵀ over
+    /// the joint (vehicle, frame) block): invariant to a rigid motion of the whole estimate.
+    fn relative_pose<'py>(&self, py: Python<'py>, j: usize) -> PyResult<((f64, f64, f64), Bound<'py, PyArray2<f64>>)> {
+        let (z, s) = self.inner.relative_pose(j).py()?;
+        Ok(((z.x_m, z.y_m, z.yaw_rad), mat3_out(py, &s)))
+    }
     /// Predict with a vehicle-frame increment (dx_m, dy_m, dyaw_rad) and its 3×3 covariance.
     fn predict(&mut self, increment: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>) -> PyResult<()> {
         let u = pose_arg(increment, "increment")?;

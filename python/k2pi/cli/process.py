@@ -228,10 +228,49 @@ def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str,
         "mean_3dof": float(np.mean(a3)) if len(a3) else math.nan,
         "within_95_3dof": float(np.mean((a3 >= CHI2_3_LO) & (a3 <= CHI2_3_HI))) if len(a3) else math.nan,
         "above_95_3dof": float(np.mean(a3 > CHI2_3_HI)) if len(a3) else math.nan,
+        "below_95_3dof": float(np.mean(a3 < CHI2_3_LO)) if len(a3) else math.nan,
         "mean_position": float(np.mean(a2)) if len(a2) else math.nan,
         "within_95_position": float(np.mean((a2 >= CHI2_2_LO) & (a2 <= CHI2_2_HI))) if len(a2) else math.nan,
         "bounds_3dof": [CHI2_3_LO, CHI2_3_HI],
     }
+
+
+def gauge_fixed_nees_stats(
+    rel: np.ndarray, rel_cov: np.ndarray, gauge_truth: np.ndarray, truth: np.ndarray
+) -> dict[str, Any]:
+    """The gauge-fixed NEES: :func:`nees_stats` of each pose *relative to the gauge frame*
+    (landmark frame 0). ``rel`` (N, 3): the estimated ``frame0_from_vehicle``; ``rel_cov``
+    (N, 3, 3): its covariance J P Jᵀ over the joint (vehicle, frame 0) block, cross-covariances
+    included; ``gauge_truth`` (3,) or (N, 3): the true ``world_from_frame0`` (the true vehicle
+    pose at the revolution that made the frame); ``truth`` (N, 3): the true ``world_from_vehicle``. The
+    error is ``rel − inverse(gauge_truth) ∘ truth`` (yaw wrapped). Nothing here depends on where
+    the filter's world frame is: a rigid motion of the whole estimate (the unobservable
+    rotation about the start that the compass's bias and first reading cause) changes neither
+    the estimate nor the covariance, and equally the truth's frame does not matter. With the
+    gauge known exactly (frame 0 at its true pose, zero covariance and cross-covariance) it is
+    the plain NEES."""
+    from k2pi.pipeline import compose, inverse
+
+    tr = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
+    g = np.broadcast_to(np.asarray(gauge_truth, dtype=np.float64), tr.shape)
+    truth_rel = np.array([compose(inverse(gi), ti) for gi, ti in zip(g, tr)]).reshape(-1, 3)
+    return nees_stats(np.asarray(rel, dtype=np.float64).reshape(-1, 3), np.asarray(rel_cov, dtype=np.float64).reshape(-1, 3, 3), truth_rel)
+
+
+def _gauge_fixed_nees(a: Any) -> dict[str, Any] | None:
+    """:func:`gauge_fixed_nees_stats` over a run's columns (``StepArrays``): every pose after
+    the revolution that made frame 0 (whose relative pose is the identity by construction),
+    with the truth; None without frame 0 or its truth."""
+    made = np.nonzero(a.new_frame == 0)[0]
+    if len(made) == 0 or not a.has_truth[made[0]]:
+        return None
+    i0 = int(made[0])
+    k = a.has_truth & np.all(np.isfinite(a.gauge_relative), axis=1) & (np.arange(len(a)) > i0)
+    if not k.any():
+        return None
+    out = gauge_fixed_nees_stats(a.gauge_relative[k], a.gauge_covariance[k], a.true_pose[i0], a.true_pose[k])
+    out["gauge"] = f"landmark frame 0 (made at revolution {int(a.revolution[i0])})"
+    return out
 
 
 def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
@@ -268,7 +307,12 @@ def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
         "slam": m_slam,
         "dead_reckoning": m_dr,
         "ate_ratio_dead_reckoning_over_slam": float(m_dr["ate"]["rmse_m"] / max(m_slam["ate"]["rmse_m"], 1e-12)),
+        # Plain NEES: world-frame error against the reported covariance (with the compass's
+        # consider rotation about the start). Gauge-fixed NEES: relative to landmark frame 0,
+        # invariant to that rotation — the issue's consistency target is judged on it
+        # (docs/pipeline.md, "NEES: which one, and why").
         "nees": nees_stats(est, cov, gt),
+        "nees_gauge_fixed": _gauge_fixed_nees(a),
         "final_position_error_m": fe,
         "final_position_error_pct_of_distance": float(100 * fe / path) if path > 0 else math.nan,
         "final_position_error_started_together_pct": float(100 * m_slam["final_position_error_m"] / path) if path > 0 else math.nan,
@@ -500,6 +544,7 @@ def print_summary(report: dict[str, Any], out: Path) -> None:
         print(
             f"end point {m['final_position_error_m']:.3f} m = {m['final_position_error_pct_of_distance']:.3f} % of "
             f"{m['path_length_m']:.0f} m;  NEES within 95 % bounds on {100 * m['nees']['within_95_3dof']:.1f} % of poses"
+            + (f" (gauge-fixed, relative to frame 0: {100 * m['nees_gauge_fixed']['within_95_3dof']:.1f} %)" if m.get("nees_gauge_fixed") else "")
         )
         sm = m.get("smoothed")
         if sm:

@@ -1,0 +1,179 @@
+"""The gauge-fixed NEES (``report.json`` ``metrics.nees_gauge_fixed``,
+``k2pi.cli.process.gauge_fixed_nees_stats``): each pose relative to landmark frame 0 with the
+covariance J P Jᵀ of the joint (vehicle, frame 0) block (``TrajectoryEkf.relative_pose``).
+
+Independent truths, with the real EKF and no simulator: (1) a rotation of the whole estimate
+about the start — what the compass's bias and first reading do, and what the plain NEES sees —
+leaves it unchanged (two filters started at yaws 0.1-2 rad apart, fed the same increments and
+relative measurements), while the plain NEES changes; (2) with frame 0 known exactly (at its
+true pose, zero covariance and cross-covariance) it is the plain NEES; (3) true states drawn
+from the filter's own joint Gaussian give it the χ²₃ distribution (the relative pose computed
+exactly, not linearised: 95 % inside the two-sided bounds, mean 3), and dropping the
+cross-covariances would not; (4) the step log carries the fields."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import k2pi
+from k2pi.cli.process import CHI2_3_HI, CHI2_3_LO, gauge_fixed_nees_stats, nees_stats
+from k2pi.pipeline import StepResult, compose, inverse, relative_pose, wrap
+from k2pi.step_log import StepLogWriter, encode_result, read_step_log, step_arrays
+
+pytestmark = pytest.mark.skipif(not hasattr(k2pi, "TrajectoryEkf"), reason="needs the EKF built in")
+
+Q = np.diag([0.03**2, 0.01**2, math.radians(0.4) ** 2])
+REG = np.diag([0.05**2, 0.05**2, math.radians(0.3) ** 2])
+R = np.diag([0.08**2, 0.12**2, math.radians(0.5) ** 2])
+
+
+def _rotated_about(p: np.ndarray, centre: np.ndarray, phi: float) -> np.ndarray:
+    c, s = math.cos(phi), math.sin(phi)
+    d = np.asarray(p[:2]) - centre
+    return np.array([centre[0] + c * d[0] - s * d[1], centre[1] + s * d[0] + c * d[1], wrap(p[2] + phi)])
+
+
+def _run(initial: tuple[float, float, float], n: int = 60, seed: int = 3) -> tuple[list[StepResult], k2pi.TrajectoryEkf]:
+    """A filter driven along a curve with a frame every 6 steps and noisy relative measurements
+    against the two newest frames (and frame 0 at the end: a loop closure); the same draws for
+    every ``initial`` pose (the increments and measurements are relative, so a filter started
+    rotated stays exactly rotated)."""
+    rng = np.random.default_rng(seed)
+    ekf = k2pi.TrajectoryEkf(initial, np.diag([1e-4, 1e-4, 1e-12]))
+    out: list[StepResult] = []
+    for i in range(n):
+        ekf.predict((1.0 + 0.1 * math.sin(0.2 * i), 0.02 * rng.standard_normal(), 0.1 + 0.01 * rng.standard_normal()), Q)
+        nf = ekf.augment(REG) if i % 6 == 0 else None
+        frames = list(range(ekf.num_frames))
+        targets = frames[-2:] + ([0] if i >= n - 5 else [])
+        for j in dict.fromkeys(targets):
+            z = np.array(ekf.predicted_measurement(j)) + rng.normal(0.0, np.sqrt(np.diag(R)))
+            ekf.update_relative(j, tuple(z), R)
+        rel, cov = relative_pose(ekf, 0)
+        out.append(StepResult(
+            revolution=i, t_s=float(i), pose=np.array(ekf.vehicle_pose), covariance=np.array(ekf.vehicle_covariance),
+            dead_reckoning=np.array(ekf.vehicle_pose), true_pose=None, matches=[], new_frame=nf, skipped=None,
+            anchor=frames[-1], relative=None, relative_covariance=None, gauge_relative=rel, gauge_covariance=cov,
+        ))
+    return out, ekf
+
+
+def test_invariant_to_a_rotation_of_the_whole_estimate_about_the_start() -> None:
+    start = np.array([3.0, -1.0, 0.4])
+    base, _ = _run(tuple(start))
+    # A "truth" near the estimate; the truth's frame 0 is the truth at the revolution that made it.
+    rng = np.random.default_rng(11)
+    truth = np.array([r.pose for r in base]) + rng.normal(0.0, [0.2, 0.2, 0.01], (len(base), 3))
+    g0 = truth[0]
+    ref = gauge_fixed_nees_stats(
+        np.array([r.gauge_relative for r in base]), np.array([r.gauge_covariance for r in base]), g0, truth
+    )
+    plain_ref = nees_stats(np.array([r.pose for r in base]), np.array([r.covariance for r in base]), truth)
+    for phi in (0.1, -0.4, 2.0):
+        rot, _ = _run(tuple(_rotated_about(start, start[:2], phi)))
+        # The whole estimate is rotated about the start (checks the construction) ...
+        est_r = np.array([r.pose for r in rot])
+        want = np.array([_rotated_about(r.pose, start[:2], phi) for r in base])
+        assert np.max(np.abs(wrap(est_r - want))) < 1e-9
+        got = gauge_fixed_nees_stats(
+            np.array([r.gauge_relative for r in rot]), np.array([r.gauge_covariance for r in rot]), g0, truth
+        )
+        # ... the gauge-fixed NEES is not moved by it ...
+        for k in ("mean_3dof", "within_95_3dof", "above_95_3dof", "below_95_3dof", "mean_position"):
+            assert got[k] == pytest.approx(ref[k], rel=1e-9, abs=1e-12), k
+        # ... the plain one is (it compares world-frame poses).
+        plain = nees_stats(est_r, np.array([r.covariance for r in rot]), truth)
+        assert plain["mean_3dof"] > 2 * plain_ref["mean_3dof"]
+
+
+def test_equals_the_plain_nees_when_the_gauge_is_known_exactly() -> None:
+    # Frame 0 at the true origin with (numerically) zero covariance and no cross-covariance
+    # (the filter keeps variances > 0): the pose relative to it is the world pose, its
+    # covariance the vehicle block.
+    x = [4.0, 2.0, 0.3, 0.0, 0.0, 0.0]
+    p = np.eye(6) * 1e-16
+    p[:3, :3] = [[0.04, 0.01, 0.0005], [0.01, 0.09, -0.0008], [0.0005, -0.0008, 1e-4]]
+    ekf = k2pi.TrajectoryEkf.from_state(np.array(x), p)
+    rng = np.random.default_rng(5)
+    rel, cov, est, pv = [], [], [], []
+    for _ in range(25):
+        ekf.predict((0.7, 0.01, 0.05), Q)
+        z = np.array(ekf.predicted_measurement(0)) + rng.normal(0.0, np.sqrt(np.diag(R)))
+        ekf.update_relative(0, tuple(z), R)
+        r, c = relative_pose(ekf, 0)
+        rel.append(r)
+        cov.append(c)
+        est.append(ekf.vehicle_pose)
+        pv.append(np.array(ekf.vehicle_covariance))
+    assert np.max(np.abs(ekf.frame_pose(0))) < 1e-10 and np.max(np.abs(ekf.frame_covariance(0))) < 1e-15
+    truth = np.array(est) + rng.normal(0.0, [0.2, 0.3, 0.01], (25, 3))
+    g = gauge_fixed_nees_stats(np.array(rel), np.array(cov), np.zeros(3), truth)
+    plain = nees_stats(np.array(est), np.array(pv), truth)
+    for k in ("mean_3dof", "within_95_3dof", "mean_position", "within_95_position"):
+        assert g[k] == pytest.approx(plain[k], rel=1e-7), k
+
+
+def test_chi2_distributed_on_states_drawn_from_the_filters_own_gaussian() -> None:
+    _, ekf = _run((0.0, 0.0, 0.0), n=40, seed=8)
+    p = np.asarray(ekf.covariance)
+    idx = np.r_[0:3, 3:6]  # vehicle, frame 0
+    blk = p[np.ix_(idx, idx)]
+    v_hat, f_hat = np.array(ekf.vehicle_pose), np.array(ekf.frame_pose(0))
+    rel, cov = relative_pose(ekf, 0)
+    assert np.linalg.norm(rel[:2]) > 10.0  # far from frame 0: the cross-covariances matter
+    rng = np.random.default_rng(2024)
+    draws = rng.multivariate_normal(np.r_[v_hat, f_hat], blk, size=6000)
+    # The exact (non-linearised) true relative pose of each drawn state.
+    nees = gauge_fixed_nees_stats(np.tile(rel, (len(draws), 1)), np.tile(cov, (len(draws), 1, 1)), draws[:, 3:], draws[:, :3])
+    assert nees["n"] == 6000
+    assert nees["within_95_3dof"] == pytest.approx(0.95, abs=0.012)
+    assert nees["mean_3dof"] == pytest.approx(3.0, abs=0.15)
+    # Without the cross-covariances (vehicle and frame taken as independent) it is far off.
+    blk_ind = blk.copy()
+    blk_ind[:3, 3:] = blk_ind[3:, :3] = 0.0
+    c_ind = np.asarray(k2pi.TrajectoryEkf.from_state(np.r_[v_hat, f_hat], blk_ind).relative_pose(0)[1])
+    bad = gauge_fixed_nees_stats(np.tile(rel, (len(draws), 1)), np.tile(c_ind, (len(draws), 1, 1)), draws[:, 3:], draws[:, :3])
+    assert abs(bad["mean_3dof"] - 3.0) > 1.0
+    assert CHI2_3_LO < 0.22 < 9.3 < CHI2_3_HI
+
+
+def test_step_log_carries_the_gauge_fields(tmp_path: Path) -> None:
+    results, _ = _run((0.0, 0.0, 0.0), n=12)
+    results[0].gauge_relative = results[0].gauge_covariance = None  # as before frame 0 exists
+    path = tmp_path / "steps.jsonl"
+    with StepLogWriter(path) as w:
+        for r in results:
+            w.write(r)
+    back = list(read_step_log(path))
+    for a, b in zip(results, back):
+        for f in ("gauge_relative", "gauge_covariance"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x is None) == (y is None)
+            if x is not None:
+                assert np.array_equal(x, y)
+    arr = step_arrays(path)
+    assert np.all(np.isnan(arr.gauge_relative[0])) and np.array_equal(arr.gauge_relative[1:], np.array([r.gauge_relative for r in results[1:]]))
+    old = tmp_path / "old.jsonl"
+    with open(old, "w", encoding="utf-8") as fh:
+        for r in results:
+            d = json.loads(encode_result(r))
+            d.pop("gauge_relative")
+            d.pop("gauge_covariance")
+            fh.write(json.dumps(d) + "\n")
+    assert all(r.gauge_relative is None for r in read_step_log(old))
+    assert np.all(np.isnan(step_arrays(old).gauge_covariance))
+
+
+def test_relative_pose_binding_is_the_pose_algebra() -> None:
+    results, ekf = _run((1.0, 2.0, -0.5), n=20)
+    for j in range(ekf.num_frames):
+        z, _ = ekf.relative_pose(j)
+        want = compose(inverse(np.array(ekf.frame_pose(j))), np.array(ekf.vehicle_pose))
+        assert np.max(np.abs(wrap(np.array(z) - want))) < 1e-12
+    with pytest.raises((IndexError, ValueError, k2pi.K2piError)):
+        ekf.relative_pose(ekf.num_frames)
