@@ -157,6 +157,13 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     assert slam.ekf is not None and slam.ekf.is_positive_definite()
     gm = slam.global_map()
     assert np.isfinite(gm["mean_db"]).mean() > 0.2
+    # The Rust mosaic against an independent scipy computation of the same map.
+    ref_db, ref_cnt = _scipy_global_map(slam, gm)
+    np.testing.assert_array_equal(gm["counts"], ref_cnt)
+    assert ref_cnt.max() >= 3
+    ok = ref_cnt > 0
+    np.testing.assert_array_equal(np.isfinite(gm["mean_db"]), ok)
+    np.testing.assert_allclose(gm["mean_db"][ok], ref_db[ok], atol=1e-4)
     # Bounded memory: the dead reckoner keeps only DR_HISTORY_S seconds of its one record per
     # sensor message (50 Hz odometer + 10 Hz compass), not the whole 45 s run.
     from k2pi.pipeline import DR_HISTORY_S
@@ -164,6 +171,38 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     t_hist = slam.dr.history()[0]
     assert slam.dr.span_s[1] - slam.dr.span_s[0] <= DR_HISTORY_S + 2.0
     assert len(t_hist) <= 60 * (DR_HISTORY_S + 2.0)
+
+
+def _scipy_global_map(slam: ScanSlam, gm: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The global map by scipy's bilinear resampling (map_coordinates, order 1, constant 0)
+    of each frame's linear power and valid mask at the map cells of ``gm``'s grid."""
+    from scipy.ndimage import map_coordinates
+
+    mean = gm["mean_db"]
+    ny, nx = mean.shape
+    cell = gm["cell_m"]
+    x0, y_bottom = gm["origin_xy_m"]
+    y1 = y_bottom + ny * cell
+    acc = np.zeros((ny, nx))
+    cnt = np.zeros((ny, nx), dtype=np.uint32)
+    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+    wx, wy = x0 + (jj + 0.5) * cell, y1 - (ii + 0.5) * cell
+    ci = slam.config.imaging
+    for f, fp in zip(slam.frames, slam.smoothed_frame_poses()):
+        ifw = inverse(compose(fp, np.array([0.0, 0.0, -f.psi_rad])))
+        c, s = math.cos(ifw[2]), math.sin(ifw[2])
+        col = (ifw[0] + c * wx - s * wy) / ci.cell_m + (ci.width_px - 1) / 2.0
+        row = (ci.width_px - 1) / 2.0 - (ifw[1] + s * wx + c * wy) / ci.cell_m
+        img = f.image.astype(np.float64)
+        lin = np.where(np.isfinite(img), 10.0 ** (img / 10.0), 0.0)
+        vals = map_coordinates(lin, [row, col], order=1, mode="constant", cval=0.0)
+        ok = map_coordinates(np.isfinite(img).astype(np.float64), [row, col], order=1,
+                             mode="constant", cval=0.0) > 0.99
+        acc[ok] += vals[ok]
+        cnt[ok] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        db = np.where(cnt > 0, 10.0 * np.log10(acc / np.maximum(cnt, 1)), np.nan)
+    return db, cnt
 
 
 def test_scan_image_moved_keeps_the_image_and_changes_only_the_pose() -> None:

@@ -504,3 +504,24 @@ class ImageStage:
 def warp_rigid(
     src: npt.NDArray[np.float32], cell_m: float, b_from_a: Sequence[float] | npt.NDArray[np.float64]
 ) -> npt.NDArray[np.float32]: ...
+
+# ---- mosaic: the global radar map (k2pi-core mosaic.rs) ----
+
+class Mosaic:
+    """Images mosaicked at their world poses, mean in linear power. Row 0 = north edge; cell
+    (i, j) centred at (x_left_m + (j + 0.5)·cell_m, y_top_m − (i + 0.5)·cell_m)."""
+
+    def __init__(self, width: int, height: int, cell_m: float, x_left_m: float, y_top_m: float) -> None: ...
+    def add_image_db(
+        self,
+        image_db: npt.NDArray[np.float32],
+        image_cell_m: float,
+        world_from_image: Sequence[float] | npt.NDArray[np.float64],
+        min_valid: float = 0.99,
+    ) -> int: ...
+    def mean_db(self) -> npt.NDArray[np.float32]: ...
+    def counts(self) -> npt.NDArray[np.uint32]: ...
+    @property
+    def images(self) -> int: ...
+    @property
+    def shape(self) -> tuple[int, int]: ...

@@ -54,6 +54,7 @@ from k2pi._core import (
     DeadReckoner,
     FourierMellin,
     ImageStage,
+    Mosaic,
     RadarConfig,
     RangeProcessor,
     RotationSearch,
@@ -1475,8 +1476,6 @@ class ScanSlam:
         estimated pose, averaged in linear power. Returns ``mean_db`` (float32, NaN = empty,
         row 0 = north edge), ``counts``, ``origin_xy_m`` (world x, y of the lower-left corner
         of the lower-left cell), ``cell_m``."""
-        from scipy.ndimage import map_coordinates
-
         oc = self.config.output
         cell = float(cell_m or oc.map_cell_m)
         margin = float(oc.map_margin_m if margin_m is None else margin_m)
@@ -1493,38 +1492,15 @@ class ScanSlam:
         x1, y1 = pts.max(axis=0) + ext + margin
         nx = max(2, min(8000, int(math.ceil((x1 - x0) / cell))))
         ny = max(2, min(8000, int(math.ceil((y1 - y0) / cell))))
-        acc = np.zeros((ny, nx), dtype=np.float64)
-        cnt = np.zeros((ny, nx), dtype=np.uint32)
-        ci = self.config.imaging
-        wimg = ci.width_px
+        # Each frame's image bilinear in linear power at every map cell it covers (all four
+        # taps valid), summed with counts; the mean in dB (Rust, k2pi-core mosaic.rs).
+        mosaic = Mosaic(nx, ny, cell, float(x0), float(y1))
+        cell_img = self.config.imaging.cell_m
         for f, fp in zip(self.frames, fposes):
             # world_from_I_j = world_from_frame ∘ (0, 0, -psi_j)
             wfi = compose(fp, np.array([0.0, 0.0, -f.psi_rad]))
-            # Map cells covered by this image.
-            cx, cy = wfi[0], wfi[1]
-            r = self._half_extent_m * 1.5
-            i0 = max(0, int((y1 - (cy + r)) / cell)); i1 = min(ny, int((y1 - (cy - r)) / cell) + 1)
-            j0 = max(0, int((cx - r - x0) / cell)); j1 = min(nx, int((cx + r - x0) / cell) + 1)
-            if i1 <= i0 or j1 <= j0:
-                continue
-            jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
-            wx = x0 + (jj + 0.5) * cell
-            wy = y1 - (ii + 0.5) * cell
-            ifw = inverse(wfi)
-            c, s = math.cos(ifw[2]), math.sin(ifw[2])
-            lx = ifw[0] + c * wx - s * wy
-            ly = ifw[1] + s * wx + c * wy
-            col = lx / ci.cell_m + (wimg - 1) / 2.0
-            row = (wimg - 1) / 2.0 - ly / ci.cell_m
-            lin = np.power(10.0, f.image.astype(np.float64) / 10.0)
-            vals = map_coordinates(np.nan_to_num(lin, nan=0.0), [row, col], order=1, mode="constant", cval=0.0)
-            ok = map_coordinates(np.isfinite(f.image).astype(np.float64), [row, col], order=1, mode="constant", cval=0.0) > 0.99
-            sub_acc = acc[i0:i1, j0:j1]
-            sub_cnt = cnt[i0:i1, j0:j1]
-            sub_acc[ok] += vals[ok]
-            sub_cnt[ok] += 1
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean_db = np.where(cnt > 0, 10.0 * np.log10(np.maximum(acc / np.maximum(cnt, 1), 1e-30)), np.nan).astype(np.float32)
+            mosaic.add_image_db(np.ascontiguousarray(f.image, dtype=np.float32), cell_img, wfi)
+        mean_db, cnt = mosaic.mean_db(), mosaic.counts()
         return {"mean_db": mean_db, "counts": cnt, "origin_xy_m": (float(x0), float(y1 - ny * cell)), "cell_m": cell}
 
 

@@ -4,7 +4,8 @@
 //! beat samples → [`range`] (windowed FFT per ramp, [`window`]) → [`detect`] (CFAR, ramp
 //! pairing) · [`sim`] (the K2Pi sensor and drive simulator) · [`scan`] → [`polar2cart`] →
 //! [`dead_reckoning`] → [`integrate`] (speckle reduction) → [`correlate`] /
-//! [`fourier_mellin`] (scan matching) → [`ekf`] (trajectory-oriented EKF, paper eq. 5).
+//! [`fourier_mellin`] (scan matching) → [`ekf`] (trajectory-oriented EKF, paper eq. 5) →
+//! [`mosaic`] (the global map).
 //! Shared: [`config`], [`pose`], [`error`], [`physics`], [`rng`].
 
 pub mod config;
@@ -29,6 +30,7 @@ pub mod correlate;
 pub mod fft2;
 pub mod ekf;
 pub mod fourier_mellin;
+pub mod mosaic;
 
 pub use config::{RadarConfig, Receiver};
 pub use error::{K2piError, Result};

@@ -12,7 +12,7 @@ use crate::errors::IntoPyResult;
 
 /// A C-contiguous numpy array of exactly dtype `T` and `ndim` dimensions, or a
 /// TypeError/ValueError naming the argument.
-fn array_arg<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, dtype: &str, ndim: usize) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
+pub(crate) fn array_arg<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, dtype: &str, ndim: usize) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
     let Ok(arr) = obj.cast::<PyArrayDyn<T>>() else {
         let got = match obj.getattr("dtype") {
             Ok(d) => format!("dtype {}", d.str().map(|s| s.to_string()).unwrap_or_default()),
@@ -30,13 +30,13 @@ fn array_arg<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, dtype: &str, 
     Ok(ro)
 }
 
-fn slice<'a, T: Element>(arr: &'a PyReadonlyArrayDyn<'_, T>, name: &str) -> PyResult<&'a [T]> {
+pub(crate) fn slice<'a, T: Element>(arr: &'a PyReadonlyArrayDyn<'_, T>, name: &str) -> PyResult<&'a [T]> {
     arr.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous")))
 }
 
 /// One pose `(x_m, y_m, yaw_rad)` from any sequence of 3 floats (kept as given; the core
 /// checks finiteness).
-fn pose_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose2> {
+pub(crate) fn pose_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose2> {
     let v: Vec<f64> = obj
         .extract()
         .map_err(|_| PyTypeError::new_err(format!("{name} must be a sequence of 3 floats (x_m, y_m, yaw_rad)")))?;

@@ -11,6 +11,7 @@ mod imaging;
 mod slam;
 mod range;
 mod image_stage;
+mod mosaic;
 
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -21,5 +22,6 @@ fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     slam::register(m)?;
     range::register(m)?;
     image_stage::register(m)?;
+    mosaic::register(m)?;
     Ok(())
 }

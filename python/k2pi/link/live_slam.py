@@ -178,9 +178,8 @@ class DurationStats:
 
 
 def _warm_up() -> None:
-    """Imports the pipeline and the map writer do lazily (scipy.ndimage alone takes ~0.6 s),
-    done before the first revolution arrives so that it does not pay for them."""
-    import scipy.ndimage  # noqa: F401
+    """Imports the pipeline and the map writer do lazily (Pillow, the figure code), done
+    before the first revolution arrives so that it does not pay for them."""
     from PIL import Image  # noqa: F401
 
     import k2pi.cli.process  # noqa: F401
