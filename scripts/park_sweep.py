@@ -84,7 +84,7 @@ def _match_log(slam: Any) -> list[dict[str, Any]]:
     out = []
     for r in slam.results:
         for m in r.matches:
-            rec = {"revolution": r.revolution, "t_s": round(r.t_s, 3), **{k: m[k] for k in ("frame", "accepted", "psr", "mahalanobis2", "reason") if k in m}}
+            rec = {"revolution": r.revolution, "t_s": round(r.t_s, 3), **{k: m[k] for k in ("frame", "accepted", "psr", "mahalanobis2", "reason", "ridge") if k in m}}
             fr = frame_rev.get(m["frame"])
             rec["age_revolutions"] = None if fr is None else r.revolution - fr
             tf = truth_at.get(fr) if fr is not None else None
@@ -98,6 +98,7 @@ def _match_log(slam: Any) -> list[dict[str, Any]]:
                 rec["error"] = [float(v) for v in e]
                 rec["error_nees"] = float(e @ np.linalg.solve(cov, e))
                 rec["std"] = [float(math.sqrt(cov[i, i])) for i in range(3)]
+                rec["r"] = m["r"]
                 ep = np.asarray(m["z_predicted"]) - zt
                 ep[2] = float(wrap(ep[2]))
                 rec["predicted_error"] = [float(v) for v in ep]
@@ -108,7 +109,9 @@ def _match_log(slam: Any) -> list[dict[str, Any]]:
 def _summary(log: list[dict[str, Any]]) -> dict[str, Any]:
     with_e = [m for m in log if "error" in m]
     acc = [m for m in with_e if m["accepted"]]
-    gated = [m for m in with_e if not m["accepted"]]
+    # PSR-rejected matches carry z and r too (diagnostics): not "gated".
+    gated = [m for m in with_e if not m["accepted"] and not str(m.get("reason", "")).startswith("psr")]
+    ridge = [m for m in with_e if m.get("ridge")]
     e = np.array([m["error"] for m in acc]) if acc else np.zeros((0, 3))
     nees = np.array([m["error_nees"] for m in acc]) if acc else np.zeros(0)
     return {
@@ -121,6 +124,7 @@ def _summary(log: list[dict[str, Any]]) -> dict[str, Any]:
         "gated_right": sum(1 for m in gated if m["error_nees"] <= 9.35),
         "accepted_error_rms": [float(v) for v in (np.sqrt(np.mean(e**2, axis=0)) if len(e) else [math.nan] * 3)],
         "accepted_nees_mean": float(np.mean(nees)) if len(nees) else math.nan,
+        "ridge_attempted": len(ridge), "ridge_accepted": sum(1 for m in ridge if m["accepted"]),
         "loop_matches_accepted": sum(1 for m in acc if (m["age_revolutions"] or 0) > 30),
     }
 
@@ -263,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['scenario']} seed {r['seed']}{' ε=%g' % r['perturb_rad'] if r['perturb_rad'] else ''} | {r['ate_smoothed']:.3f} m ({r['ate_smoothed_check']:.3f}) | "
             f"{r['ratio_smoothed']:.1f}x | {r['ate']:.3f} m | {r['ate_dr']:.3f} m | {r['ratio']:.1f}x | "
             f"{100 * r['nees_in']:.1f} % ({r['nees_mean']:.2f}, {100 * r['nees_below']:.1f} %, {100 * r['nees_above']:.1f} %) | {_g(r['gnees'])} | {r['loop_pct']:.3f} / {r['loop_pct_smoothed']:.3f} % | {r['frames']} | "
-            f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']} | {mm['accepted_wrong']} | {mm['gated_right']} | "
+            f"{mm['accepted']}/{mm['gated']}/{mm['psr_rejected']}{' (ridge %d/%d)' % (mm['ridge_accepted'], mm['ridge_attempted']) if mm['ridge_attempted'] else ''} | {mm['accepted_wrong']} | {mm['gated_right']} | "
             f"{ex_:.3f}, {ey_:.3f} / {math.degrees(eyaw):.2f} | {r['cpu_s']:.0f} |"
         )
     print("\n| run | KITTI drift causal / smoothed (% , deg/m) | RPE per revolution causal / smoothed (m, deg RMS) |")

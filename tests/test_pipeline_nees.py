@@ -177,3 +177,27 @@ def test_relative_pose_binding_is_the_pose_algebra() -> None:
         assert np.max(np.abs(wrap(np.array(z) - want))) < 1e-12
     with pytest.raises((IndexError, ValueError, k2pi.K2piError)):
         ekf.relative_pose(ekf.num_frames)
+
+
+def test_ridge_covariance_loosens_only_the_ridge_direction() -> None:
+    """``matching.ambiguous = "ridge"``: an ambiguous match's covariance gets ``along_std_m``²
+    along the major axis of its peak-shape covariance, nothing across it or on the rotation;
+    a round peak is still rejected (None)."""
+    from k2pi.pipeline import ridge_covariance
+
+    ang = 0.6  # the ridge direction
+    d = np.array([math.cos(ang), math.sin(ang)])
+    n = np.array([-d[1], d[0]])
+    peak = np.zeros((3, 3))
+    peak[:2, :2] = 0.5**2 * np.outer(d, d) + 0.1**2 * np.outer(n, n)
+    peak[2, 2] = 1e-5
+    r = peak + np.diag([0.08**2, 0.08**2, math.radians(0.5) ** 2])
+    out = ridge_covariance(r, peak, 10.0, 2.0)
+    assert out is not None
+    assert d @ (out - r)[:2, :2] @ d == pytest.approx(100.0)
+    assert n @ (out - r)[:2, :2] @ n == pytest.approx(0.0, abs=1e-12)
+    assert np.array_equal(out[2], r[2]) and np.array_equal(out[:, 2], r[:, 2])
+    assert np.array_equal(out, out.T)
+    round_peak = np.diag([0.2**2, 0.15**2, 1e-5])
+    assert ridge_covariance(r, round_peak, 10.0, 2.0) is None
+    assert ridge_covariance(r, np.full((3, 3), np.nan), 10.0, 2.0) is None

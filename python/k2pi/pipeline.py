@@ -113,6 +113,14 @@ class MatchingStage:
     refine_steps: int = 2
     downsample: int = 1  # >1: angle search on f×f block averages, then one full-resolution joint (θ, t) Newton step (docs/slam.md)
     min_psr: float = 25.0
+    # A match under min_psr: "reject" it, or "ridge": if its peak is elongated (eigenvalue
+    # ratio of the peak's translation covariance ≥ ridge_min_anisotropy) and its PSR ≥
+    # ridge_min_psr, use it with ridge_along_std_m of extra σ along the ridge
+    # (pipeline.ridge_covariance). Off by default: measured on street, docs/pipeline.md.
+    ambiguous: str = "reject"
+    ridge_min_psr: float = 10.0
+    ridge_along_std_m: float = 10.0
+    ridge_min_anisotropy: float = 2.0
     covariance_scale: float = 10.0
     min_translation_std_m: float = 0.08  # floor added to the peak-shape covariance (speckle, moving objects)
     min_yaw_std_deg: float = 0.5  # floor on rotation (compass noise inside the images); also rotates the shift
@@ -177,6 +185,7 @@ _STAGES: dict[str, type] = {
 
 _CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("matching", "method"): ("rotation", "fourier_mellin"),
+    ("matching", "ambiguous"): ("reject", "ridge"),
     ("imaging", "yaw_profile"): ("radar", "compass"),
     ("ekf", "state_time"): ("mid", "end"),
     ("matching", "mode"): ("phase", "cross"),
@@ -203,6 +212,9 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("matching", "downsample"): (1, 16),
     ("matching", "min_psr"): (0.0, 1e6),
     ("matching", "covariance_scale"): (1e-6, 1e6),
+    ("matching", "ridge_min_psr"): (0.0, 1e6),
+    ("matching", "ridge_along_std_m"): (0.0, 1e4),
+    ("matching", "ridge_min_anisotropy"): (1.0, 1e6),
     ("matching", "max_frames"): (1, 64),
     ("matching", "min_translation_std_m"): (0.0, 100.0),
     ("matching", "min_yaw_std_deg"): (0.0, 90.0),
@@ -406,6 +418,28 @@ def _rotation_floor(z: np.ndarray, sigma_rad: float) -> np.ndarray:
     out[2, 2] = sy2
     out[:2, 2] = out[2, :2] = dist * sy2 * perp
     return out
+
+
+def ridge_covariance(r: np.ndarray, r_peak: np.ndarray, along_std_m: float, min_anisotropy: float) -> np.ndarray | None:
+    """The covariance of an *ambiguous* match (PSR under ``matching.min_psr``) whose
+    correlation peak is a ridge — e.g. along a street between two façades, where the
+    translation across the street is well defined and the one along it is not: ``r`` (the
+    match's 3×3 covariance, floors included) plus ``along_std_m``² along the ridge, the
+    direction of the largest translation variance of the peak-shape covariance ``r_peak``
+    (the inverse Hessian of the surface at the peak). The filter then takes the across-street
+    translation and the rotation from the match and leaves the along-street motion to dead
+    reckoning. None (reject the match) when the peak is not elongated: its 2×2 translation
+    covariance's eigenvalue ratio under ``min_anisotropy``."""
+    t = 0.5 * (np.asarray(r_peak, dtype=np.float64)[:2, :2] + np.asarray(r_peak, dtype=np.float64)[:2, :2].T)
+    if not np.all(np.isfinite(t)):
+        return None
+    w, v = np.linalg.eigh(t)
+    if not w[0] > 0 or w[1] < min_anisotropy * w[0]:
+        return None
+    d = v[:, 1]
+    out = np.array(r, dtype=np.float64, copy=True)
+    out[:2, :2] += along_std_m**2 * np.outer(d, d)
+    return 0.5 * (out + out.T)
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -1347,20 +1381,29 @@ class ScanSlam:
                 rec["reason"] = "match failed"
                 continue
             rec["psr"] = float(res.psr)
-            if not res.accepted:
-                self._count("match_rejected_psr")
-                rec["reason"] = f"psr {res.psr:.1f} < {m.min_psr}"
-                continue
             # frame_from_vehicle = (0,0,-psi_j) ∘ M ∘ (0,0,psi_k)
             z = compose(compose(np.array([0.0, 0.0, -f.psi_rad]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
             j = _rot3(-f.psi_rad)
-            r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
+            r_peak = j @ np.asarray(mcov, dtype=np.float64) @ j.T
             # Floors: the peak shape knows nothing of the compass error inside each image; a
             # rotation error σ_ψ of the image moves the shift τ sideways by |τ|·σ_ψ.
-            r = r + _rotation_floor(z, math.radians(m.min_yaw_std_deg))
+            r = r_peak + _rotation_floor(z, math.radians(m.min_yaw_std_deg))
             r[:2, :2] += np.eye(2) * m.min_translation_std_m**2
             rec["z"] = [float(v) for v in z]
             rec["z_predicted"] = [float(v) for v in zp]
+            if not res.accepted:
+                ridge = None
+                if m.ambiguous == "ridge" and math.isfinite(res.psr) and res.psr >= m.ridge_min_psr:
+                    ridge = ridge_covariance(r, r_peak, m.ridge_along_std_m, m.ridge_min_anisotropy)
+                if ridge is None:
+                    self._count("match_rejected_psr")
+                    rec["reason"] = f"psr {res.psr:.1f} < {m.min_psr}"
+                    # Kept for diagnostics (scripts/park_sweep.py --log): what the match said.
+                    rec["r"] = [[float(v) for v in row] for row in 0.5 * (r + r.T)]
+                    continue
+                self._count("match_ridge")
+                rec["ridge"] = True
+                r = ridge
             pending.append((rec, f, z, r))
         for rec, f, z, r in pending:
             r = 0.5 * (r + r.T)
