@@ -27,6 +27,7 @@ use nalgebra::{Matrix2, Matrix3};
 use realfft::num_complex::Complex32;
 
 use crate::error::{K2piError, Result};
+use crate::fft2::ROW_BLOCK;
 pub use crate::fft2::Fft2Plan;
 
 /// Which correlation surface is searched for the peak.
@@ -257,6 +258,15 @@ fn prepare_row_in_place(row: &mut [f32], wr: f32, wcol: &[f32], mean: f32) -> (f
     (e, k)
 }
 
+/// Reads one value per 64-byte cache line of `v`, in order (brings it into cache).
+fn touch(v: &[f32]) -> f32 {
+    let mut acc = 0.0f32;
+    for x in v.iter().step_by(16) {
+        acc += *x;
+    }
+    acc
+}
+
 /// Maximum of a slice (−∞ for an empty one; NaN values are skipped).
 fn slice_max(v: &[f32]) -> f32 {
     const L: usize = 8;
@@ -471,8 +481,25 @@ impl Correlator {
         let (win_rows, win_cols) = (&self.win_rows, &self.win_cols);
         let mut energy = 0.0f64;
         let mut valid = 0usize;
+        // The source rows a block of output rows reads (their centre row ± the slant).
+        let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
+        let slant = sc.0.abs() * cx + 2.0;
+        let mut touched = 0usize;
         self.plan.forward_rows(
             |r, row| {
+                if r % ROW_BLOCK == 0 {
+                    // A rotated row reads short pieces of many source rows, which the hardware
+                    // prefetcher does not follow; reading the block's source rows in order
+                    // first (one value per cache line) brings them into cache at streaming speed.
+                    let ys = [r as f64, (r + ROW_BLOCK) as f64].map(|y| cy + sc.1 * (y - cy));
+                    let lo = (ys[0].min(ys[1]) - slant).floor().clamp(0.0, h as f64) as usize;
+                    let hi = (ys[0].max(ys[1]) + slant).ceil().clamp(0.0, h as f64) as usize;
+                    let lo = if sc.1 > 0.0 { lo.max(touched) } else { lo };
+                    if hi > lo {
+                        std::hint::black_box(touch(&image[lo * w..hi * w]));
+                        touched = hi;
+                    }
+                }
                 rotate_row(image, h, w, sc, r, row, scratch);
                 let wr = win_rows.get(r).copied().unwrap_or(0.0);
                 let (e, n) = prepare_row_in_place(row, wr, win_cols, mean);
@@ -1034,18 +1061,17 @@ pub fn rotate_bilinear(src: &[f32], height: usize, width: usize, theta_rad: f64,
     rotate_bilinear_with(src, height, width, theta_rad, dst, &mut taps)
 }
 
-/// Per-row scratch of [`rotate_bilinear_with`] (reused so that a search allocates nothing).
+/// Per-row scratch of [`rotate_bilinear_with`]: kept in the signatures so that callers reuse
+/// one; the taps are now computed in registers ([`RotateTaps::row_segment`]) and need none.
 #[derive(Debug, Default, Clone)]
 pub struct RotateScratch {
-    idx: Vec<u32>,
-    fx: Vec<f32>,
-    fy: Vec<f32>,
-    ok: Vec<bool>,
+    _private: (),
 }
 
-/// [`rotate_bilinear`] with caller-owned scratch. The source coordinates of a row are
-/// computed in one vectorised f32 pass (floor and cell index by the 2²³ rounding trick, exact
-/// below 2²³ cells; larger images take an f64 path), the bilinear taps in a second.
+/// [`rotate_bilinear`] with caller-owned scratch. The source coordinates are computed in f32
+/// 8 columns at a time (floor and cell index by the 2²³ rounding trick, exact below 2²³
+/// cells; larger images take an f64 path), and the bilinear taps of those 8 columns from
+/// contiguous loads of the (at most three) source rows they touch.
 pub fn rotate_bilinear_with(
     src: &[f32],
     height: usize,
@@ -1054,6 +1080,7 @@ pub fn rotate_bilinear_with(
     dst: &mut [f32],
     scratch: &mut RotateScratch,
 ) -> Result<()> {
+    let _ = scratch;
     if src.len() != height * width || dst.len() != height * width {
         return Err(K2piError::shape(
             "rotate buffers",
@@ -1073,7 +1100,6 @@ pub fn rotate_bilinear_with(
     }
     // dst(q) = src(c + R(−θ)(q − c))
     let geom = RotateTaps::new(height, width, theta_rad.sin_cos());
-    geom.resize(scratch, width);
     // Tiles of TILE_R rows × TILE_C columns: a rotated row reads a slanted line across many
     // source rows (one cache line and one page each); a tile's source footprint stays in L1.
     const TILE_R: usize = 16;
@@ -1081,11 +1107,8 @@ pub fn rotate_bilinear_with(
     for r0 in (0..height).step_by(TILE_R) {
         for c0 in (0..width).step_by(TILE_C) {
             let c1 = (c0 + TILE_C).min(width);
-            let n = c1 - c0;
             for r in r0..(r0 + TILE_R).min(height) {
-                geom.fill(r, c0, n, scratch);
-                let row = &mut dst[r * width + c0..r * width + c1];
-                gather_bilinear(src, width, &scratch.idx[..n], &scratch.fx[..n], &scratch.fy[..n], &scratch.ok[..n], row);
+                geom.row_segment(src, r, c0, &mut dst[r * width + c0..r * width + c1]);
             }
         }
     }
@@ -1109,7 +1132,11 @@ struct RotateTaps {
     xmax: f32,
     ymax: f32,
     wf: f32,
+    width: usize,
 }
+
+/// Lanes of [`RotateTaps::row_segment`].
+const TAP_LANES: usize = 8;
 
 impl RotateTaps {
     fn new(height: usize, width: usize, (s, c): (f64, f64)) -> Self {
@@ -1125,96 +1152,216 @@ impl RotateTaps {
             xmax: (width - 2) as f32,
             ymax: (height - 2) as f32,
             wf: width as f32,
+            width,
         }
     }
 
-    fn resize(&self, scratch: &mut RotateScratch, width: usize) {
-        scratch.fx.resize(width, 0.0);
-        scratch.fy.resize(width, 0.0);
-        scratch.idx.resize(width, 0);
-        scratch.ok.resize(width, false);
+    /// The f32 row origin (`base_x`, `base_y`) of output row `r`: the source point of column 0.
+    #[inline(always)]
+    fn base(&self, r: usize) -> (f32, f32) {
+        let qy = r as f64 - self.cy;
+        ((self.cx + self.s * qy - self.c * self.cx) as f32, (self.cy + self.c * qy + self.s * self.cx) as f32)
     }
 
-    /// The taps of output row `r`, columns `c0..c0 + n`, into `scratch[..n]`: cell index
-    /// (top-left of the 2×2, clamped into the image so that every tap index is valid),
-    /// weights, and whether the source point lies inside the image. One vectorised pass.
+    /// The tap of output column `col` of a row whose origin is `(base_x, base_y)`: the
+    /// top-left source cell (x0, y0) of the 2×2 (clamped into the image so that every tap
+    /// index is valid), the weights (fx, fy), the cell index, and whether the source point
+    /// lies inside the image.
     #[inline(always)]
-    fn fill(&self, r: usize, c0: usize, n: usize, scratch: &mut RotateScratch) {
+    fn tap(&self, base_x: f32, base_y: f32, col: usize) -> (f32, f32, f32, f32, u32, bool) {
         // x + ROUND − ROUND rounds x to an integer (|x| < 2²²); the low 23 mantissa bits of
         // n + 2²³ are the integer n (0 ≤ n < 2²³).
         const ROUND: f32 = 12_582_912.0; // 1.5·2²³
         const TWO23: f32 = 8_388_608.0;
-        let RotateTaps { cx, cy, s, c, sf, cf, hm, wm, xmax, ymax, wf } = *self;
-        let qy = r as f64 - cy;
-        let base_x = (cx + s * qy - c * cx) as f32;
-        let base_y = (cy + c * qy + s * cx) as f32;
-        for (k, (((ix, fx), fy), ok)) in scratch.idx[..n]
-            .iter_mut()
-            .zip(scratch.fx[..n].iter_mut())
-            .zip(scratch.fy[..n].iter_mut())
-            .zip(scratch.ok[..n].iter_mut())
-            .enumerate()
-        {
-            let colf = (c0 + k) as f32;
-            let sx = base_x + cf * colf;
-            let sy = base_y - sf * colf;
-            *ok = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
-            // floor (an integer coordinate may round down by one: then the weight is 1),
-            // clamped into the image so that every tap index is valid.
-            let x0 = ((sx - 0.5) + ROUND) - ROUND;
-            let y0 = ((sy - 0.5) + ROUND) - ROUND;
-            let x0 = if x0 > 0.0 { x0 } else { 0.0 };
-            let x0 = if x0 < xmax { x0 } else { xmax };
-            let y0 = if y0 > 0.0 { y0 } else { 0.0 };
-            let y0 = if y0 < ymax { y0 } else { ymax };
-            *fx = sx - x0;
-            *fy = sy - y0;
-            *ix = ((y0 * wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
-        }
+        let colf = col as f32;
+        let sx = base_x + self.cf * colf;
+        let sy = base_y - self.sf * colf;
+        let ok = sx >= 0.0 && sy >= 0.0 && sx <= self.wm && sy <= self.hm;
+        // floor (an integer coordinate may round down by one: then the weight is 1),
+        // clamped into the image so that every tap index is valid.
+        let x0 = ((sx - 0.5) + ROUND) - ROUND;
+        let y0 = ((sy - 0.5) + ROUND) - ROUND;
+        let x0 = if x0 > 0.0 { x0 } else { 0.0 };
+        let x0 = if x0 < self.xmax { x0 } else { self.xmax };
+        let y0 = if y0 > 0.0 { y0 } else { 0.0 };
+        let y0 = if y0 < self.ymax { y0 } else { self.ymax };
+        let idx = ((y0 * self.wf + x0) + TWO23).to_bits() & 0x007F_FFFF;
+        (x0, y0, sx - x0, sy - y0, idx, ok)
     }
-}
 
-/// The bilinear taps of one output row segment: `out[k]` from the 2×2 cells at `idx[k]`
-/// (top-left, row-major in an image `width` wide) with weights `fx[k]`, `fy[k]`; NaN where not
-/// `ok[k]`. Runs of 8 whose cells are consecutive (a small rotation: the same source row for
-/// many columns) load contiguously and vectorise; other lanes take the scalar path. The
-/// arithmetic is the same in both, so the values are.
-fn gather_bilinear(src: &[f32], width: usize, idx: &[u32], fx: &[f32], fy: &[f32], ok: &[bool], out: &mut [f32]) {
-    const L: usize = 8;
-    let n = out.len().min(idx.len()).min(fx.len()).min(fy.len()).min(ok.len());
-    let tap = |i: usize, fx: f32, fy: f32| -> f32 {
-        let (v00, v01) = (src[i], src[i + 1]);
-        let (v10, v11) = (src[i + width], src[i + width + 1]);
-        let top = v00 + fx * (v01 - v00);
-        let bot = v10 + fx * (v11 - v10);
-        top + fy * (bot - top)
-    };
-    let mut k = 0;
-    while k + L <= n {
-        let i0 = idx[k] as usize;
-        if idx[k + L - 1] as usize == i0 + L - 1 && i0 + width + L < src.len() {
-            let a = &src[i0..i0 + L + 1];
-            let b = &src[i0 + width..i0 + width + L + 1];
-            let (fxs, fys, oks) = (&fx[k..k + L], &fy[k..k + L], &ok[k..k + L]);
-            let o = &mut out[k..k + L];
+    /// The 8 lanes of an interior chunk (every source point at least a cell inside the image,
+    /// so no clamp applies and every lane is valid) whose cells are consecutive along the row
+    /// and span at most two row pairs: the values of `tap` + the bilinear formula from
+    /// contiguous loads. Returns false (nothing written) when the cells are not such a run.
+    #[inline(always)]
+    fn interior_run(src: &[f32], width: usize, sxs: &[f32; TAP_LANES], sys: &[f32; TAP_LANES], o: &mut [f32]) -> bool {
+        const L: usize = TAP_LANES;
+        const ROUND: f32 = 12_582_912.0;
+        const TWO23: f32 = 8_388_608.0;
+        let mut x0 = [0.0f32; L];
+        let mut y0 = [0.0f32; L];
+        for l in 0..L {
+            x0[l] = ((sxs[l] - 0.5) + ROUND) - ROUND;
+            y0[l] = ((sys[l] - 0.5) + ROUND) - ROUND;
+        }
+        let (xa, ya) = (x0[0], y0[0]);
+        let mut run = true;
+        let mut two_rows = false;
+        for l in 0..L {
+            run &= (x0[l] == xa + l as f32) & ((y0[l] == ya) | (y0[l] == ya + 1.0));
+            two_rows |= y0[l] != ya;
+        }
+        if !run || o.len() < L {
+            return false;
+        }
+        let i0 = (((ya * width as f32 + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+        let third = if two_rows { i0 + 2 * width } else { i0 + width };
+        let (Some(a), Some(b), Some(c)) = (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) else {
+            return false;
+        };
+        let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
+        if two_rows {
             for l in 0..L {
-                let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
-                let top = v00 + fxs[l] * (v01 - v00);
-                let bot = v10 + fxs[l] * (v11 - v10);
-                let v = top + fys[l] * (bot - top);
-                o[l] = if oks[l] { v } else { f32::NAN };
+                let (fx, fy) = (sxs[l] - x0[l], sys[l] - y0[l]);
+                let up = 0u32.wrapping_sub(u32::from(y0[l] != ya));
+                let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
+                let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
+                let top = v00 + fx * (v01 - v00);
+                let bot = v10 + fx * (v11 - v10);
+                o[l] = top + fy * (bot - top);
             }
         } else {
-            for l in k..k + L {
-                let v = tap(idx[l] as usize, fx[l], fy[l]);
-                out[l] = if ok[l] { v } else { f32::NAN };
+            for l in 0..L {
+                let (fx, fy) = (sxs[l] - x0[l], sys[l] - y0[l]);
+                let top = a[l] + fx * (a[l + 1] - a[l]);
+                let bot = b[l] + fx * (b[l + 1] - b[l]);
+                o[l] = top + fy * (bot - top);
             }
         }
-        k += L;
+        true
     }
-    for l in k..n {
-        let v = tap(idx[l] as usize, fx[l], fy[l]);
-        out[l] = if ok[l] { v } else { f32::NAN };
+
+    /// Output row `r`, columns `c0..c0 + out.len()` (`src` is the H×W source), straight
+    /// into `out` with no scratch: the taps of 8 columns are computed in registers; when
+    /// their cells are consecutive along the row and span at most two source row pairs (a
+    /// rotation below ~7°: the source row changes every `1/|sin θ|` columns) the 8 values
+    /// come from contiguous loads of three source rows and a per-lane row select, else each
+    /// lane is gathered alone. Every lane does the same arithmetic in both paths, so the
+    /// values are those of the scalar bilinear tap bit for bit (NaN where the source point
+    /// is outside the image).
+    #[inline]
+    fn row_segment(&self, src: &[f32], r: usize, c0: usize, out: &mut [f32]) {
+        const L: usize = TAP_LANES;
+        let width = self.width;
+        let (base_x, base_y) = self.base(r);
+        let scalar = |i: usize, fx: f32, fy: f32| -> f32 {
+            let (v00, v01) = (src[i], src[i + 1]);
+            let (v10, v11) = (src[i + width], src[i + width + 1]);
+            let top = v00 + fx * (v01 - v00);
+            let bot = v10 + fx * (v11 - v10);
+            top + fy * (bot - top)
+        };
+        const ROUND: f32 = 12_582_912.0; // 1.5·2²³ (see `tap`)
+        const TWO23: f32 = 8_388_608.0;
+        let (cf, sf, wm, hm, xmax, ymax, wf) = (self.cf, self.sf, self.wm, self.hm, self.xmax, self.ymax, self.wf);
+        let mut lane = [0.0f32; L];
+        for (l, v) in lane.iter_mut().enumerate() {
+            *v = l as f32;
+        }
+        let mut chunks = out.chunks_exact_mut(L);
+        let mut col = c0;
+        for o in &mut chunks {
+            // `tap` for 8 columns, written as lane loops so that they vectorise (the same
+            // operations in the same order: (col + l) as f32 is exact, as is col + l in f32).
+            let colf0 = col as f32;
+            let mut sxs = [0.0f32; L];
+            let mut sys = [0.0f32; L];
+            for l in 0..L {
+                let colf = colf0 + lane[l];
+                sxs[l] = base_x + cf * colf;
+                sys[l] = base_y - sf * colf;
+            }
+            // sx and sy are monotonic along the row (f32 rounding is monotonic), so the end
+            // lanes bound the chunk: inside by a cell, no lane is clamped or outside.
+            let (x_lo, x_hi) = (sxs[0].min(sxs[L - 1]), sxs[0].max(sxs[L - 1]));
+            let (y_lo, y_hi) = (sys[0].min(sys[L - 1]), sys[0].max(sys[L - 1]));
+            if x_lo >= 1.0 && x_hi <= wm - 1.0 && y_lo >= 1.0 && y_hi <= hm - 1.0 && Self::interior_run(src, width, &sxs, &sys, o) {
+                col += L;
+                continue;
+            }
+            let mut x0 = [0.0f32; L];
+            let mut y0 = [0.0f32; L];
+            let mut fx = [0.0f32; L];
+            let mut fy = [0.0f32; L];
+            let mut ok = [0u32; L];
+            for l in 0..L {
+                let (sx, sy) = (sxs[l], sys[l]);
+                let inside = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
+                let a = ((sx - 0.5) + ROUND) - ROUND;
+                let b = ((sy - 0.5) + ROUND) - ROUND;
+                let a = if a > 0.0 { a } else { 0.0 };
+                let a = if a < xmax { a } else { xmax };
+                let b = if b > 0.0 { b } else { 0.0 };
+                let b = if b < ymax { b } else { ymax };
+                x0[l] = a;
+                y0[l] = b;
+                fx[l] = sx - a;
+                fy[l] = sy - b;
+                ok[l] = 0u32.wrapping_sub(u32::from(inside));
+            }
+            let (xa, ya) = (x0[0], y0[0]);
+            let mut run = true;
+            let mut two_rows = false;
+            for l in 0..L {
+                run &= (x0[l] == xa + lane[l]) & ((y0[l] == ya) | (y0[l] == ya + 1.0));
+                two_rows |= y0[l] != ya;
+            }
+            let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+            let rows = if run {
+                let third = if two_rows { i0 + 2 * width } else { i0 + width };
+                match (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) {
+                    (Some(a), Some(b), Some(c)) => Some((a, b, c)),
+                    _ => None,
+                }
+            } else {
+                None
+            };
+            // Bitwise selects (not `if` on floats: those compile to per-lane branches).
+            let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
+            if let Some((a, b, c)) = rows {
+                let (a, b, c) = (&a[..L + 1], &b[..L + 1], &c[..L + 1]);
+                if two_rows {
+                    for l in 0..L {
+                        let up = 0u32.wrapping_sub(u32::from(y0[l] != ya));
+                        let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
+                        let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
+                        let top = v00 + fx[l] * (v01 - v00);
+                        let bot = v10 + fx[l] * (v11 - v10);
+                        let v = top + fy[l] * (bot - top);
+                        o[l] = sel(ok[l], f32::NAN, v);
+                    }
+                } else {
+                    for l in 0..L {
+                        let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
+                        let top = v00 + fx[l] * (v01 - v00);
+                        let bot = v10 + fx[l] * (v11 - v10);
+                        let v = top + fy[l] * (bot - top);
+                        o[l] = sel(ok[l], f32::NAN, v);
+                    }
+                }
+            } else {
+                for l in 0..L {
+                    let i = (((y0[l] * wf + x0[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                    o[l] = sel(ok[l], f32::NAN, scalar(i, fx[l], fy[l]));
+                }
+            }
+            col += L;
+        }
+        for (k, o) in chunks.into_remainder().iter_mut().enumerate() {
+            let (_, _, fx, fy, idx, ok) = self.tap(base_x, base_y, col + k);
+            let v = scalar(idx as usize, fx, fy);
+            *o = if ok { v } else { f32::NAN };
+        }
     }
 }
 
@@ -1222,13 +1369,11 @@ fn gather_bilinear(src: &[f32], width: usize, idx: &[u32], fx: &[f32], fy: &[f32
 /// same values), written into `out` (`width` values); returns whether the f32 path applied
 /// (false: the image is too large for it and nothing was written).
 fn rotate_row(src: &[f32], height: usize, width: usize, sin_cos: (f64, f64), r: usize, out: &mut [f32], scratch: &mut RotateScratch) -> bool {
+    let _ = scratch;
     if height * width >= 1 << 23 || height.max(width) >= 1 << 20 || height < 2 || width < 2 || out.len() < width || src.len() != height * width {
         return false;
     }
-    let geom = RotateTaps::new(height, width, sin_cos);
-    geom.resize(scratch, width);
-    geom.fill(r, 0, width, scratch);
-    gather_bilinear(src, width, &scratch.idx[..width], &scratch.fx[..width], &scratch.fy[..width], &scratch.ok[..width], &mut out[..width]);
+    RotateTaps::new(height, width, sin_cos).row_segment(src, r, 0, &mut out[..width]);
     true
 }
 
@@ -1964,29 +2109,34 @@ mod tests {
     }
 
     #[test]
-    fn vectorised_bilinear_taps_equal_the_scalar_ones_bit_for_bit() {
-        let (h, w) = (12, 40);
-        let mut rng = Rng::new(31);
-        let src: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
-        // Contiguous runs, a run broken in the middle, and scattered cells.
-        let mut idx: Vec<u32> = (0..16).map(|k| (w + 3 + k) as u32).collect();
-        idx.extend((0..8).map(|k| (2 * w + 5 + k + usize::from(k >= 4)) as u32));
-        idx.extend((0..11).map(|k| ((k * 37) % ((h - 1) * w - 1)) as u32));
-        let n = idx.len();
-        let fx: Vec<f32> = (0..n).map(|_| rng.uniform() as f32).collect();
-        let fy: Vec<f32> = (0..n).map(|_| rng.uniform() as f32).collect();
-        let ok: Vec<bool> = (0..n).map(|k| k % 7 != 3).collect();
-        let mut out = vec![0.0f32; n];
-        gather_bilinear(&src, w, &idx, &fx, &fy, &ok, &mut out);
-        for k in 0..n {
-            let i = idx[k] as usize;
-            let top = src[i] + fx[k] * (src[i + 1] - src[i]);
-            let bot = src[i + w] + fx[k] * (src[i + w + 1] - src[i + w]);
-            let v = top + fy[k] * (bot - top);
-            if ok[k] {
-                assert_eq!(out[k].to_bits(), v.to_bits(), "{k}");
-            } else {
-                assert!(out[k].is_nan());
+    fn register_taps_equal_the_scalar_bilinear_bit_for_bit() {
+        // The 8-lane kernel (contiguous loads, row select, gather fallback) against one scalar
+        // tap per pixel, for small angles (runs that change source row inside a chunk), exact
+        // integer coordinates (θ = 0, ±π/2: ties of the rounding trick), large angles (no
+        // runs), and widths that leave a remainder.
+        for &(h, w) in &[(37usize, 53usize), (64, 64), (9, 131)] {
+            let mut rng = Rng::new(31 + w as u64);
+            let mut src: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
+            src[3 * w + 7] = f32::NAN;
+            for &th in &[0.0f64, 1e-3, -0.0174, 0.03, -0.11, 0.5, -1.2, std::f64::consts::FRAC_PI_2, 3.0, -std::f64::consts::PI] {
+                let geom = RotateTaps::new(h, w, th.sin_cos());
+                let mut out = vec![0.0f32; w];
+                for r in 0..h {
+                    for c0 in [0usize, 5] {
+                        let seg = &mut out[c0..];
+                        geom.row_segment(&src, r, c0, seg);
+                        let (bx, by) = geom.base(r);
+                        for (k, &got) in seg.iter().enumerate() {
+                            let (_, _, fx, fy, idx, ok) = geom.tap(bx, by, c0 + k);
+                            let i = idx as usize;
+                            let top = src[i] + fx * (src[i + 1] - src[i]);
+                            let bot = src[i + w] + fx * (src[i + w + 1] - src[i + w]);
+                            let v = top + fy * (bot - top);
+                            let want = if ok { v } else { f32::NAN };
+                            assert!(got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan()), "{h}×{w} θ={th} ({r},{}) {got} vs {want}", c0 + k);
+                        }
+                    }
+                }
             }
         }
     }
