@@ -201,3 +201,28 @@ def test_ridge_covariance_loosens_only_the_ridge_direction() -> None:
     round_peak = np.diag([0.2**2, 0.15**2, 1e-5])
     assert ridge_covariance(r, round_peak, 10.0, 2.0) is None
     assert ridge_covariance(r, np.full((3, 3), np.nan), 10.0, 2.0) is None
+
+
+@pytest.mark.parametrize("ratio, max_err_deg", [(0.0, None), (6.0, 0.8)])
+def test_compass_fit_follows_the_onset_of_a_turn(ratio: float, max_err_deg: float | None) -> None:
+    """``ekf.compass_kink_ratio``: the heading's local line fit at a turn's onset (straight,
+    then 24°/s from t = 5 s; 10 Hz readings, 0.5° noise, fixed seed). The centred line through
+    the kink is off by ≈ ω·h/4 ≈ 3° at the onset; the one-sided fit chosen by the residual test
+    follows it, and on the straight parts it keeps the centred fit's accuracy."""
+    from k2pi.pipeline import PipelineConfig, ScanSlam
+
+    cfg = PipelineConfig().with_overrides(ekf={"compass_kink_ratio": ratio})
+    slam = ScanSlam(k2pi.RadarConfig(), cfg)
+    t = np.arange(0.0, 10.0, 0.1)
+    true = np.where(t < 5.0, 1.0, 1.0 + math.radians(24.0) * (t - 5.0))
+    rng = np.random.default_rng(17)
+    h = true + rng.normal(0.0, math.radians(0.5), len(t))
+    out = slam._smooth_compass(t, h)
+    err = np.degrees(wrap(out - true))
+    onset = np.abs(t - 5.0) < 0.25
+    straight = (np.abs(t - 5.0) > 1.0) & (t > 1.0) & (t < 9.0)
+    if max_err_deg is None:
+        assert np.max(np.abs(err[onset])) > 2.0  # the plain fit's bias at the kink
+    else:
+        assert np.max(np.abs(err[onset])) < max_err_deg
+    assert np.sqrt(np.mean(err[straight] ** 2)) < 0.3  # 0.5° readings, 13-point fits

@@ -159,6 +159,7 @@ class EkfStage:
     compass_update_distance_m: float = 50.0  # travel between heading observations, so that their disturbances are ~independent
     compass_bias_std_deg: float = 2.0  # prior σ of the compass's constant bias: unobservable, reported as a rotation of the whole estimate about the start
     compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
+    compass_kink_ratio: float = 0.0  # > 0: one-sided fit where the centred one's residual variance is this many times a side's (turn onsets); 0 = off
     interpolate_compass: bool = True  # yaw between compass readings interpolated (the reckoner holds the last reading)
     compass_jump_deg: float = 20.0  # a step between consecutive readings larger than this is a jump
     odometer_timeout_s: float = 0.5  # no odometer message for this long: "odometer silent"
@@ -237,6 +238,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("ekf", "odometry_min_translation_std_m"): (0.0, 100.0),
     ("ekf", "compass_jump_deg"): (1.0, 180.0),
     ("ekf", "compass_smoothing"): (0, 50),
+    ("ekf", "compass_kink_ratio"): (0.0, 1e6),
     ("ekf", "odometer_timeout_s"): (0.01, 1e3),
     ("ekf", "max_speed_mps"): (0.0, 100.0),
     ("output", "map_cell_m"): (0.05, 10.0),
@@ -440,6 +442,16 @@ def ridge_covariance(r: np.ndarray, r_peak: np.ndarray, along_std_m: float, min_
     out = np.array(r, dtype=np.float64, copy=True)
     out[:2, :2] += along_std_m**2 * np.outer(d, d)
     return 0.5 * (out + out.T)
+
+
+def _line_fit(t: np.ndarray, y: np.ndarray, min_points: int = 3) -> tuple[float, float] | None:
+    """Least-squares line through (t, y): (its value at t = 0, the residual variance per degree
+    of freedom), or None with fewer than ``min_points`` points."""
+    if len(t) < max(3, min_points) or not np.ptp(t) > 0:
+        return None
+    coef, res, *_ = np.polyfit(t, y, 1, full=True)
+    rss = float(res[0]) if len(res) else 0.0
+    return float(coef[1]), rss / (len(t) - 2)
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -737,16 +749,27 @@ class ScanSlam:
         u = np.unwrap(raw)
         out = np.empty(len(h))
         n0 = len(prev_t)
+        kink = self.config.ekf.compass_kink_ratio
         for i in range(len(h)):
-            a = max(0, n0 + i - k)
-            b = min(len(u), n0 + i + k + 1)
-            tt = all_t[a:b] - all_t[n0 + i]
-            uu = u[a:b]
-            if len(tt) >= 3 and np.ptp(tt) > 0:
-                slope, icpt = np.polyfit(tt, uu, 1)
-                out[i] = icpt
-            else:
-                out[i] = u[n0 + i]
+            c = n0 + i
+            a = max(0, c - k)
+            b = min(len(u), c + k + 1)
+            fit = _line_fit(all_t[a:b] - all_t[c], u[a:b])
+            if fit is None:
+                out[i] = u[c]
+                continue
+            out[i] = fit[0]
+            if kink > 0:
+                # A turn starting or ending inside the window (a kink in the heading): a line
+                # through it is off at the centre by ≈ ω·h/4 (3° for a 24°/s turn starting at
+                # the reading, h = 0.6 s; measured: +2.5-3.3° at each turn onset of park). Then
+                # the one-sided fit on the straight side: taken when the centred fit's residual
+                # variance is `compass_kink_ratio` times the better side's (an F-test).
+                sides = [f for f in (_line_fit(all_t[a:c + 1] - all_t[c], u[a:c + 1], 4), _line_fit(all_t[c:b] - all_t[c], u[c:b], 4)) if f is not None]
+                if sides:
+                    best = min(sides, key=lambda f: f[1])
+                    if fit[1] > kink * max(best[1], 1e-12):
+                        out[i] = best[0]
         self._compass_hist_t = all_t[-k:].copy()
         self._compass_hist_h = raw[-k:].copy()
         return np.mod(out, 2 * np.pi)
