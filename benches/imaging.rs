@@ -143,6 +143,44 @@ fn integration(c: &mut Criterion) {
             })
         })
     });
+    // The same 10 revolutions as the real-time pipeline integrates them: each made once, when
+    // it arrives, into a motion-compensated north-up scan image (`ImageStage::scan_image_into`,
+    // not timed here: `image_stage/scan_image`), then the 10 prepared images (linear power)
+    // warped rigidly into the one north-up 1024² frame, mean in linear power with counts, to
+    // dB. Each image carries a small yaw correction (±0.2°, as the filter's re-registration
+    // gives; the warps take the contiguous-run path with per-cell weights); the
+    // `,translations` variant has none (constant weights per row).
+    let r: Vec<f64> = (0..389).map(|g| 3.0 + 0.25 * g as f64).collect();
+    let mut cfg = ImageStageConfig::new(360);
+    cfg.width = 1024;
+    cfg.cell_m = 0.2;
+    cfg.gate_min_m = 3.0;
+    cfg.highpass_sigma_m = 0.0;
+    let mut stage = ImageStage::new(&r, cfg).expect("image stage");
+    let az: Vec<f64> = (0..360).map(|a| a as f64 * TAU / 360.0).collect();
+    let track = |s: f64| Pose2::new(s, 0.05 * s * s, 0.01 * s);
+    let images: Vec<ScanImage> = scans
+        .iter()
+        .enumerate()
+        .map(|(k, scan)| {
+            let rows: Vec<Pose2> = (0..360).map(|a| track(k as f64 + a as f64 / 360.0)).collect();
+            let mut img = ScanImage::new(1024);
+            stage.scan_image_into(&az, scan, track(k as f64 + 0.5), &rows, &mut img).expect("scan image");
+            img
+        })
+        .collect();
+    let turned: Vec<ScanImage> = images
+        .iter()
+        .enumerate()
+        .map(|(k, img)| img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, (0.2 * (k as f64 - 4.5) / 4.5).to_radians()))))
+        .collect();
+    let image_from_world = Pose2::new(-grid.centre_x_m, -grid.centre_y_m, 0.0);
+    for (name, set) in [("integrate/10_scan_images_1024,c=0.2", &turned), ("integrate/10_scan_images_1024,c=0.2,translations", &images)] {
+        let refs: Vec<&ScanImage> = set.iter().collect();
+        c.bench_function(name, |b| {
+            b.iter_custom(|it| cpu_iter(it, || { black_box(stage.integrate_into(&refs, image_from_world, &mut out).expect("integrate")); }))
+        });
+    }
     let poses: Vec<Pose2> = (0..360).map(|a| Pose2::new(a as f64 / 90.0, 0.0, 0.0)).collect();
     c.bench_function("integrate/plan_build_motion_compensated/1024,c=0.2", |b| {
         b.iter_custom(|it| cpu_iter(it, || { black_box(CartesianPlan::new(black_box(&geo), &grid, &poses)).ok(); }))

@@ -159,6 +159,12 @@ pub struct ScanImage {
     /// Every cell holding data is within this many cells of the image centre (∞ for
     /// [`ScanImage::new`]).
     reach_px: f64,
+    /// The runs of consecutive valid cells (`> 0`) of each image row, row by row: row `y`'s
+    /// runs (`lo..hi` columns, increasing, disjoint) are `valid_runs[run_rows[y]..run_rows[y + 1]]`.
+    /// A warp's output cell whose four taps lie in runs of their rows has a valid mask of
+    /// exactly 1, so the integration skips the mask arithmetic there.
+    valid_runs: Vec<(u32, u32)>,
+    run_rows: Vec<u32>,
 }
 
 impl ScanImage {
@@ -172,6 +178,56 @@ impl ScanImage {
             valid_cells: 0,
             spans: vec![(0, width as u32); width],
             reach_px: f64::INFINITY,
+            valid_runs: Vec::new(),
+            run_rows: vec![0; width + 1],
+        }
+    }
+
+    /// The valid runs of row `y` (see `valid_runs`); empty outside the image.
+    fn runs_of_row(&self, y: usize) -> &[(u32, u32)] {
+        match (self.run_rows.get(y), self.run_rows.get(y + 1)) {
+            (Some(&a), Some(&b)) => self.valid_runs.get(a as usize..b as usize).unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+
+    /// Recomputes `valid_runs` / `run_rows` from the image (cells outside `spans` are 0).
+    /// Blocks of 16 cells that are all valid or all empty are decided by one count.
+    fn index_valid_runs(&mut self) {
+        let w = self.width;
+        self.valid_runs.clear();
+        self.run_rows.clear();
+        self.run_rows.push(0);
+        for (y, row) in self.linear.chunks_exact(w).enumerate() {
+            let (lo, hi) = self.spans.get(y).map_or((0, 0), |&(a, b)| (a as usize, (b as usize).min(w)));
+            let mut open: Option<usize> = None;
+            let mut j = lo;
+            let runs = &mut self.valid_runs;
+            let mut close = |open: &mut Option<usize>, end: usize| {
+                if let Some(a) = open.take() {
+                    runs.push((a as u32, end as u32));
+                }
+            };
+            while j < hi {
+                let blk = &row[j..(j + 16).min(hi)];
+                let n_ok = blk.iter().map(|&v| (v > 0.0) as u32).sum::<u32>() as usize;
+                if n_ok == blk.len() {
+                    open.get_or_insert(j);
+                } else if n_ok == 0 {
+                    close(&mut open, j);
+                } else {
+                    for (t, &v) in blk.iter().enumerate() {
+                        if v > 0.0 {
+                            open.get_or_insert(j + t);
+                        } else {
+                            close(&mut open, j + t);
+                        }
+                    }
+                }
+                j += blk.len();
+            }
+            close(&mut open, hi);
+            self.run_rows.push(self.valid_runs.len() as u32);
         }
     }
 
@@ -280,6 +336,8 @@ pub struct ImageStage {
     acc: Vec<f32>,
     cnt: Vec<f32>,
     maps: Vec<AffineMap>,
+    /// The band's counted stretches (see [`FullCounts`]).
+    events: Vec<u64>,
     blur: Option<Blur>,
     /// Per image row, the hull `lo..hi` of the plan's valid cells (see [`ScanImage`]).
     spans: Vec<(u32, u32)>,
@@ -344,6 +402,7 @@ impl ImageStage {
             acc: vec![0.0; cells],
             cnt: vec![0.0; cells],
             maps: Vec::with_capacity(16),
+            events: Vec::with_capacity(1 << 14),
             blur,
             spans,
             reach_px,
@@ -466,6 +525,7 @@ impl ImageStage {
         out.radar_from_image = world_from_radar_mid.inverse().compose(&world_from_image);
         out.spans.clone_from(&self.spans);
         out.reach_px = self.reach_px;
+        out.index_valid_runs();
         Ok(())
     }
 
@@ -477,36 +537,13 @@ impl ImageStage {
         if out.len() != w * w {
             return Err(K2piError::shape("out", format!("({w}, {w})"), format!("{} values", out.len())));
         }
-        if scans.is_empty() {
-            return Err(K2piError::Empty { what: "scans".into() });
-        }
-        check_finite_f64("image_from_world", &image_from_world.to_array())?;
-        for (k, s) in scans.iter().enumerate() {
-            if s.width != w || s.linear.len() != w * w {
-                return Err(K2piError::shape(format!("scans[{k}]"), format!("a {w}x{w} scan image"), format!("{}x{}", s.width, s.width)));
-            }
-        }
-        self.maps.clear();
-        for s in scans {
-            let b_from_a = image_from_world.compose(&s.world_from_image());
-            self.maps.push(AffineMap::new(w, self.cfg.cell_m, &b_from_a));
-        }
-        // Row by row: every scan's contribution to one output row in two L1-resident row
-        // buffers, then the mean in dB straight into the output row.
         let mut valid = 0usize;
-        let (Some(acc), Some(cnt)) = (self.acc.get_mut(..w), self.cnt.get_mut(..w)) else {
-            return Err(K2piError::shape("scratch", format!("{w}"), "fewer"));
-        };
-        for (i, o_row) in out.chunks_exact_mut(w).enumerate() {
-            acc.fill(0.0);
-            cnt.fill(0.0);
-            for (s, m) in scans.iter().zip(&self.maps) {
-                warp_row_within(&s.linear, w, Some(&s.spans), s.reach_px, m, i, acc, cnt);
-            }
+        self.sum_bands(scans, image_from_world, |i0, acc, cnt| {
+            let Some(o_band) = out.get_mut(i0 * w..i0 * w + acc.len()) else { return };
             // A u32 count and plain compares (the sums are never NaN) keep this loop 4 lanes
             // wide: a usize count and f32::max's NaN rules made it 2.
             let mut n_ok = 0u32;
-            for ((o, &a), &c) in o_row.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
+            for ((o, &a), &c) in o_band.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
                 let ok = c > 0.5;
                 n_ok += ok as u32;
                 let a1 = if a > 1e-30 { a } else { 1e-30 };
@@ -515,7 +552,7 @@ impl ImageStage {
                 *o = if ok { db } else { f32::NAN };
             }
             valid += n_ok as usize;
-        }
+        })?;
         let floor = self.cfg.floor_db;
         if let Some(blur) = self.blur.as_mut() {
             blur.highpass(out, &mut self.acc, &mut self.cnt, floor);
@@ -527,6 +564,57 @@ impl ImageStage {
             }
         }
         Ok(valid as f64 / (w * w) as f64)
+    }
+
+    /// The summed warped linear power and valid mask of `scans` in the frame
+    /// `image_from_world`, band by band: `per_band(i0, sum, mask_sum)` for the output rows
+    /// `i0..i0 + sum.len() / W` (row-major).
+    ///
+    /// Band by band ([`BAND_ROWS`] output rows): every scan's contribution to the band goes
+    /// into two cache-resident band buffers, scan after scan (each scan's source rows are
+    /// read as one sequential stream, which the hardware prefetcher follows; row after row
+    /// across all scans jumps between 2N pages per row and waits for memory). Where a cell's
+    /// four taps are all valid, its mask (exactly 1) is not blended but counted by stretch
+    /// ([`FullCounts`]) and added once per band.
+    fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, mut per_band: impl FnMut(usize, &[f32], &[f32])) -> Result<()> {
+        let w = self.cfg.width;
+        if scans.is_empty() {
+            return Err(K2piError::Empty { what: "scans".into() });
+        }
+        check_finite_f64("image_from_world", &image_from_world.to_array())?;
+        for (k, s) in scans.iter().enumerate() {
+            if s.width != w || s.linear.len() != w * w {
+                return Err(K2piError::shape(format!("scans[{k}]"), format!("a {w}x{w} scan image"), format!("{}x{}", s.width, s.width)));
+            }
+            if let Some(index) = s.world_from_image().to_array().iter().position(|v| !v.is_finite()) {
+                return Err(K2piError::NonFinite { what: format!("scans[{k}].world_from_image"), index });
+            }
+        }
+        self.maps.clear();
+        for s in scans {
+            let b_from_a = image_from_world.compose(&s.world_from_image());
+            self.maps.push(AffineMap::new(w, self.cfg.cell_m, &b_from_a));
+        }
+        let band = BAND_ROWS.min(w);
+        let (Some(acc_band), Some(cnt_band)) = (self.acc.get_mut(..band * w), self.cnt.get_mut(..band * w)) else {
+            return Err(K2piError::shape("scratch", format!("{}", band * w), "fewer"));
+        };
+        for i0 in (0..w).step_by(band) {
+            let rows = band.min(w - i0);
+            let (acc, cnt) = (&mut acc_band[..rows * w], &mut cnt_band[..rows * w]);
+            acc.fill(0.0);
+            cnt.fill(0.0);
+            self.events.clear();
+            for (s, m) in scans.iter().zip(&self.maps) {
+                for (r, (acc_row, cnt_row)) in acc.chunks_exact_mut(w).zip(cnt.chunks_exact_mut(w)).enumerate() {
+                    let mut full = FullCounts { events: &mut self.events, row: r as u64 };
+                    warp_row_within(&s.linear, w, Some(s), Some(&mut full), s.reach_px, m, i0 + r, acc_row, cnt_row);
+                }
+            }
+            add_full_counts(&mut self.events, cnt, w);
+            per_band(i0, acc, cnt);
+        }
+        Ok(())
     }
 }
 
@@ -568,9 +656,13 @@ struct AffineMap {
 
 impl AffineMap {
     /// pix_a = c + D R D (pix_b − c) + D t / cell, D = diag(1, −1), from `a_from_b`.
+    /// A rotation below 1e-12 rad (e.g. the rounding left by composing a yaw with its
+    /// inverse) is taken as none: it moves no tap by more than 1e-8 cell in a 8192² image,
+    /// and a pure translation has constant bilinear weights along a row.
     fn new(width: usize, cell_m: f64, b_from_a: &Pose2) -> Self {
         let a_from_b = b_from_a.inverse();
         let (s, c) = a_from_b.yaw_rad.sin_cos();
+        let (s, c) = if s.abs() < 1e-12 && c > 0.0 { (0.0, 1.0) } else { (s, c) };
         let cc = (width as f64 - 1.0) / 2.0;
         let (a00, a01, a10, a11) = (c, s, -s, c);
         Self {
@@ -631,19 +723,64 @@ fn warp_accumulate(src: &[f32], w: usize, m: &AffineMap, acc: &mut [f32], cnt: &
 /// Output row `i` of [`warp_accumulate`] into the row buffers `acc_row`, `cnt_row` (W each).
 #[cfg(test)]
 fn warp_row(src: &[f32], w: usize, m: &AffineMap, i: usize, acc_row: &mut [f32], cnt_row: &mut [f32]) {
-    warp_row_within(src, w, None, f64::INFINITY, m, i, acc_row, cnt_row)
+    warp_row_within(src, w, None, None, f64::INFINITY, m, i, acc_row, cnt_row)
 }
 
-/// [`warp_row`] where `spans[y]` (if given) bounds the columns of source row `y` that may
-/// hold data (`lo..hi`; the cells outside are 0): output cells whose four taps all fall
-/// outside are skipped (they add 0 to both sums). Used on the small-rotation path; on the
+/// Where [`warp_runs`] records the stretches whose mask is exactly 1 instead of adding 1 to
+/// each of their cells: per stretch `a..b` of band row `row`, the events `(row, a, +1)` and
+/// `(row, b, −1)` packed as `row << 40 | column << 8 | (1 ± 1)`; [`add_full_counts`] adds
+/// them up once per band (one pass instead of one per scan).
+#[derive(Debug)]
+struct FullCounts<'a> {
+    events: &'a mut Vec<u64>,
+    row: u64,
+}
+
+impl FullCounts<'_> {
+    #[inline(always)]
+    fn stretch(&mut self, a: usize, b: usize) {
+        self.events.push(self.row << 40 | (a as u64) << 8 | 2);
+        self.events.push(self.row << 40 | (b as u64) << 8);
+    }
+}
+
+/// Adds the counted stretches of [`FullCounts`] into the band's mask sums `cnt` (rows of
+/// `w`): sorted, each row's events give the number of stretches covering each column.
+fn add_full_counts(events: &mut [u64], cnt: &mut [f32], w: usize) {
+    events.sort_unstable();
+    let (mut row, mut col, mut depth) = (u64::MAX, 0usize, 0i64);
+    for &e in events.iter() {
+        let (r, c, d) = (e >> 40, ((e >> 8) & 0xffff_ffff) as usize, (e & 0xff) as i64 - 1);
+        if r != row {
+            (row, col, depth) = (r, c, 0);
+        }
+        if depth != 0 && c > col {
+            let base = r as usize * w;
+            if let Some(seg) = cnt.get_mut(base + col..base + c.min(w)) {
+                let k = depth as f32;
+                for v in seg.iter_mut() {
+                    *v += k;
+                }
+            }
+        }
+        depth += d;
+        col = c;
+    }
+}
+
+/// [`warp_row`] where `scan` (if given; its image is `src`) bounds the columns of each
+/// source row `y` that may hold data (`scan.spans[y]`, `lo..hi`; the cells outside are 0):
+/// output cells whose four taps all fall outside are skipped (they add 0 to both sums), and
+/// the cells whose four taps are all valid (`scan`'s valid runs) add exactly 1 to the mask
+/// sum without the mask arithmetic. Used on the small-rotation path; on the
 /// per-cell path the output columns whose source point is farther than `reach_px` cells
 /// (+2) from the source image's centre are skipped likewise (the data disc of the plan).
 #[allow(clippy::too_many_arguments)]
 fn warp_row_within(
     src: &[f32],
     w: usize,
-    spans: Option<&[(u32, u32)]>,
+    scan: Option<&ScanImage>,
+    full: Option<&mut FullCounts<'_>>,
     reach_px: f64,
     m: &AffineMap,
     i: usize,
@@ -677,8 +814,8 @@ fn warp_row_within(
         let (j_lo, j_hi) = if j_lo >= j_hi { (w, w) } else { (j_lo, j_hi) };
         if m.a00 >= SMALL_ROTATION_COS {
             // Only the columns whose taps can reach the source rows' data.
-            let (ja, jb) = match spans {
-                Some(sp) => data_columns(sp, w, m, i),
+            let (ja, jb) = match scan {
+                Some(sc) => data_columns(&sc.spans, w, m, i),
                 None => (0, w),
             };
             for j in (ja..j_lo.min(jb)).chain(j_hi.max(j_lo).max(ja)..jb) {
@@ -689,7 +826,7 @@ fn warp_row_within(
             }
             let (ra, rb) = (j_lo.max(ja), j_hi.min(jb));
             if ra < rb {
-                warp_runs(src, w, m, i, ra, rb, acc_row, cnt_row);
+                warp_runs(src, w, scan, full, m, i, ra, rb, acc_row, cnt_row);
             }
             return;
         }
@@ -818,6 +955,10 @@ fn disc_columns(w: usize, reach_px: f64, m: &AffineMap, i: usize) -> (usize, usi
     (ja.clamp(0.0, w as f64) as usize, jb.clamp(0.0, w as f64) as usize)
 }
 
+/// Output rows per band of [`ImageStage::integrate_into`]: 2 × 16 rows × 1024 × 4 B = 128 KB
+/// of band buffers stay in L2 while every scan adds into them.
+const BAND_ROWS: usize = 16;
+
 /// Warps with a rotation below ≈20° (cos φ ≥ this) take the contiguous-run path.
 const SMALL_ROTATION_COS: f64 = 0.94;
 
@@ -841,10 +982,20 @@ fn ramp(len: usize) -> &'static [f32] {
 /// `floor(y)` steps (every ≈ 1/|sin φ| cells) or `floor(x) − j` steps (every
 /// ≈ 1/(1 − cos φ) cells); a pure translation is one run per row.
 #[allow(clippy::too_many_arguments)]
-fn warp_runs(src: &[f32], w: usize, m: &AffineMap, i: usize, j_lo: usize, j_hi: usize, acc_row: &mut [f32], cnt_row: &mut [f32]) {
+fn warp_runs(
+    src: &[f32],
+    w: usize,
+    scan: Option<&ScanImage>,
+    mut full: Option<&mut FullCounts<'_>>,
+    m: &AffineMap,
+    i: usize,
+    j_lo: usize,
+    j_hi: usize,
+    acc_row: &mut [f32],
+    cnt_row: &mut [f32],
+) {
     let du = m.a00 - 1.0; // ≤ 0: x − j drifts down by 1 − cos φ per cell
     let dv = m.a10;
-    let mk = |v: f32| if v > 0.0 { 1.0f32 } else { 0.0 };
     let mut j = j_lo;
     while j < j_hi {
         let (x, y) = m.at(i, j);
@@ -875,16 +1026,144 @@ fn warp_runs(src: &[f32], w: usize, m: &AffineMap, i: usize, j_lo: usize, j_hi: 
             j += 1;
             continue;
         };
-        let (r0a, r0b, r1a, r1b) = (&r0[..len], &r0[1..=len], &r1[..len], &r1[1..=len]);
-        let t = ramp(len);
-        if t.len() < len {
-            return; // unreachable: len ≤ RAMP_LEN
+        let run = Run { r0, r1, u: u as f32, du: du as f32, v: v as f32, dv: dv as f32 };
+        match scan {
+            // Split the run into the stretches whose four taps are all valid (mask exactly
+            // 1: value only) and the rest (value and mask).
+            Some(sc) => {
+                let (ra, rb) = (sc.runs_of_row(y0 as usize), sc.runs_of_row(y0 as usize + 1));
+                for_each_stretch(ra, rb, x0, len, |t0, t1, all_valid| {
+                    if let (Some(a), Some(c)) = (acc.get_mut(t0..t1), cnt.get_mut(t0..t1)) {
+                        if !all_valid {
+                            run.add_masked(t0, a, c);
+                        } else if let Some(f) = full.as_deref_mut() {
+                            run.add_full::<false>(t0, a, c);
+                            f.stretch(j + t0, j + t1);
+                        } else {
+                            run.add_full::<true>(t0, a, c);
+                        }
+                    }
+                });
+            }
+            None => run.add_masked(0, acc, cnt),
         }
-        let (uf, duf, vf, dvf) = (u as f32, du as f32, v as f32, dv as f32);
-        for k in 0..len {
-            let fx = uf + duf * t[k];
-            let fy = vf + dvf * t[k];
-            let (p00, p01, p10, p11) = (r0a[k], r0b[k], r1a[k], r1b[k]);
+        j += len;
+    }
+}
+
+/// Calls `f(t0, t1, full)` for consecutive stretches covering `0..len` of a run whose taps
+/// are columns `x0 + t` and `x0 + t + 1` of two source rows with valid runs `ra` and `rb`:
+/// `full` when all four taps of every cell of the stretch are valid. The taps of cell `t`
+/// are in a run `lo..hi` of a row iff `lo − x0 ≤ t < hi − 1 − x0`.
+fn for_each_stretch(ra: &[(u32, u32)], rb: &[(u32, u32)], x0: i64, len: usize, mut f: impl FnMut(usize, usize, bool)) {
+    let span = |r: &(u32, u32)| ((r.0 as i64 - x0).max(0), (r.1 as i64 - 1 - x0).min(len as i64));
+    let (mut p, mut q) = (0usize, 0usize);
+    let mut t = 0i64;
+    let n = len as i64;
+    while t < n {
+        // The next stretch at or after t where both rows' runs overlap.
+        let mut next: Option<(i64, i64)> = None;
+        while let (Some(a), Some(b)) = (ra.get(p), rb.get(q)) {
+            let ((a0, a1), (b0, b1)) = (span(a), span(b));
+            if a1 <= t || a1 <= a0 {
+                p += 1;
+                continue;
+            }
+            if b1 <= t || b1 <= b0 {
+                q += 1;
+                continue;
+            }
+            let (s0, s1) = (a0.max(b0).max(t), a1.min(b1));
+            if s0 < s1 {
+                next = Some((s0, s1));
+                break;
+            }
+            if a1 <= b1 {
+                p += 1;
+            } else {
+                q += 1;
+            }
+        }
+        match next {
+            Some((s0, s1)) => {
+                if s0 > t {
+                    f(t as usize, s0 as usize, false);
+                }
+                f(s0 as usize, s1 as usize, true);
+                t = s1;
+            }
+            None => {
+                f(t as usize, len, false);
+                t = n;
+            }
+        }
+    }
+}
+
+/// One run of [`warp_runs`]: taps `r0[t], r0[t+1], r1[t], r1[t+1]`, weights
+/// `fx = u + du·t`, `fy = v + dv·t`.
+#[derive(Debug, Clone, Copy)]
+struct Run<'a> {
+    r0: &'a [f32],
+    r1: &'a [f32],
+    u: f32,
+    du: f32,
+    v: f32,
+    dv: f32,
+}
+
+impl Run<'_> {
+    /// Cells `t0..t0 + acc.len()` of the run: value into `acc`, mask (exactly 1: the caller
+    /// checked that every tap is valid) into `cnt`. A translation (`du = dv = 0`) has
+    /// constant weights, so the loop holds the three blends only.
+    #[inline(always)]
+    fn add_full<const COUNT: bool>(&self, t0: usize, acc: &mut [f32], cnt: &mut [f32]) {
+        let n = acc.len();
+        let (Some(a0), Some(a1), Some(b0), Some(b1)) = (self.r0.get(t0..t0 + n), self.r0.get(t0 + 1..t0 + 1 + n), self.r1.get(t0..t0 + n), self.r1.get(t0 + 1..t0 + 1 + n)) else {
+            return;
+        };
+        let Some(cnt) = cnt.get_mut(..n) else { return };
+        if self.du == 0.0 && self.dv == 0.0 {
+            let (fx, fy) = (self.u, self.v);
+            for k in 0..n {
+                let top = a0[k] + fx * (a1[k] - a0[k]);
+                let bot = b0[k] + fx * (b1[k] - b0[k]);
+                acc[k] += top + fy * (bot - top);
+                if COUNT {
+                    cnt[k] += 1.0;
+                }
+            }
+            return;
+        }
+        let t = ramp(t0 + n);
+        let Some(t) = t.get(t0..t0 + n) else { return };
+        for k in 0..n {
+            let fx = self.u + self.du * t[k];
+            let fy = self.v + self.dv * t[k];
+            let top = a0[k] + fx * (a1[k] - a0[k]);
+            let bot = b0[k] + fx * (b1[k] - b0[k]);
+            acc[k] += top + fy * (bot - top);
+            if COUNT {
+                cnt[k] += 1.0;
+            }
+        }
+    }
+
+    /// Cells `t0..t0 + acc.len()` of the run, value and valid mask (`p > 0`) blended alike.
+    #[inline(always)]
+    fn add_masked(&self, t0: usize, acc: &mut [f32], cnt: &mut [f32]) {
+        let n = acc.len();
+        let (Some(a0), Some(a1), Some(b0), Some(b1)) = (self.r0.get(t0..t0 + n), self.r0.get(t0 + 1..t0 + 1 + n), self.r1.get(t0..t0 + n), self.r1.get(t0 + 1..t0 + 1 + n)) else {
+            return;
+        };
+        let Some(cnt) = cnt.get_mut(..n) else { return };
+        let t = ramp(t0 + n);
+        let Some(t) = t.get(t0..t0 + n) else { return };
+        let mk = |v: f32| if v > 0.0 { 1.0f32 } else { 0.0 };
+        for k in 0..n {
+            let fx = self.u + self.du * t[k];
+            let fy = self.v + self.dv * t[k];
+            let (p00, p01, p10, p11) = (a0[k], a1[k], b0[k], b1[k]);
             let top = p00 + fx * (p01 - p00);
             let bot = p10 + fx * (p11 - p10);
             acc[k] += top + fy * (bot - top);
@@ -893,7 +1172,6 @@ fn warp_runs(src: &[f32], w: usize, m: &AffineMap, i: usize, j_lo: usize, j_hi: 
             let mb = m10 + fx * (m11 - m10);
             cnt[k] += mt + fy * (mb - mt);
         }
-        j += len;
     }
 }
 
@@ -1494,6 +1772,172 @@ mod tests {
             }
         }
     }
+    }
+
+    /// Naive reference of the integration's sums: every output cell of every scan by the
+    /// explicit pose algebra in f64 (cell centre in B → A → (col, row)), the four bilinear
+    /// taps with 0 outside the image, the valid mask `p > 0` blended alike.
+    fn naive_sums(scans: &[&ScanImage], w: usize, cell: f64, image_from_world: Pose2) -> (Vec<f64>, Vec<f64>) {
+        let c = (w as f64 - 1.0) / 2.0;
+        let mut sum = vec![0.0f64; w * w];
+        let mut cnt = vec![0.0f64; w * w];
+        for s in scans {
+            let a_from_b = image_from_world.compose(&s.world_from_image()).inverse();
+            for i in 0..w {
+                for j in 0..w {
+                    let (xb, yb) = ((j as f64 - c) * cell, (c - i as f64) * cell);
+                    let (xa, ya) = a_from_b.transform_point(xb, yb);
+                    let (col, row) = (xa / cell + c, c - ya / cell);
+                    let (c0, r0) = (col.floor(), row.floor());
+                    for (dr, dc) in [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)] {
+                        let (rr, cc) = (r0 + dr, c0 + dc);
+                        if rr >= 0.0 && cc >= 0.0 && rr < w as f64 && cc < w as f64 {
+                            let wgt = (1.0 - (row - rr).abs()) * (1.0 - (col - cc).abs());
+                            let p = s.linear[rr as usize * w + cc as usize] as f64;
+                            sum[i * w + j] += wgt * p;
+                            cnt[i * w + j] += if p > 0.0 { wgt } else { 0.0 };
+                        }
+                    }
+                }
+            }
+        }
+        (sum, cnt)
+    }
+
+    /// The banded integration (value-only stretches counted by events, masked edges, runs and
+    /// per-cell gathers) equals the naive per-cell reference: sums and mask sums within
+    /// 1e-5·(value + 1) (f32 blends with f32 weights; seen ≤ 2e-7 on the translations, ≤ 1e-6
+    /// with rotations), the mean in dB within 5e-4 dB
+    /// (the fast log's error bound is 3e-4 dB), and the same valid cells. Scans with missing
+    /// azimuth wedges, empty rows and scattered empty cells; translations, rotations that
+    /// stay on the run path (|φ| < 20°) and that fall off it; scans partly and wholly
+    /// outside the frame; one scan alone.
+    #[test]
+    fn banded_integration_equals_the_naive_reference() {
+        let (w, cell) = (72usize, 0.5);
+        let (stage, r) = stage_for_tests(w, cell);
+        let mut stage = ImageStage::new(&r[..60], ImageStageConfig { north_up: true, ..*stage.config() }).unwrap();
+        let n = 360;
+        let mut rng = Rng::new(23);
+        let mut scans = Vec::new();
+        for k in 0..4 {
+            // Missing azimuths: a wedge of 12 rows (and every 37th row) never measured.
+            let keep: Vec<usize> = (0..n).filter(|a| !(100 + 20 * k..112 + 20 * k).contains(a) && a % 37 != 5).collect();
+            let az: Vec<f64> = keep.iter().map(|&a| a as f64 * TAU / n as f64).collect();
+            let power: Vec<f32> = (0..keep.len() * 60).map(|_| (5.0 + 20.0 * rng.uniform()) as f32).collect();
+            let pose = Pose2::new(1.5 * k as f64, -0.7 * k as f64, 0.4 + 0.9 * k as f64);
+            let rows: Vec<Pose2> = (0..n).map(|a| Pose2::new(pose.x_m + 0.6 * (a as f64 / n as f64 - 0.5), pose.y_m, pose.yaw_rad)).collect();
+            let mut s = ScanImage::new(w);
+            stage.scan_image_into(&az, &power, pose, &rows, &mut s).unwrap();
+            scans.push(s);
+        }
+        // Empty rows and scattered empty cells inside the data, re-indexed.
+        for y in [30usize, 31, 44] {
+            scans[1].linear[y * w..(y + 1) * w].fill(0.0);
+        }
+        for _ in 0..150 {
+            let k = rng.below((w * w) as u64) as usize;
+            scans[2].linear[k] = 0.0;
+        }
+        for s in scans.iter_mut().skip(1).take(2) {
+            s.index_valid_runs();
+            s.valid_cells = s.linear.iter().filter(|&&v| v > 0.0).count();
+        }
+        // Re-registered (turned) copies: small yaw corrections (run path) and large ones.
+        let turned = |s: &ScanImage, d: f64| s.moved(s.world_from_radar().compose(&Pose2::new(0.3, -0.2, d)));
+        let cases: Vec<(Vec<ScanImage>, Pose2)> = vec![
+            (vec![scans[0].clone()], Pose2::new(-0.3, 0.2, 0.0)),
+            (scans.clone(), Pose2::new(-2.0, 1.0, 0.0)),
+            (scans.iter().enumerate().map(|(k, s)| turned(s, 0.004 * (k as f64 - 1.5))).collect(), Pose2::new(-2.0, 1.0, 0.0)),
+            (scans.iter().enumerate().map(|(k, s)| turned(s, [0.2, -0.33, 0.05, 1e-13][k])).collect(), Pose2::new(-1.0, 0.5, 0.01)),
+            (scans.iter().enumerate().map(|(k, s)| turned(s, [0.5, -2.0, std::f64::consts::PI, 0.0][k])).collect(), Pose2::new(-1.0, 0.5, 0.0)),
+            // Partly outside (by ±0.6 of the frame), and one scan wholly outside.
+            (scans.clone(), Pose2::new(0.6 * w as f64 * cell, -0.3 * w as f64 * cell, 0.02)),
+            (vec![scans[3].clone(), scans[0].clone()], Pose2::new(-0.55 * w as f64 * cell, 0.1, 0.0)),
+            (vec![scans[0].clone(), turned(&scans[1], 0.0).moved(Pose2::new(1000.0, 0.0, 0.0))], Pose2::new(0.0, 0.0, 0.0)),
+        ];
+        let mut sums = vec![0.0f32; w * w];
+        let mut cnts = vec![0.0f32; w * w];
+        let mut out = vec![0.0f32; w * w];
+        for (case, (set, frame)) in cases.iter().enumerate() {
+            let refs: Vec<&ScanImage> = set.iter().collect();
+            stage
+                .sum_bands(&refs, *frame, |i0, acc, cnt| {
+                    sums[i0 * w..i0 * w + acc.len()].copy_from_slice(acc);
+                    cnts[i0 * w..i0 * w + cnt.len()].copy_from_slice(cnt);
+                })
+                .unwrap();
+            let frac = stage.integrate_into(&refs, *frame, &mut out).unwrap();
+            let (ns, nc) = naive_sums(&refs, w, cell, *frame);
+            let (mut valid, mut worst_rel, mut worst_db) = (0usize, 0.0f64, 0.0f64);
+            for k in 0..w * w {
+                let (gs, gc) = (sums[k] as f64, cnts[k] as f64);
+                worst_rel = worst_rel.max((gs - ns[k]).abs() / (ns[k] + 1.0)).max((gc - nc[k]).abs() / (nc[k] + 1.0));
+                assert!((gs - ns[k]).abs() <= 1e-5 * (ns[k] + 1.0), "case {case} cell {k}: sum {gs} vs {}", ns[k]);
+                assert!((gc - nc[k]).abs() <= 1e-5 * (nc[k] + 1.0), "case {case} cell {k}: count {gc} vs {}", nc[k]);
+                if (nc[k] - 0.5).abs() < 1e-4 {
+                    continue; // on the validity threshold: either answer is right
+                }
+                if nc[k] > 0.5 {
+                    valid += 1;
+                    let want = 10.0 * (ns[k].max(1e-30) / nc[k]).log10();
+                    worst_db = worst_db.max((out[k] as f64 - want).abs());
+                    assert!((out[k] as f64 - want).abs() < 5e-4, "case {case} cell {k}: {} vs {want} dB", out[k]);
+                } else {
+                    assert!(out[k].is_nan(), "case {case} cell {k}: {} where the naive count is {}", out[k], nc[k]);
+                }
+            }
+            assert!(valid > w * w / 10, "case {case}: only {valid} valid cells");
+            assert!((frac - valid as f64 / (w * w) as f64).abs() < 1e-3, "case {case}: fraction {frac}");
+            eprintln!("case {case}: {valid} valid, worst relative {worst_rel:.2e}, worst {worst_db:.2e} dB");
+        }
+        // The index of valid runs is what the image holds.
+        for s in &scans {
+            for y in 0..w {
+                let mut want = Vec::new();
+                let mut j = 0;
+                while j < w {
+                    if s.linear[y * w + j] > 0.0 {
+                        let a = j;
+                        while j < w && s.linear[y * w + j] > 0.0 {
+                            j += 1;
+                        }
+                        want.push((a as u32, j as u32));
+                    }
+                    j += 1;
+                }
+                assert_eq!(s.runs_of_row(y), &want[..], "row {y}");
+            }
+        }
+    }
+
+    /// Bad input to the integration is an error value naming the problem, never a panic.
+    #[test]
+    fn integration_bad_input_is_an_error() {
+        let (mut stage, r) = stage_for_tests(32, 0.5);
+        let az: Vec<f64> = (0..360).map(|a| a as f64 * TAU / 360.0).collect();
+        let power = vec![10.0f32; 360 * r.len()];
+        let mut s = ScanImage::new(32);
+        let p = Pose2::new(1.0, 2.0, 0.3);
+        stage.scan_image_into(&az, &power, p, &vec![p; 360], &mut s).unwrap();
+        let mut out = vec![0.0f32; 32 * 32];
+        let msg = |e: K2piError| e.to_string();
+        let e = msg(stage.integrate_into(&[], Pose2::identity(), &mut out).unwrap_err());
+        assert!(e.contains("scans"), "{e}");
+        let e = msg(stage.integrate_into(&[&s], Pose2::identity(), &mut out[..31]).unwrap_err());
+        assert!(e.contains("out"), "{e}");
+        let other = ScanImage::new(16);
+        let e = msg(stage.integrate_into(&[&s, &other], Pose2::identity(), &mut out).unwrap_err());
+        assert!(e.contains("scans[1]"), "{e}");
+        let e = msg(stage.integrate_into(&[&s], Pose2::new(f64::NAN, 0.0, 0.0), &mut out).unwrap_err());
+        assert!(e.contains("image_from_world"), "{e}");
+        let bad = s.moved(Pose2::new(0.0, f64::INFINITY, 0.0));
+        let e = msg(stage.integrate_into(&[&s, &bad], Pose2::identity(), &mut out).unwrap_err());
+        assert!(e.contains("scans[1]"), "{e}");
+        // A frame that sees none of the scans is not an error: every cell empty.
+        let frac = stage.integrate_into(&[&s], Pose2::new(1e4, 0.0, 0.0), &mut out).unwrap();
+        assert_eq!(frac, 0.0);
+        assert!(out.iter().all(|v| v.is_nan()));
     }
 
     fn wrap_angle_f(a: f64) -> f64 {
