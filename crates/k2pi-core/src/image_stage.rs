@@ -59,7 +59,6 @@
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use crate::pose::Pose2;
-use crate::integrate::db_to_linear_valid;
 use crate::range::fast_db;
 use crate::scan::RangeAxis;
 use std::f64::consts::TAU;
@@ -329,10 +328,14 @@ pub struct ImageStage {
     range_f32: Vec<f32>,
     af: Vec<f32>,
     gf: Vec<f32>,
+    /// Per-row scratch: flat indices of the taps (row a0, bin g0) and (row a0+1, bin g0).
+    i0: Vec<u32>,
+    i1: Vec<u32>,
+    /// Sample every bin by [`sample_polar`] (the reference of the index path; tests only).
+    per_bin_gather: bool,
     full: Vec<f32>,
     comp: Vec<f32>,
     column: Vec<f32>,
-    image: Vec<f32>,
     acc: Vec<f32>,
     cnt: Vec<f32>,
     maps: Vec<AffineMap>,
@@ -395,10 +398,12 @@ impl ImageStage {
             range_f32: range_m.iter().map(|&r| r as f32).collect(),
             af: vec![0.0; range.bins],
             gf: vec![0.0; range.bins],
+            i0: vec![0; range.bins],
+            i1: vec![0; range.bins],
+            per_bin_gather: false,
             full: vec![f32::NAN; n * range.bins],
             comp: vec![f32::NAN; n * range.bins],
             column: Vec::with_capacity(n),
-            image: vec![0.0; cells],
             acc: vec![0.0; cells],
             cnt: vec![0.0; cells],
             maps: Vec::with_capacity(16),
@@ -480,6 +485,8 @@ impl ImageStage {
         let inv_step = 1.0 / step;
         let g_hi = g_max as f32 + 1e-4;
         let (r0f, inv_drf, dh2f, inv_stepf) = (r0 as f32, inv_dr as f32, dh2 as f32, inv_step as f32);
+        // Flat tap indices fit u32 (and the f32 floor trick's 2^22) for any practical grid.
+        let small_index = (n * bins) < (1usize << 31) && n < (1 << 22) && bins < (1 << 22) && bins >= 2 && !self.per_bin_gather;
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
             // radar_k_from_image = (image⁻¹ ∘ world_from_radar_k)⁻¹, k the row looking along θ_a.
             let k = if a >= shift { a - shift } else { a + n - shift };
@@ -502,24 +509,56 @@ impl ImageStage {
                 *af = az * inv_stepf;
                 *gf = (rs - r0f) * inv_drf;
             }
-            // Pass 2: the gathers.
             let Some(row_out) = self.comp.get_mut(a * bins..(a + 1) * bins) else { break };
-            for ((o, &af), &gf) in row_out.iter_mut().zip(&self.af).zip(&self.gf) {
-                *o = if gf >= -1e-4 && gf <= g_hi {
-                    sample_polar(&self.full, n, bins, af as f64, (gf as f64).clamp(0.0, g_max))
-                } else {
-                    f32::NAN
+            if !small_index {
+                for ((o, &af), &gf) in row_out.iter_mut().zip(&self.af).zip(&self.gf) {
+                    *o = if gf >= -1e-4 && gf <= g_hi {
+                        sample_polar(&self.full, n, bins, af as f64, (gf as f64).clamp(0.0, g_max))
+                    } else {
+                        f32::NAN
+                    };
+                }
+                continue;
+            }
+            // Pass 1b (vectorised): the taps' flat indices and weights of `sample_polar`,
+            // the same values (x − floor x is exact in f32 as in f64); u32::MAX = outside.
+            let (nf, bins_m2, g_maxf) = (n as u32, bins as u32 - 2, g_max as f32);
+            for (((af, gf), i0), i1) in self.af.iter_mut().zip(self.gf.iter_mut()).zip(self.i0.iter_mut()).zip(self.i1.iter_mut()) {
+                let ok = *gf >= -1e-4 && *gf <= g_hi;
+                let (a0f, a0) = floor_small_f32(*af);
+                // (A NaN coordinate gives garbage indices: wrapping arithmetic, and the gather's
+                // bounds check turns them into an empty sample.)
+                let a0 = if a0 >= nf { a0.wrapping_sub(nf) } else { a0 };
+                let a1 = if a0.wrapping_add(1) == nf { 0 } else { a0.wrapping_add(1) };
+                let g = gf.clamp(0.0, g_maxf);
+                let (_, g0) = floor_small_f32(g);
+                let g0 = g0.min(bins_m2);
+                *af -= a0f;
+                *gf = g - g0 as f32;
+                *i0 = if ok { a0.wrapping_mul(bins as u32).wrapping_add(g0) } else { u32::MAX };
+                *i1 = a1.wrapping_mul(bins as u32).wrapping_add(g0);
+            }
+            // Pass 2: the gathers (two pairs of contiguous taps per bin).
+            for ((((o, &wa), &wr), &i0), &i1) in row_out.iter_mut().zip(&self.af).zip(&self.gf).zip(&self.i0).zip(&self.i1) {
+                let (i0, i1) = (i0 as usize, i1 as usize);
+                *o = match (self.full.get(i0..i0 + 2), self.full.get(i1..i1 + 2)) {
+                    (Some(p), Some(q)) => {
+                        let lo = p[0] * (1.0 - wr) + p[1] * wr;
+                        let hi = q[0] * (1.0 - wr) + q[1] * wr;
+                        lo * (1.0 - wa) + hi * wa
+                    }
+                    _ => f32::NAN,
                 };
             }
         }
         if self.cfg.normalise {
             subtract_ring_median(&mut self.comp, n, bins, &mut self.column);
         }
-        self.plan.apply(&self.comp, &mut self.image)?;
-        if out.width != self.cfg.width || out.linear.len() != self.image.len() {
+        if out.width != self.cfg.width || out.linear.len() != self.cfg.width * self.cfg.width {
             *out = ScanImage::new(self.cfg.width);
         }
-        let valid = db_to_linear_valid(&mut out.linear, &self.image);
+        // Resampled and converted to linear power in one pass (no dB image in between).
+        let valid = self.plan.apply_db_to_linear(&self.comp, &mut out.linear)?;
         out.valid_cells = valid;
         out.world_from_radar = world_from_radar_mid;
         out.radar_from_image = world_from_radar_mid.inverse().compose(&world_from_image);
@@ -682,6 +721,18 @@ impl AffineMap {
     }
 }
 
+/// `v.floor()` without the libm call (baseline x86-64 has no SSE4.1 `roundsd`): exact by
+/// truncation below 2^52, libm beyond (and for NaN, ±∞).
+#[inline(always)]
+fn floor_f64(v: f64) -> f64 {
+    if v.abs() < 4.0e15 {
+        let t = v as i64 as f64;
+        if t > v { t - 1.0 } else { t }
+    } else {
+        v.floor()
+    }
+}
+
 /// Bilinear at (x = col, y = row) with zeros outside; returns (value, weight of the valid
 /// taps) where a tap is valid when its value is > 0.
 #[inline(always)]
@@ -689,7 +740,7 @@ fn bilinear_zero(src: &[f32], w: usize, x: f64, y: f64) -> (f32, f32) {
     if !(x > -1.0 && y > -1.0 && x < w as f64 && y < w as f64) {
         return (0.0, 0.0);
     }
-    let (xf, yf) = (x.floor(), y.floor());
+    let (xf, yf) = (floor_f64(x), floor_f64(y));
     if !(xf >= -1.0 && yf >= -1.0 && xf < w as f64 && yf < w as f64) {
         return (0.0, 0.0);
     }
@@ -999,17 +1050,17 @@ fn warp_runs(
     let mut j = j_lo;
     while j < j_hi {
         let (x, y) = m.at(i, j);
-        let (xf, yf) = (x.floor(), y.floor());
+        let (xf, yf) = (floor_f64(x), floor_f64(y));
         let (u, v) = (x - xf, y - yf);
         let mut len = j_hi - j;
         // u + du·t ≥ 0 for t ≤ u/(−du); v + dv·t in [0, 1) for t < (1 − v)/dv or t ≤ v/(−dv).
         if du < 0.0 {
-            len = len.min((u / -du).floor().min(1e9) as usize + 1);
+            len = len.min(floor_f64((u / -du).min(1e9)) as usize + 1);
         }
         if dv > 0.0 {
-            len = len.min(((1.0 - v) / dv).ceil().clamp(1.0, 1e9) as usize);
+            len = len.min((-floor_f64(-(1.0 - v) / dv)).clamp(1.0, 1e9) as usize);
         } else if dv < 0.0 {
-            len = len.min((v / -dv).floor().min(1e9) as usize + 1);
+            len = len.min(floor_f64((v / -dv).min(1e9)) as usize + 1);
         }
         let len = len.clamp(1, RAMP_LEN);
         let (x0, y0) = (xf as i64, yf as i64);
@@ -1173,6 +1224,18 @@ impl Run<'_> {
             cnt[k] += mt + fy * (mb - mt);
         }
     }
+}
+
+/// `(floor x, floor x as u32)` for `0 ≤ x < 2^22` without a float → int conversion (which
+/// LLVM does not vectorise): `x + 1.5·2^23` rounds to the nearest integer in its low mantissa
+/// bits, then one down where that rounded up.
+#[inline(always)]
+fn floor_small_f32(x: f32) -> (f32, u32) {
+    let big = x + 12_582_912.0;
+    let r = big - 12_582_912.0;
+    let ri = big.to_bits().wrapping_sub(0x4B40_0000);
+    let up = r > x;
+    (if up { r - 1.0 } else { r }, ri.wrapping_sub(up as u32))
 }
 
 /// Bilinear sample of the (n, bins) polar grid at fractional (row, bin), rows wrapping
@@ -1938,6 +2001,35 @@ mod tests {
         let frac = stage.integrate_into(&[&s], Pose2::new(1e4, 0.0, 0.0), &mut out).unwrap();
         assert_eq!(frac, 0.0);
         assert!(out.iter().all(|v| v.is_nan()));
+    }
+
+    /// The scan image's polar resampling by precomputed tap indices (pass 1b) gives the same
+    /// image, bit for bit, as sampling each bin by `sample_polar` (f64 coordinates), with
+    /// motion, slant range, missing rows and bins falling outside the range axis.
+    #[test]
+    fn indexed_polar_gather_equals_the_per_bin_sample() {
+        let (stage, r) = stage_for_tests(96, 0.6);
+        let cfg = ImageStageConfig { height_difference_m: 1.7, ..*stage.config() };
+        let mut fast = ImageStage::new(&r, cfg).unwrap();
+        let mut slow = ImageStage::new(&r, cfg).unwrap();
+        slow.per_bin_gather = true;
+        let n = 360;
+        let mut rng = Rng::new(31);
+        let keep: Vec<usize> = (0..n).filter(|a| a % 29 != 3).collect();
+        let az: Vec<f64> = keep.iter().map(|&a| a as f64 * TAU / n as f64).collect();
+        let power: Vec<f32> = (0..keep.len() * r.len()).map(|_| (rng.uniform() * 50.0) as f32).collect();
+        let rows: Vec<Pose2> = (0..n).map(|a| Pose2::new(-2.0 + 4.0 * a as f64 / n as f64, 0.3, 0.7 + 0.1 * a as f64 / n as f64)).collect();
+        let (mut a, mut b) = (ScanImage::new(96), ScanImage::new(96));
+        fast.scan_image_into(&az, &power, rows[180], &rows, &mut a).unwrap();
+        slow.scan_image_into(&az, &power, rows[180], &rows, &mut b).unwrap();
+        assert!(a.valid_cells() > 3000 && a.valid_cells() == b.valid_cells());
+        for (x, y) in a.linear.iter().zip(&b.linear) {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
+        for (x, y) in fast.comp.iter().zip(&slow.comp) {
+            assert!(x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()));
+        }
+        assert!(fast.comp.iter().any(|v| v.is_nan()) && fast.comp.iter().any(|v| !v.is_nan()));
     }
 
     fn wrap_angle_f(a: f64) -> f64 {

@@ -375,7 +375,9 @@ pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
 /// `dst[i] = 10^(src[i]/10)` clamped to ≥ `f32::MIN_POSITIVE` where `src[i]` is finite, and 0
 /// where it is not (an empty cell); returns the number of finite values. The empty cells do
 /// not send their block to the exact path (unlike [`exp_scaled_into`] on NaN); a block with a
-/// finite value out of the polynomial's range (|dB| ≳ 376) uses `f32::exp` exactly.
+/// finite value out of the polynomial's range (|dB| ≳ 376) uses `f32::exp` exactly. (The
+/// reference of [`db_to_linear4`], which the scan images use.)
+#[cfg(test)]
 pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
     let k = (std::f64::consts::LN_10 / 10.0) as f32;
     let k2 = k * std::f32::consts::LOG2_E;
@@ -398,6 +400,50 @@ pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
                 *d = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
             }
         }
+    }
+    valid
+}
+
+/// [`db_to_linear_valid`] of 4 values (the polynomial unless one of them is out of its
+/// range, then libm's exp for the 4), and how many were finite.
+#[inline(always)]
+pub(crate) fn db_to_linear4(v: [f32; 4]) -> ([f32; 4], u32) {
+    let k = (std::f64::consts::LN_10 / 10.0) as f32;
+    let k2 = k * std::f32::consts::LOG2_E;
+    let mut ok = true;
+    let mut n_ok = 0u32;
+    let mut d = [0.0f32; 4];
+    for l in 0..4 {
+        let x = v[l];
+        let finite = x.abs() < f32::INFINITY;
+        let t = if finite { x * k2 } else { 0.0 };
+        ok &= t.abs() <= 125.0;
+        let e = pow2_poly(t.clamp(-125.0, 125.0));
+        d[l] = if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 };
+        n_ok += finite as u32;
+    }
+    if !ok {
+        for l in 0..4 {
+            let x = v[l];
+            d[l] = if x.is_finite() { (x * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+        }
+    }
+    (d, n_ok)
+}
+
+/// [`db_to_linear_valid`] in place.
+pub(crate) fn db_to_linear_in_place(xs: &mut [f32]) -> usize {
+    let mut valid = 0usize;
+    let mut blocks = xs.chunks_exact_mut(4);
+    for b in &mut blocks {
+        let (d, n) = db_to_linear4([b[0], b[1], b[2], b[3]]);
+        b.copy_from_slice(&d);
+        valid += n as usize;
+    }
+    for x in blocks.into_remainder() {
+        let (d, n) = db_to_linear4([*x, f32::NAN, f32::NAN, f32::NAN]);
+        *x = d[0];
+        valid += n as usize;
     }
     valid
 }
@@ -659,6 +705,21 @@ mod tests {
             } else {
                 let truth = 10f64.powf(v as f64 / 10.0).max(f32::MIN_POSITIVE as f64);
                 assert!(((d as f64 - truth) / truth).abs() < 5e-6 || (truth > f32::MAX as f64 && d.is_infinite()), "{v}: {d} vs {truth}");
+            }
+        }
+        // The 4-wide form (used fused into the polar → Cartesian pass) is the same value for
+        // every group of 4 without an out-of-range value, and within the same bound otherwise.
+        let mut four = src.clone();
+        assert_eq!(db_to_linear_in_place(&mut four), valid);
+        for (g, (a, b)) in four.chunks(4).zip(lin.chunks(4)).enumerate() {
+            let blk = (g * 4 / BLOCK) * BLOCK;
+            let in_range = src[blk..(blk + BLOCK).min(src.len())].iter().all(|v| !v.is_finite() || v.abs() < 370.0);
+            for (x, y) in a.iter().zip(b) {
+                if in_range {
+                    assert_eq!(x.to_bits(), y.to_bits(), "group {g}");
+                } else {
+                    assert!(x == y || ((x - y) / y).abs() < 5e-6, "group {g}: {x} vs {y}");
+                }
             }
         }
         // linear → dB, including 0 (floored at 1e-30), ∞ and NaN.

@@ -137,6 +137,11 @@ impl PolarGeometry {
 
 const WEIGHT_ONE: f32 = 65535.0;
 
+/// Modes of the symmetric table's pass (`CartesianPlan::quadrant_pass`).
+const WRITE: u8 = 0;
+const ADD: u8 = 1;
+const LINEAR: u8 = 2;
+
 /// The lookup table of one polar geometry onto one grid. See the module docs.
 #[derive(Debug, Clone)]
 pub struct CartesianPlan {
@@ -909,9 +914,49 @@ impl CartesianPlan {
                     tail.fill(self.fill);
                 }
             }
-            Table::Quadrant(q) => self.quadrant_pass::<false>(q, power, out),
+            Table::Quadrant(q) => {
+                self.quadrant_pass::<WRITE>(q, power, out);
+            }
         }
         Ok(())
+    }
+
+    /// Resamples `power_db` (dB, row-major (azimuths, bins)) and writes its linear power
+    /// `10^(dB/10)` into `out`: exactly `apply` then [`db_to_linear_valid`]
+    /// (`crate::integrate`), i.e. ≥ `f32::MIN_POSITIVE` where the sample is finite, 0 where it
+    /// is NaN and in the empty cells (whatever `fill` is), in one pass for the symmetric
+    /// table (no dB image written and read back; the empty cells skip the power). Returns
+    /// the number of cells holding data. The 2^x polynomial is taken per group of 4 values
+    /// instead of 64 (a group holding |dB| > 376 uses libm's exp), so only values next to such
+    /// a sample can differ from the two-pass result, by ≤ 5e-6 relative. Allocates nothing.
+    pub fn apply_db_to_linear(&self, power_db: &[f32], out: &mut [f32]) -> Result<usize> {
+        self.check(power_db, out.len(), "out")?;
+        match &self.table {
+            Table::General { lut, runs } => {
+                // As `apply`, with 0 in the gaps and each run converted in place.
+                let (mut next, mut off, mut valid) = (0usize, 0usize, 0usize);
+                for &(start, len) in runs {
+                    let (a, b) = (start as usize, (start + len) as usize);
+                    if let Some(gap) = out.get_mut(next..a) {
+                        gap.fill(0.0);
+                    }
+                    let (Some(o), Some(e)) = (out.get_mut(a..b), lut.get(off..off + len as usize)) else {
+                        break; // unreachable: runs and lut are built together
+                    };
+                    for (o, &[k, w]) in o.iter_mut().zip(e) {
+                        *o = self.sample(power_db, k, w);
+                    }
+                    valid += crate::integrate::db_to_linear_in_place(o);
+                    off += len as usize;
+                    next = b;
+                }
+                if let Some(tail) = out.get_mut(next..) {
+                    tail.fill(0.0);
+                }
+                Ok(valid)
+            }
+            Table::Quadrant(q) => Ok(self.quadrant_pass::<LINEAR>(q, power_db, out)),
+        }
     }
 
     /// Resamples `power` and adds it into `sum`, counting each cell that received data in
@@ -935,7 +980,9 @@ impl CartesianPlan {
                     off += len as usize;
                 }
             }
-            Table::Quadrant(q) => self.quadrant_pass::<true>(q, power, sum),
+            Table::Quadrant(q) => {
+                self.quadrant_pass::<ADD>(q, power, sum);
+            }
         }
         // A separate pass so it vectorises.
         self.for_each_run(|start, len| {
@@ -950,12 +997,16 @@ impl CartesianPlan {
 
     /// The symmetric table's pass over the image: each quadrant row's entries give four
     /// image rows' cells (top right forward, top left backward, bottom right forward, bottom
-    /// left backward). `ADD = false` writes (and fills the empty cells), `true` adds.
-    fn quadrant_pass<const ADD: bool>(&self, q: &Quadrant, power: &[f32], out: &mut [f32]) {
+    /// left backward). `MODE`: [`WRITE`] writes (and fills the empty cells), [`ADD`] adds,
+    /// [`LINEAR`] writes the linear power of the dB samples (0 = empty, see
+    /// [`CartesianPlan::apply_db_to_linear`]). Returns the cells written with data in
+    /// [`LINEAR`] mode (0 otherwise).
+    fn quadrant_pass<const MODE: u8>(&self, q: &Quadrant, power: &[f32], out: &mut [f32]) -> usize {
         let (w, h) = (self.grid.width, self.grid.height);
         let (hw, hh) = (w / 2, h / 2);
         let bins = self.bins;
-        let fill = self.fill;
+        let fill = if MODE == LINEAR { 0.0 } else { self.fill };
+        let mut valid = 0usize;
         // Interleave the mirrors' rows once per call (≈ N/4 rows × bins × 4 values); if another
         // thread is applying this plan right now, read the polar rows directly instead.
         let mut guard = q.scratch.try_lock().ok();
@@ -975,7 +1026,7 @@ impl CartesianPlan {
             let (lo, hi, off) = (lo as usize, hi as usize, off as usize);
             let (tl, tr) = trow.split_at_mut(hw);
             let (bl, br) = brow.split_at_mut(hw);
-            if !ADD {
+            if MODE != ADD {
                 for half in [&mut *tl, &mut *bl] {
                     if let Some(s) = half.get_mut(..hw.saturating_sub(hi)) {
                         s.fill(fill);
@@ -1006,12 +1057,16 @@ impl CartesianPlan {
                 continue; // unreachable: rows and lut are built together, lo <= hi <= hw
             };
             let outs = o0.iter_mut().zip(o1.iter_mut().rev()).zip(o2).zip(o3.iter_mut().rev());
-            let put = |(((o0, o1), o2), o3): (((&mut f32, &mut f32), &mut f32), &mut f32), v: &[f32; 4]| {
-                if ADD {
+            let mut put = |(((o0, o1), o2), o3): (((&mut f32, &mut f32), &mut f32), &mut f32), v: &[f32; 4]| {
+                if MODE == ADD {
                     *o0 += v[0];
                     *o1 += v[1];
                     *o2 += v[2];
                     *o3 += v[3];
+                } else if MODE == LINEAR {
+                    let (l, n) = crate::integrate::db_to_linear4(*v);
+                    valid += n as usize;
+                    (*o0, *o1, *o2, *o3) = (l[0], l[1], l[2], l[3]);
                 } else {
                     (*o0, *o1, *o2, *o3) = (v[0], v[1], v[2], v[3]);
                 }
@@ -1043,7 +1098,7 @@ impl CartesianPlan {
                 }
                 None => {
                     let Some(last) = power.len().checked_sub(2) else {
-                        return; // unreachable: power.len() == azimuths·bins ≥ 4 was checked
+                        return valid; // unreachable: power.len() == azimuths·bins ≥ 4 was checked
                     };
                     for (o, &[lg, wt]) in outs.zip(e) {
                         let g0 = (lg & 0xffff) as usize;
@@ -1066,6 +1121,7 @@ impl CartesianPlan {
                 }
             }
         }
+        valid
     }
 
     /// Bilinear sample of one cell. `power.len() == azimuths·bins` was checked by the caller;
@@ -1219,6 +1275,26 @@ mod tests {
             // Only cells within 1e-9 bins of the range ends may differ in validity from the
             // naive test above.
             assert!(checked + 8 >= plan.valid_cells() && checked > 4000, "case {k}: {checked}");
+            // dB → linear fused into the pass: the same values as the two passes (bit for
+            // bit: every value is in the polynomial's range), 0 where a row is empty or the
+            // cell is, whatever the fill.
+            let mut nan_power = power.clone();
+            for a in (3..n).step_by(17) {
+                nan_power[a * bins..(a + 1) * bins].fill(f32::NAN);
+            }
+            for p in [plan.clone(), general.clone(), plan.clone().with_fill(-5.0), general.clone().with_fill(-5.0)] {
+                let mut db = vec![0.0; grid.cells()];
+                p.clone().with_fill(f32::NAN).apply(&nan_power, &mut db).unwrap();
+                let mut want = vec![0.0; grid.cells()];
+                let n_want = crate::integrate::db_to_linear_valid(&mut want, &db);
+                let mut got = vec![7.0; grid.cells()];
+                let n_got = p.apply_db_to_linear(&nan_power, &mut got).unwrap();
+                assert_eq!(n_got, n_want, "case {k}");
+                assert!(n_got > 1000 && n_got < plan.valid_cells(), "case {k}: {n_got}");
+                for (g, w) in got.iter().zip(&want) {
+                    assert_eq!(g.to_bits(), w.to_bits(), "case {k}: {g} vs {w}");
+                }
+            }
             // accumulate: the same values added, counts of one.
             let mut sum = vec![1.0; grid.cells()];
             let mut counts = vec![0; grid.cells()];
