@@ -577,7 +577,10 @@ impl ImageStage {
             return Err(K2piError::shape("out", format!("({w}, {w})"), format!("{} values", out.len())));
         }
         let mut valid = 0usize;
-        self.sum_bands(scans, image_from_world, |i0, acc, cnt| {
+        // The high-pass's decimation runs on each band's dB rows while they are in cache.
+        let mut blur = self.blur.take();
+        let band_rows = blur.as_ref().map_or(BAND_ROWS, Blur::band_rows);
+        let summed = self.sum_bands(scans, image_from_world, band_rows, |i0, acc, cnt| {
             let Some(o_band) = out.get_mut(i0 * w..i0 * w + acc.len()) else { return };
             // A u32 count and plain compares (the sums are never NaN) keep this loop 4 lanes
             // wide: a usize count and f32::max's NaN rules made it 2.
@@ -591,10 +594,15 @@ impl ImageStage {
                 *o = if ok { db } else { f32::NAN };
             }
             valid += n_ok as usize;
-        })?;
+            if let Some(b) = blur.as_mut() {
+                b.decimate_band(i0, o_band);
+            }
+        });
+        self.blur = blur;
+        summed?;
         let floor = self.cfg.floor_db;
         if let Some(blur) = self.blur.as_mut() {
-            blur.highpass(out, &mut self.acc, &mut self.cnt, floor);
+            blur.highpass(out, &mut self.acc, &mut self.cnt, floor, true);
         } else if self.cfg.normalise {
             for o in out.iter_mut() {
                 if !o.is_nan() {
@@ -615,7 +623,7 @@ impl ImageStage {
     /// across all scans jumps between 2N pages per row and waits for memory). Where a cell's
     /// four taps are all valid, its mask (exactly 1) is not blended but counted by stretch
     /// ([`FullCounts`]) and added once per band.
-    fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, mut per_band: impl FnMut(usize, &[f32], &[f32])) -> Result<()> {
+    fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, band_rows: usize, mut per_band: impl FnMut(usize, &[f32], &[f32])) -> Result<()> {
         let w = self.cfg.width;
         if scans.is_empty() {
             return Err(K2piError::Empty { what: "scans".into() });
@@ -634,7 +642,7 @@ impl ImageStage {
             let b_from_a = image_from_world.compose(&s.world_from_image());
             self.maps.push(AffineMap::new(w, self.cfg.cell_m, &b_from_a));
         }
-        let band = BAND_ROWS.min(w);
+        let band = band_rows.clamp(1, w);
         let (Some(acc_band), Some(cnt_band)) = (self.acc.get_mut(..band * w), self.cnt.get_mut(..band * w)) else {
             return Err(K2piError::shape("scratch", format!("{}", band * w), "fewer"));
         };
@@ -1408,9 +1416,32 @@ impl Blur {
         })
     }
 
+    /// Output rows per band of the integration that feeds this blur: a multiple of the
+    /// decimation factor, so that each band decimates its own rows ([`Blur::decimate_band`]).
+    fn band_rows(&self) -> usize {
+        self.k * (BAND_ROWS / self.k).max(1)
+    }
+
+    /// The decimation (k > 1) of the fine rows `i0..i0 + band.len() / W` (`i0` and the row
+    /// count multiples of k) into the coarse images, while they are in cache; then
+    /// [`Blur::highpass`] with `decimated = true` skips its own pass over the image.
+    fn decimate_band(&mut self, i0: usize, band: &[f32]) {
+        let (w, k) = (self.width, self.k);
+        if k == 1 {
+            return;
+        }
+        let wc = w / k;
+        for (q, rows) in band.chunks_exact(k * w).enumerate() {
+            let ci = i0 / k + q;
+            let (Some(s_row), Some(c_row)) = (self.coarse_a.get_mut(ci * wc..(ci + 1) * wc), self.coarse_b.get_mut(ci * wc..(ci + 1) * wc)) else { return };
+            decimate_row(rows, w, k, s_row, c_row, &mut self.row_s, &mut self.row_c);
+        }
+    }
+
     /// `img` (W², dB, NaN = empty) ← `max(img − blur(img·valid)/blur(valid), floor)` on the
-    /// valid cells. `fa`, `fb`: W² scratch.
-    fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32) {
+    /// valid cells. `fa`, `fb`: W² scratch. `decimated`: the coarse images already hold the
+    /// decimation of `img` ([`Blur::decimate_band`] over every row).
+    fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32, decimated: bool) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
             for ((f, wt), &v) in fa.iter_mut().zip(fb.iter_mut()).zip(img.iter()) {
@@ -1429,7 +1460,9 @@ impl Blur {
             return;
         }
         let wc = w / k;
-        decimate_valid(img, w, k, &mut self.coarse_a, &mut self.coarse_b, &mut self.row_s, &mut self.row_c);
+        if !decimated {
+            decimate_valid(img, w, k, &mut self.coarse_a, &mut self.coarse_b, &mut self.row_s, &mut self.row_c);
+        }
         fir2(&mut self.coarse_a, &mut self.tmp_a, wc, &self.taps, &mut self.pad);
         fir2(&mut self.coarse_b, &mut self.tmp_b, wc, &self.taps, &mut self.pad);
         // Upsample along x once per coarse row, then along y per fine row, fused with the
@@ -1468,24 +1501,30 @@ impl Blur {
 /// buffer is summed in blocks of k (a k-th of the cells).
 fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
     let wc = w / k;
+    for (ci, (s_row, c_row)) in sum.chunks_exact_mut(wc).zip(count.chunks_exact_mut(wc)).enumerate().take(wc) {
+        let Some(rows) = img.get(ci * k * w..(ci + 1) * k * w) else { return };
+        decimate_row(rows, w, k, s_row, c_row, rs, rc);
+    }
+}
+
+/// One coarse row of [`decimate_valid`] from its `k` fine rows `rows` (k·w values).
+fn decimate_row(rows: &[f32], w: usize, k: usize, s_row: &mut [f32], c_row: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
+    let wc = w / k;
     let inv = 1.0 / (k * k) as f32;
     let (Some(rs), Some(rc)) = (rs.get_mut(..wc * k), rc.get_mut(..wc * k)) else { return };
-    for (ci, (s_row, c_row)) in sum.chunks_exact_mut(wc).zip(count.chunks_exact_mut(wc)).enumerate().take(wc) {
-        rs.fill(0.0);
-        rc.fill(0.0);
-        for r in 0..k {
-            let i = ci * k + r;
-            let Some(row) = img.get(i * w..i * w + wc * k) else { return };
-            for ((s, c), &v) in rs.iter_mut().zip(rc.iter_mut()).zip(row) {
-                let ok = !v.is_nan();
-                *s += if ok { v } else { 0.0 };
-                *c += if ok { 1.0 } else { 0.0 };
-            }
+    rs.fill(0.0);
+    rc.fill(0.0);
+    for r in 0..k {
+        let Some(row) = rows.get(r * w..r * w + wc * k) else { return };
+        for ((s, c), &v) in rs.iter_mut().zip(rc.iter_mut()).zip(row) {
+            let ok = !v.is_nan();
+            *s += if ok { v } else { 0.0 };
+            *c += if ok { 1.0 } else { 0.0 };
         }
-        for ((s, c), (bs, bc)) in s_row.iter_mut().zip(c_row.iter_mut()).zip(rs.chunks_exact(k).zip(rc.chunks_exact(k))) {
-            *s = bs.iter().sum::<f32>() * inv;
-            *c = bc.iter().sum::<f32>() * inv;
-        }
+    }
+    for ((s, c), (bs, bc)) in s_row.iter_mut().zip(c_row.iter_mut()).zip(rs.chunks_exact(k).zip(rc.chunks_exact(k))) {
+        *s = bs.iter().sum::<f32>() * inv;
+        *c = bc.iter().sum::<f32>() * inv;
     }
 }
 
@@ -1696,7 +1735,7 @@ mod tests {
             assert_eq!(blur.k > 1, sigma > EXACT_SIGMA_MAX);
             let mut got = img.clone();
             let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
-            blur.highpass(&mut got, &mut fa, &mut fb, -1e9);
+            blur.highpass(&mut got, &mut fa, &mut fb, -1e9, false);
             let mut worst = 0.0f64;
             for k in 0..w * w {
                 if img[k].is_nan() {
@@ -1709,7 +1748,7 @@ mod tests {
             // The blurred background spans ≈20 dB: 0.05 dB is 0.25 % of it (seen: 0.027).
             assert!(worst <= tol_db, "σ={sigma}: worst error {worst} dB");
             let mut floored = img.clone();
-            blur.highpass(&mut floored, &mut fa, &mut fb, 0.0);
+            blur.highpass(&mut floored, &mut fa, &mut fb, 0.0, false);
             assert!(floored.iter().all(|v| v.is_nan() || *v >= 0.0));
         }
     }
@@ -1925,7 +1964,7 @@ mod tests {
         for (case, (set, frame)) in cases.iter().enumerate() {
             let refs: Vec<&ScanImage> = set.iter().collect();
             stage
-                .sum_bands(&refs, *frame, |i0, acc, cnt| {
+                .sum_bands(&refs, *frame, BAND_ROWS, |i0, acc, cnt| {
                     sums[i0 * w..i0 * w + acc.len()].copy_from_slice(acc);
                     cnts[i0 * w..i0 * w + cnt.len()].copy_from_slice(cnt);
                 })
@@ -2030,6 +2069,45 @@ mod tests {
             assert!(x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()));
         }
         assert!(fast.comp.iter().any(|v| v.is_nan()) && fast.comp.iter().any(|v| !v.is_nan()));
+    }
+
+    /// The high-pass's decimation fused into the integration's bands gives the same image,
+    /// bit for bit, as the high-pass run on the finished integrated image.
+    #[test]
+    fn fused_highpass_decimation_is_the_same_image() {
+        let (w, cell) = (72usize, 0.5);
+        let (base, r) = stage_for_tests(w, cell);
+        for sigma_m in [6.0, 9.0] {
+            let cfg = ImageStageConfig { highpass_sigma_m: sigma_m, ..*base.config() };
+            let mut stage = ImageStage::new(&r, cfg).unwrap();
+            let k = stage.blur.as_ref().unwrap().k;
+            assert!(k > 1 && stage.blur.as_ref().unwrap().band_rows() % k == 0, "σ {sigma_m}: k {k}");
+            let mut plain = ImageStage::new(&r, ImageStageConfig { highpass_sigma_m: 0.0, ..cfg }).unwrap();
+            let n = 360;
+            let mut rng = Rng::new(41);
+            let az: Vec<f64> = (0..n).map(|a| a as f64 * TAU / n as f64).collect();
+            let mut scans = Vec::new();
+            for q in 0..3 {
+                let power: Vec<f32> = (0..n * r.len()).map(|_| (10.0 + 10.0 * rng.uniform()) as f32).collect();
+                let p = Pose2::new(2.0 * q as f64, 0.5, 0.2 * q as f64);
+                let mut s = ScanImage::new(w);
+                stage.scan_image_into(&az, &power, p, &vec![p; n], &mut s).unwrap();
+                scans.push(s);
+            }
+            let refs: Vec<&ScanImage> = scans.iter().collect();
+            let frame = Pose2::new(-2.0, -0.5, 0.003);
+            let mut fused = vec![0.0; w * w];
+            stage.integrate_into(&refs, frame, &mut fused).unwrap();
+            let mut want = vec![0.0; w * w];
+            plain.integrate_into(&refs, frame, &mut want).unwrap();
+            let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
+            let mut blur = Blur::new(w, sigma_m / cell).unwrap();
+            blur.highpass(&mut want, &mut fa, &mut fb, cfg.floor_db, false);
+            assert!(want.iter().filter(|v| !v.is_nan()).count() > w * w / 3);
+            for (x, y) in fused.iter().zip(&want) {
+                assert!(x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()), "{x} vs {y}");
+            }
+        }
     }
 
     fn wrap_angle_f(a: f64) -> f64 {
