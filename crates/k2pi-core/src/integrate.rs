@@ -431,19 +431,32 @@ pub(crate) fn db_to_linear4(v: [f32; 4]) -> ([f32; 4], u32) {
     (d, n_ok)
 }
 
-/// [`db_to_linear_valid`] in place.
+/// [`db_to_linear_valid`] in place (the same blocks of 64, so the same values on the same
+/// slice).
 pub(crate) fn db_to_linear_in_place(xs: &mut [f32]) -> usize {
+    let k = (std::f64::consts::LN_10 / 10.0) as f32;
+    let k2 = k * std::f32::consts::LOG2_E;
     let mut valid = 0usize;
-    let mut blocks = xs.chunks_exact_mut(4);
-    for b in &mut blocks {
-        let (d, n) = db_to_linear4([b[0], b[1], b[2], b[3]]);
-        b.copy_from_slice(&d);
-        valid += n as usize;
-    }
-    for x in blocks.into_remainder() {
-        let (d, n) = db_to_linear4([*x, f32::NAN, f32::NAN, f32::NAN]);
-        *x = d[0];
-        valid += n as usize;
+    for d in xs.chunks_mut(BLOCK) {
+        let mut ok = true;
+        let mut n_ok = 0u32;
+        let mut exact = [0.0f32; BLOCK];
+        for (x, e) in d.iter_mut().zip(exact.iter_mut()) {
+            let v = *x;
+            *e = v;
+            let finite = v.abs() < f32::INFINITY;
+            let t = if finite { v * k2 } else { 0.0 };
+            ok &= t.abs() <= 125.0;
+            let p = pow2_poly(t.clamp(-125.0, 125.0));
+            *x = if finite { p.max(f32::MIN_POSITIVE) } else { 0.0 };
+            n_ok += finite as u32;
+        }
+        valid += n_ok as usize;
+        if !ok {
+            for (x, &v) in d.iter_mut().zip(exact.iter()) {
+                *x = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+            }
+        }
     }
     valid
 }
@@ -707,10 +720,20 @@ mod tests {
                 assert!(((d as f64 - truth) / truth).abs() < 5e-6 || (truth > f32::MAX as f64 && d.is_infinite()), "{v}: {d} vs {truth}");
             }
         }
-        // The 4-wide form (used fused into the polar → Cartesian pass) is the same value for
-        // every group of 4 without an out-of-range value, and within the same bound otherwise.
+        // In place: the same values.
+        let mut inplace = src.clone();
+        assert_eq!(db_to_linear_in_place(&mut inplace), valid);
+        assert!(inplace.iter().zip(&lin).all(|(a, b)| a.to_bits() == b.to_bits()));
+        // The 4-wide form (used where the polar → Cartesian pass cannot convert a row at a
+        // time) is the same value for every group of 4 in a block without an out-of-range
+        // value, and within the same bound otherwise.
         let mut four = src.clone();
-        assert_eq!(db_to_linear_in_place(&mut four), valid);
+        for b in four.chunks_mut(4) {
+            let mut v = [f32::NAN; 4];
+            v[..b.len()].copy_from_slice(b);
+            let (d, _) = db_to_linear4(v);
+            b.copy_from_slice(&d[..b.len()]);
+        }
         for (g, (a, b)) in four.chunks(4).zip(lin.chunks(4)).enumerate() {
             let blk = (g * 4 / BLOCK) * BLOCK;
             let in_range = src[blk..(blk + BLOCK).min(src.len())].iter().all(|v| !v.is_finite() || v.abs() < 370.0);

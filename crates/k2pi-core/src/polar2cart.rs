@@ -1057,15 +1057,19 @@ impl CartesianPlan {
                 continue; // unreachable: rows and lut are built together, lo <= hi <= hw
             };
             let outs = o0.iter_mut().zip(o1.iter_mut().rev()).zip(o2).zip(o3.iter_mut().rev());
+            // LINEAR: the row buffer is converted in place as one slice (vectorised) before the
+            // scatter; the direct path below converts per cell.
+            let converted = MODE == LINEAR && guard.is_some();
+            let mut cell_valid = 0usize;
             let mut put = |(((o0, o1), o2), o3): (((&mut f32, &mut f32), &mut f32), &mut f32), v: &[f32; 4]| {
                 if MODE == ADD {
                     *o0 += v[0];
                     *o1 += v[1];
                     *o2 += v[2];
                     *o3 += v[3];
-                } else if MODE == LINEAR {
+                } else if MODE == LINEAR && !converted {
                     let (l, n) = crate::integrate::db_to_linear4(*v);
-                    valid += n as usize;
+                    cell_valid += n as usize;
                     (*o0, *o1, *o2, *o3) = (l[0], l[1], l[2], l[3]);
                 } else {
                     (*o0, *o1, *o2, *o3) = (v[0], v[1], v[2], v[3]);
@@ -1091,6 +1095,9 @@ impl CartesianPlan {
                             let y = b0[l] + wr * (b1[l] - b0[l]);
                             v[l] = x + wa * (y - x);
                         }
+                    }
+                    if MODE == LINEAR {
+                        valid += crate::integrate::db_to_linear_in_place(row.as_flattened_mut());
                     }
                     for (o, v) in outs.zip(row.iter()) {
                         put(o, v);
@@ -1120,6 +1127,7 @@ impl CartesianPlan {
                     }
                 }
             }
+            valid += cell_valid;
         }
         valid
     }
