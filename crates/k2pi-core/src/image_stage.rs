@@ -46,6 +46,9 @@
 //!   output row splits into runs of cells whose four taps are at a constant offset, i.e.
 //!   contiguous slices of two source rows, blended with weights linear in the column
 //!   (vectorised, no gathers; the same bilinear values). Other rotations gather per cell.
+//! - Summed in bands of 16 output rows, scan after scan; where a cell's four taps are all
+//!   valid (each [`ScanImage`]'s index of valid runs) its mask is exactly 1 and is counted
+//!   by stretch instead of blended (see `ImageStage::sum_bands`; docs/imaging.md).
 //! - A cell whose summed mask exceeds 0.5 holds `10·log10(sum power / sum mask)` dB;
 //!   other cells are empty (NaN).
 //! - High-pass (`highpass_sigma_m` > 0): subtract the normalised Gaussian blur of the
