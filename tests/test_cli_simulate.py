@@ -117,6 +117,16 @@ def test_simulate_interrupted_leaves_a_complete_recording(tmp_path):
     assert [r.index for r in revs] == list(range(len(revs)))
 
 
+def _closed(path) -> bool:
+    """The MCAP file ends with its magic: the writer has written its footer."""
+    with open(path, "rb") as fh:
+        fh.seek(0, 2)
+        if fh.tell() < 16:
+            return False
+        fh.seek(-8, 2)
+        return fh.read(8) == b"\x89MCAP0\r\n"
+
+
 def test_a_burst_of_signals_while_stopping_still_leaves_a_complete_recording(tmp_path):
     # Ctrl-C pressed again and again, then a SIGTERM, while the command stops and closes: the
     # first signal asks it to stop between two revolutions, the later ones land in the rest of
@@ -136,8 +146,11 @@ def test_a_burst_of_signals_while_stopping_still_leaves_a_complete_recording(tmp
         deadline = time.monotonic() + 120
         while (not out.exists() or out.stat().st_size < 3_000_000) and time.monotonic() < deadline:
             time.sleep(0.05)
+        # Until the recording is closed (its last bytes are the MCAP magic): after that the
+        # command restores the default handlers on its way out, and a signal then would end
+        # the interpreter wherever it is — not what this test is about.
         end = time.monotonic() + 3.0
-        while proc.poll() is None and time.monotonic() < end:
+        while proc.poll() is None and time.monotonic() < end and not _closed(out):
             proc.send_signal(signal.SIGINT if sent % 5 else signal.SIGTERM)
             sent += 1
             time.sleep(0.002)
@@ -149,10 +162,8 @@ def test_a_burst_of_signals_while_stopping_still_leaves_a_complete_recording(tmp
     assert sent >= 2
     # 130 from the command; a signal that arrives after it has closed everything and restored
     # the default handlers may still end the interpreter on its way out (-SIGINT / -SIGTERM).
-    # (Which messages appear depends on where the burst's signals land: "already stopping"
-    # while closing, "k2pi simulate: interrupted" after the command returned.)
-    assert proc.returncode in (130, -signal.SIGINT, -signal.SIGTERM), stderr
-    assert "Traceback" not in stderr and "interrupted" in stderr
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted after" in stderr
     rec = Recording(out)
     revs = list(rec.revolutions())
     assert rec.complete and rec.problems == [] and len(revs) >= 2
