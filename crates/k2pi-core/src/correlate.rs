@@ -556,17 +556,33 @@ impl Correlator {
                 .zip(xr[..n8].chunks_exact_mut(L))
                 .zip(xi[..n8].chunks_exact_mut(L))
             {
+                // Planar lanes (the interleaved complex layout defeats the vectoriser), and
+                // bitwise selects (an `if` on floats compiles to a branch per lane); the same
+                // operations in the same order as `whiten`, so the same values.
+                let (mut ar, mut ai, mut br, mut bi) = ([0.0f32; L], [0.0f32; L], [0.0f32; L], [0.0f32; L]);
                 for l in 0..L {
-                    let (a, b) = (a8[l], b8[l]);
+                    (ar[l], ai[l], br[l], bi[l]) = (a8[l].re, a8[l].im, b8[l].re, b8[l].im);
+                }
+                let (mut or, mut oi) = ([0.0f32; L], [0.0f32; L]);
+                for l in 0..L {
                     // conj(a)·b
-                    let re = a.re * b.re + a.im * b.im;
-                    let im = a.re * b.im - a.im * b.re;
+                    let re = ar[l] * br[l] + ai[l] * bi[l];
+                    let im = ar[l] * bi[l] - ai[l] * br[l];
                     xr8[l] = re;
                     xi8[l] = im;
-                    let s = whiten(re, im);
-                    let (or, oi) = (re * s, im * s);
-                    lanes[l] += or * or + oi * oi;
-                    w8[l] = Complex32::new(or, oi);
+                    let s = if phase {
+                        let m2 = re * re + im * im;
+                        let keep = 0u32.wrapping_sub(u32::from(m2 > 1e-30));
+                        f32::from_bits((inv_n / m2.sqrt()).to_bits() & keep)
+                    } else {
+                        inv_n
+                    };
+                    or[l] = re * s;
+                    oi[l] = im * s;
+                    lanes[l] += or[l] * or[l] + oi[l] * oi[l];
+                }
+                for l in 0..L {
+                    w8[l] = Complex32::new(or[l], oi[l]);
                 }
             }
             let mut acc: f32 = lanes.iter().sum();
@@ -888,9 +904,9 @@ impl Correlator {
             // Z = Σ_ky conj(G)·B·e^{iω_y t_y} (and ω_y-weighted for ∂/∂t_y), in L lanes.
             let mut acc = [[0.0f32; L]; 6];
             let n8 = chunks * L;
-            let mut bre = [0.0f32; L];
-            let mut bim = [0.0f32; L];
-            for (i8, (((((((b8, ar8), ai8), cr8), ci8), pr8), pi8), om8)) in b[..n8]
+            // Small lane loops (one large loop body is neither unrolled nor vectorised); the
+            // same operations in the same order per lane.
+            for (((((((b8, ar8), ai8), cr8), ci8), pr8), pi8), om8) in b[..n8]
                 .chunks_exact(L)
                 .zip(g1r[..n8].chunks_exact(L))
                 .zip(g1i[..n8].chunks_exact(L))
@@ -899,25 +915,27 @@ impl Correlator {
                 .zip(self.phasor_y_re[..n8].chunks_exact(L))
                 .zip(self.phasor_y_im[..n8].chunks_exact(L))
                 .zip(self.omega_y[..n8].chunks_exact(L))
-                .enumerate()
             {
-                let _ = i8;
+                let (mut br, mut bi) = ([0.0f32; L], [0.0f32; L]);
                 for l in 0..L {
-                    bre[l] = b8[l].re;
-                    bim[l] = b8[l].im;
+                    let (re, im) = (b8[l].re, b8[l].im);
+                    br[l] = re * pr8[l] - im * pi8[l];
+                    bi[l] = re * pi8[l] + im * pr8[l];
+                }
+                let (mut ur, mut ui) = ([0.0f32; L], [0.0f32; L]);
+                for l in 0..L {
+                    ur[l] = ar8[l] * br[l] + ai8[l] * bi[l];
+                    ui[l] = ar8[l] * bi[l] - ai8[l] * br[l];
                 }
                 for l in 0..L {
-                    let (pr, pi) = (pr8[l], pi8[l]);
-                    let (br, bi) = (bre[l] * pr - bim[l] * pi, bre[l] * pi + bim[l] * pr);
-                    let ur = ar8[l] * br + ai8[l] * bi;
-                    let ui = ar8[l] * bi - ai8[l] * br;
-                    let oy = om8[l];
-                    acc[0][l] += ur;
-                    acc[1][l] += ui;
-                    acc[2][l] += oy * ur;
-                    acc[3][l] += oy * ui;
-                    acc[4][l] += cr8[l] * br + ci8[l] * bi;
-                    acc[5][l] += cr8[l] * bi - ci8[l] * br;
+                    acc[0][l] += ur[l];
+                    acc[1][l] += ui[l];
+                    acc[2][l] += om8[l] * ur[l];
+                    acc[3][l] += om8[l] * ui[l];
+                }
+                for l in 0..L {
+                    acc[4][l] += cr8[l] * br[l] + ci8[l] * bi[l];
+                    acc[5][l] += cr8[l] * bi[l] - ci8[l] * br[l];
                 }
             }
             let mut z = [0.0f64; 6];
@@ -1001,15 +1019,19 @@ impl Correlator {
                 .zip(pi_all.chunks_exact(L))
                 .zip(om_all.chunks_exact(L))
             {
+                // Small lane loops, as in `rotation_terms` (same operations, same order).
+                let (mut ur, mut ui) = ([0.0f32; L], [0.0f32; L]);
                 for l in 0..L {
                     let (xr, xi) = (xr8[l], xi8[l]);
-                    let ur = xr * pr8[l] - xi * pi8[l];
-                    let ui = xr * pi8[l] + xi * pr8[l];
+                    ur[l] = xr * pr8[l] - xi * pi8[l];
+                    ui[l] = xr * pi8[l] + xi * pr8[l];
+                }
+                for l in 0..L {
                     let oy = om8[l];
-                    let our = oy * ur;
-                    let oui = oy * ui;
-                    acc[0][l] += ur;
-                    acc[1][l] += ui;
+                    let our = oy * ur[l];
+                    let oui = oy * ui[l];
+                    acc[0][l] += ur[l];
+                    acc[1][l] += ui[l];
                     acc[2][l] += our;
                     acc[3][l] += oui;
                     acc[4][l] += oy * our;
@@ -1582,6 +1604,14 @@ pub(crate) fn block_average(src: &[f32], height: usize, width: usize, f: usize, 
         out_row.fill(0.0);
         for r in rs * f..rs * f + f {
             let row = &src[r * width..r * width + ws * f];
+            if f == 4 {
+                // The pipeline's factor, with a constant block length (the same sums in the
+                // same order as the general loop, unrolled).
+                for (o, blk) in out_row.iter_mut().zip(row.chunks_exact(4)) {
+                    *o += ((blk[0] + blk[1]) + blk[2]) + blk[3];
+                }
+                continue;
+            }
             for (o, blk) in out_row.iter_mut().zip(row.chunks_exact(f)) {
                 *o += blk.iter().sum::<f32>();
             }
