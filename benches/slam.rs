@@ -5,10 +5,14 @@
 //! against the peers on identical arrays).
 //!
 //! `cargo bench -p k2pi-core --bench slam -- --warm-up-time 1 --measurement-time 3`
+//! (times are the benchmark thread's CPU time, `benches/thread_cpu.rs`: the machine is shared)
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+
+mod thread_cpu;
+use thread_cpu::ThreadCpu;
 use k2pi_core::Pose2;
 use k2pi_core::correlate::{Correlator, CorrelatorConfig, Fft2Plan, RotationSearch};
 use k2pi_core::ekf::TrajectoryEkf;
@@ -66,7 +70,7 @@ fn scene(w: usize, theta_rad: f64, t: (f64, f64), seed: u64) -> (Vec<f32>, Vec<f
     (a, b)
 }
 
-fn bench_matching(c: &mut Criterion) {
+fn bench_matching(c: &mut Criterion<ThreadCpu>) {
     {
         // The pipeline's images are 256²: the same rotation search at full resolution.
         let w = 256;
@@ -165,7 +169,7 @@ fn ekf_filter(k: usize) -> TrajectoryEkf {
     TrajectoryEkf::from_state(&x, &p).unwrap()
 }
 
-fn bench_ekf(c: &mut Criterion) {
+fn bench_ekf(c: &mut Criterion<ThreadCpu>) {
     let q = [[0.05f64.powi(2), 0.0, 0.0], [0.0, 0.05f64.powi(2), 0.0], [0.0, 0.0, 0.5f64.to_radians().powi(2)]];
     let r = [[0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 0.5f64.to_radians().powi(2)]];
     let u = Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: 0.02 };
@@ -193,5 +197,9 @@ fn bench_ekf(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_matching, bench_ekf);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = bench_matching, bench_ekf
+}
 criterion_main!(benches);

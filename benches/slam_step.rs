@@ -22,11 +22,15 @@
 //! is a live filter (gate open) as in `benches/slam.rs`.
 //!
 //! `cargo bench -p k2pi-core --bench slam_step -- --warm-up-time 1 --measurement-time 3`
+//! (times are the benchmark thread's CPU time, `benches/thread_cpu.rs`: the machine is shared)
 //! The Python peers of the same step, same inputs: `benches/peers/pipeline.py`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+
+mod thread_cpu;
+use thread_cpu::ThreadCpu;
 use k2pi_core::correlate::{CorrelatorConfig, RotationSearch};
 use k2pi_core::dead_reckoning::{DeadReckoner, DeadReckoningConfig, Matrix3, yaw_from_heading};
 use k2pi_core::ekf::TrajectoryEkf;
@@ -249,7 +253,7 @@ fn setup() -> (Step, Vec<Revolution>) {
     (step, revs)
 }
 
-fn bench_step(c: &mut Criterion) {
+fn bench_step(c: &mut Criterion<ThreadCpu>) {
     let (mut step, revs) = setup();
     let rev = &revs[TIMED_REV];
     let t_end = rev.t_s[rev.t_s.len() - 1];
@@ -280,6 +284,27 @@ fn bench_step(c: &mut Criterion) {
         truth.x_m, truth.y_m, truth.yaw_rad.to_degrees(), zf.x_m, zf.y_m, zf.yaw_rad.to_degrees()
     );
     let _ = &step.cfg;
+    // The rotation the two integrated images actually differ by: each scan row is drawn at its
+    // dead-reckoned pose, so an image is rotated by the mean dead-reckoning yaw error of its
+    // three scans' azimuths (the compass disturbance drifts within a revolution); the match
+    // measures that, not the end-pose difference.
+    let mean_yaw_err = |ks: std::ops::RangeInclusive<usize>| {
+        let mut sum = 0.0;
+        let mut n = 0.0;
+        for r in &revs[ks] {
+            for (t, tp) in r.t_s.iter().zip(&r.true_pose) {
+                sum += wrap_angle(pose(&step.dr, *t).yaw_rad - tp.yaw_rad);
+                n += 1.0;
+            }
+        }
+        sum / n
+    };
+    let image_rot = mean_yaw_err(TIMED_REV - 2..=TIMED_REV) - mean_yaw_err(STORED_REV - 2..=STORED_REV);
+    let correction = wrap_angle(z.yaw_rad - dr_rel.yaw_rad);
+    println!(
+        "slam_step: the images' own relative rotation (mean dead-reckoning yaw error of their scans, current − stored) {:.2}°: the match corrects dead reckoning by {:.2}° (from {:.2}° to {:.2}°; the truth of the end poses is {:.2}°)",
+        -image_rot.to_degrees(), correction.to_degrees(), dr_rel.yaw_rad.to_degrees(), z.yaw_rad.to_degrees(), truth.yaw_rad.to_degrees()
+    );
 
     let mut g = c.benchmark_group("slam_step");
     g.sample_size(10);
@@ -300,5 +325,9 @@ fn bench_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_step);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = bench_step
+}
 criterion_main!(benches);
