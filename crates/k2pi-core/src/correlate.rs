@@ -455,7 +455,17 @@ impl Correlator {
     /// convention and values), the rotation fused into the row loading (no rotated image is
     /// stored). One difference: the mean removed is that of `image`'s valid cells, not of the
     /// rotated image's (the cells that leave the image are the window's corners).
-    pub(crate) fn match_rotated(&mut self, image: &[f32], theta_rad: f64, region: SearchRegion, full: bool, scratch: &mut RotateScratch) -> Result<TranslationMatch> {
+    /// `image_mean`: `valid_mean(image)`'s mean when the caller has it (a rotation search
+    /// evaluates the same image at several angles), else computed here.
+    pub(crate) fn match_rotated(
+        &mut self,
+        image: &[f32],
+        theta_rad: f64,
+        region: SearchRegion,
+        full: bool,
+        scratch: &mut RotateScratch,
+        image_mean: Option<f32>,
+    ) -> Result<TranslationMatch> {
         if !self.has_reference {
             return Err(K2piError::invalid("Correlator.match", "no reference image is set"));
         }
@@ -476,7 +486,10 @@ impl Correlator {
                 return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
             }
         }
-        let (mean, _) = valid_mean(image, "current")?;
+        let mean = match image_mean {
+            Some(m) => m,
+            None => valid_mean(image, "current")?.0,
+        };
         let sc = theta_rad.sin_cos();
         let (win_rows, win_cols) = (&self.win_rows, &self.win_cols);
         let mut energy = 0.0f64;
@@ -1575,6 +1588,9 @@ pub struct RotationSearch {
     /// Derotate inside the row loading of the FFT ([`Correlator::match_rotated`]: the mean
     /// removed is the unrotated image's). On for the coarse level of a downsampled search.
     fused_derotation: bool,
+    /// The valid mean of the image being searched (set for the duration of one
+    /// `search_theta` with fused derotation: every candidate derotates the same image).
+    image_mean: Option<f32>,
 }
 
 impl std::fmt::Debug for RotationSearch {
@@ -1641,6 +1657,7 @@ impl RotationSearch {
             newton_translation_scale: 1.5,
             newton_coarse_refine_steps: 0,
             fused_derotation: false,
+            image_mean: None,
         })
     }
 
@@ -1717,7 +1734,7 @@ impl RotationSearch {
     fn eval(&mut self, image: &[f32], theta: f64, region: SearchRegion, full: bool) -> Result<TranslationMatch> {
         let full = full || self.correlator.cfg.mode == CorrelationMode::Cross;
         if self.fused_derotation {
-            return self.correlator.match_rotated(image, -theta, region, full, &mut self.rot_scratch);
+            return self.correlator.match_rotated(image, -theta, region, full, &mut self.rot_scratch, self.image_mean);
         }
         let (h, w) = (self.correlator.height(), self.correlator.width());
         rotate_bilinear_with(image, h, w, -theta, &mut self.rotated, &mut self.rot_scratch)?;
@@ -1739,6 +1756,13 @@ impl RotationSearch {
 
     /// The angle search on this level's images.
     fn search_theta(&mut self, image: &[f32], candidates_rad: &[f64]) -> Result<ThetaFit> {
+        self.image_mean = if self.fused_derotation { Some(valid_mean(image, "current")?.0) } else { None };
+        let fit = self.search_theta_inner(image, candidates_rad);
+        self.image_mean = None;
+        fit
+    }
+
+    fn search_theta_inner(&mut self, image: &[f32], candidates_rad: &[f64]) -> Result<ThetaFit> {
         let mut best_i = 0;
         let mut best_score = f64::NEG_INFINITY;
         let mut best_peak = (0.0, 0.0);
@@ -1840,7 +1864,7 @@ impl RotationSearch {
             let near = SearchRegion::Near { dy_px: dy_c * ff, dx_px: dx_c * ff, max_shift_px: 2 * f + 4 };
             // (The translation Newton iterations stay: one joint step from the three-point fit
             // instead was measured less accurate, 0.02 px and 0.003° on the 1024² workload.)
-            let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch)?;
+            let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch, None)?;
             (theta_c, fit.var_theta, m)
         } else {
             let fit = self.search_theta(image, candidates_rad)?;
