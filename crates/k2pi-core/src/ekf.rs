@@ -469,14 +469,12 @@ mod tests {
         [[a, 0.0, 0.0], [0.0, b, 0.0], [0.0, 0.0, c]]
     }
 
-    /// Dense textbook EKF step for comparison.
-    fn dense_update(x: &DVector<f64>, p: &DMatrix<f64>, j: usize, z: Vector3<f64>, r: Matrix3<f64>) -> (DVector<f64>, DMatrix<f64>) {
-        let n = x.len();
+    /// The dense 3 × n Jacobian of the relative pose of frame `j` (frame_from_vehicle) at `x`.
+    fn dense_jacobian(x: &DVector<f64>, j: usize) -> DMatrix<f64> {
         let o = 3 + 3 * j;
         let (s, c) = x[o + 2].sin_cos();
         let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
-        let zh = Vector3::new(c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(x[2] - x[o + 2]));
-        let mut h = DMatrix::zeros(3, n);
+        let mut h = DMatrix::zeros(3, x.len());
         h[(0, 0)] = c;
         h[(0, 1)] = s;
         h[(1, 0)] = -s;
@@ -489,6 +487,16 @@ mod tests {
         h[(1, o + 1)] = -c;
         h[(1, o + 2)] = -c * ddx - s * ddy;
         h[(2, o + 2)] = -1.0;
+        h
+    }
+
+    /// Dense textbook EKF step for comparison.
+    fn dense_update(x: &DVector<f64>, p: &DMatrix<f64>, j: usize, z: Vector3<f64>, r: Matrix3<f64>) -> (DVector<f64>, DMatrix<f64>) {
+        let o = 3 + 3 * j;
+        let (s, c) = x[o + 2].sin_cos();
+        let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
+        let zh = Vector3::new(c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(x[2] - x[o + 2]));
+        let h = dense_jacobian(x, j);
         let mut nu = z - zh;
         nu[2] = wrap_angle(nu[2]);
         let rr = DMatrix::from_fn(3, 3, |a, b| r[(a, b)]);
@@ -595,23 +603,7 @@ mod tests {
             let (z, s) = f.relative_pose(j).unwrap();
             let zh = f.predicted_measurement(j).unwrap();
             assert_eq!((z.x_m, z.y_m, z.yaw_rad), (zh.x_m, zh.y_m, zh.yaw_rad));
-            let o = 3 + 3 * j;
-            let x = f.state();
-            let (sn, cs) = x[o + 2].sin_cos();
-            let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
-            let mut h = DMatrix::zeros(3, n);
-            h[(0, 0)] = cs;
-            h[(0, 1)] = sn;
-            h[(1, 0)] = -sn;
-            h[(1, 1)] = cs;
-            h[(2, 2)] = 1.0;
-            h[(0, o)] = -cs;
-            h[(0, o + 1)] = -sn;
-            h[(0, o + 2)] = -sn * ddx + cs * ddy;
-            h[(1, o)] = sn;
-            h[(1, o + 1)] = -cs;
-            h[(1, o + 2)] = -cs * ddx - sn * ddy;
-            h[(2, o + 2)] = -1.0;
+            let h = dense_jacobian(f.state(), j);
             let sd = &h * f.covariance() * h.transpose();
             for r in 0..3 {
                 for c in 0..3 {
