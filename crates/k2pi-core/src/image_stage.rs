@@ -1766,6 +1766,24 @@ mod tests {
         (ImageStage::new(&r, cfg).unwrap(), r)
     }
 
+    /// Polar power (rows × range bins of `r`, 0.25 m apart) of one point target at world
+    /// `target` seen from each row's pose: a 40 dB Gaussian blob one row and one bin wide,
+    /// row `a` looking along `a·2π/rows`.
+    fn point_target_power(rows: &[Pose2], r: &[f64], target: (f64, f64)) -> Vec<f32> {
+        let step = TAU / rows.len() as f64;
+        let mut power = vec![0.0f32; rows.len() * r.len()];
+        for (a, pose) in rows.iter().enumerate() {
+            let (qx, qy) = pose.inverse().transform_point(target.0, target.1);
+            let (rng_m, az) = (qx.hypot(qy), qy.atan2(qx).rem_euclid(TAU));
+            let da = wrap_angle_f(az - a as f64 * step).abs() / step;
+            for (g, &rg) in r.iter().enumerate() {
+                let dg = (rg - rng_m).abs() / 0.25;
+                power[a * r.len() + g] = (40.0 * (-(da * da + dg * dg) / 2.0).exp()) as f32;
+            }
+        }
+        power
+    }
+
     /// A point target seen by a moving radar lands where it is, in the mid-time radar frame.
     #[test]
     fn motion_compensation_places_a_point_target() {
@@ -1775,17 +1793,8 @@ mod tests {
         // The radar drives +x at 4 m/s over 1 s; yaw turns 0.1 rad; rows in time order.
         let pose = |a: usize| Pose2::new(-2.0 + 4.0 * a as f64 / n as f64, 0.0, -0.05 + 0.1 * a as f64 / n as f64);
         let target = (12.0, 18.0); // world
-        let mut power = vec![0.0f32; n * r.len()];
         let rows: Vec<Pose2> = (0..n).map(pose).collect();
-        for a in 0..n {
-            let (qx, qy) = rows[a].inverse().transform_point(target.0, target.1);
-            let (rng_m, az) = (qx.hypot(qy), qy.atan2(qx).rem_euclid(TAU));
-            let da = wrap_angle_f(az - a as f64 * step).abs() / step;
-            for (g, &rg) in r.iter().enumerate() {
-                let dg = (rg - rng_m).abs() / 0.25;
-                power[a * r.len() + g] = (40.0 * (-(da * da + dg * dg) / 2.0).exp()) as f32;
-            }
-        }
+        let power = point_target_power(&rows, &r, target);
         let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
         let mid = Pose2::new(0.0, 0.0, 0.0);
         let mut img = ScanImage::new(128);
@@ -1817,16 +1826,7 @@ mod tests {
             let pose = |a: usize| Pose2::new(5.0 + 3.0 * a as f64 / n as f64, -7.0, yaw0 + 0.1 * a as f64 / n as f64);
             let target = (5.0 + 1.5 - 9.0, -7.0 + 14.0); // world
             let rows: Vec<Pose2> = (0..n).map(pose).collect();
-            let mut power = vec![0.0f32; n * r.len()];
-            for a in 0..n {
-                let (qx, qy) = rows[a].inverse().transform_point(target.0, target.1);
-                let (rng_m, az) = (qx.hypot(qy), qy.atan2(qx).rem_euclid(TAU));
-                let da = wrap_angle_f(az - a as f64 * step).abs() / step;
-                for (g, &rg) in r.iter().enumerate() {
-                    let dg = (rg - rng_m).abs() / 0.25;
-                    power[a * r.len() + g] = (40.0 * (-(da * da + dg * dg) / 2.0).exp()) as f32;
-                }
-            }
+            let power = point_target_power(&rows, &r, target);
             let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
             let mid = Pose2::new(6.5, -7.0, yaw0 + 0.05);
             let mut img = ScanImage::new(128);
