@@ -195,7 +195,11 @@ def test_refused_and_absent_server_back_off():
 
 
 def test_client_that_never_reads_does_not_stall_the_others():
-    with ColossusServer(CFG, port=0, queue_frames=64, send_timeout_s=0.5,
+    # Each client's backlog is 512 frames (≈ 0.35 s of this stream): enough that the good
+    # client, a Python thread, survives being descheduled on a loaded machine (with 64 it lost
+    # frames at load 7), while the lazy client, whose socket buffers hold only ≈ 40 KB, is
+    # offered 60 revolutions (≈ 190 KB) and overflows its backlog whatever the load.
+    with ColossusServer(CFG, port=0, queue_frames=512, send_timeout_s=0.5,
                         send_buffer_bytes=16384, keepalive_interval_s=0.2) as srv:
         lazy = socket.socket()
         lazy.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
@@ -206,13 +210,12 @@ def test_client_that_never_reads_does_not_stall_the_others():
         th = consume(good, out, max_revolutions=15, max_connects=1)
         assert wait_for(lambda: srv.n_clients == 2)
         time.sleep(0.1)
-        big = CFG  # 50 bins: make it heavy by volume, 20 revolutions quickly
-        serve_rows(srv, rows(17), t0_unix_s=T0, rate=40.0)
-        th.join(5)
-        too_slow = wait_for(lambda: srv.stats.clients_too_slow >= 1, 3.0)
+        serve_rows(srv, rows(60), t0_unix_s=T0, rate=40.0)
+        th.join(10)
+        too_slow = wait_for(lambda: srv.stats.clients_too_slow >= 1, 5.0)
         lazy.close()
     assert len(out) == 15 and all(r.lost_packets == 0 for r in out)
-    assert srv.stats.frames_dropped > 0  # for the lazy client only
+    assert srv.stats.frames_dropped > 0  # the lazy client's: the good one lost nothing
     assert too_slow and srv.stats.clients_disconnected >= 1
 
 
