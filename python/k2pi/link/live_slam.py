@@ -228,14 +228,13 @@ class LiveSlam:
     started and connected before the pipeline's own link, what ``k2pi live --record`` uses) or
     :class:`~k2pi.link.recorder.LinkRecorder` (run in a thread of this process). ``on_revolution(log)`` is called after each processed revolution
     (the CLI prints it). The latency / processing / glue figures cover every revolution
-    (fixed-size histograms, :class:`DurationStats`); the CSV has each one. ``log_size`` is
-    kept for compatibility and ignored.
+    (fixed-size histograms, :class:`DurationStats`); the CSV has each one.
     """
 
     def __init__(self, link: Any, slam: Any, out_dir: str | Path, *, recorder: Any = None,
                  map_interval_s: float = 5.0,
                  on_revolution: Callable[[RevolutionLog], None] | None = None,
-                 log_size: int = 100_000, map_in_child: bool = True) -> None:
+                 map_in_child: bool = True) -> None:
         self.link = link
         self.map_in_child = bool(map_in_child)
         self.slam = slam
