@@ -13,7 +13,9 @@ the simulator produced, beats included: ≈ 240 MB per park seed) and reuses it 
 (the simulation is ≈ 30 % of a run's CPU time); the pipeline sees the same data either way.
 ``--log DIR`` writes ``SCENARIO_seedN_matches.json``: every match attempted, with the error of
 the measured ``frame_from_vehicle`` against the true relative pose, its NEES against the
-reported covariance, PSR, the gate's d² and the decision.
+reported covariance, PSR, the gate's d² and the decision; and ``SCENARIO_seedN_trajectory.npz``:
+the per-revolution poses, truth, covariances and the NEES series (plain and gauge-fixed) that
+``scripts/nees_monte_carlo.py`` averages over runs.
 
 The metrics are those of ``k2pi demo``'s ``report.json`` (``k2pi.cli.process.metrics``).
 """
@@ -161,6 +163,26 @@ def _smoothed_ate(slam: Any, anchors: list[tuple[int, int, np.ndarray]]) -> floa
     return float(evaluate(t, to3(est), t, to3(gt), align_mode="se2")["ate"]["rmse_m"])
 
 
+def nees_series(
+    pose: np.ndarray, cov: np.ndarray, truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray, gauge_covariance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One run's per-revolution 3-DoF NEES, plain (world frame, reported covariance) and
+    gauge-fixed (relative to landmark frame 0, against the truth relative to the true pose at
+    frame 0's revolution; NaN up to and including that revolution and where the filter has no
+    relative pose): the values ``report.json``'s ``nees`` and ``nees_gauge_fixed`` count."""
+    from k2pi.cli.process import gauge_truth_relative, pose_nees
+
+    plain = pose_nees(pose, cov, truth)[0]
+    gauge = np.full(len(pose), math.nan)
+    made = np.nonzero(new_frame == 0)[0]
+    if len(made):
+        i0 = int(made[0])
+        k = np.all(np.isfinite(gauge_relative), axis=1) & (np.arange(len(pose)) > i0)
+        if k.any():
+            gauge[k] = pose_nees(gauge_relative[k], gauge_covariance[k], gauge_truth_relative(truth[i0], truth[k]))[0]
+    return plain, gauge
+
+
 def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cache: str | None, log_dir: str | None, config: str | None, perturb_rad: float = 0.0) -> dict[str, Any]:
     try:
         os.nice(5)
@@ -202,6 +224,12 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
         frames = [{"index": f.index, "revolution": f.revolution} for f in slam.frames]
         Path(log_dir, f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_matches.json").write_text(json.dumps({"frames": frames, "matches": log, "counts": slam.counts}))
         rs = [r for r in slam.results if r.true_pose is not None]
+        nees_plain, nees_gauge = nees_series(
+            np.array([r.pose for r in rs]), np.array([r.covariance for r in rs]), np.array([r.true_pose for r in rs]),
+            np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
+            np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
+            np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
+        )
         np.savez(
             Path(log_dir, f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_trajectory.npz"),
             revolution=np.array([r.revolution for r in rs]), t_s=np.array([r.t_s for r in rs]),
@@ -211,6 +239,7 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
             gauge_relative=np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
             gauge_covariance=np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
             new_frame=np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
+            nees_plain=nees_plain, nees_gauge_fixed=nees_gauge,
         )
     assert m is not None
     return {

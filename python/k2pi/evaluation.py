@@ -284,3 +284,159 @@ def evaluate_files(est_path: str | Path, gt_path: str | Path, **kwargs: Any) -> 
     out = evaluate(t_est, est, t_gt, gt, **kwargs)
     out["estimate_file"], out["ground_truth_file"] = str(est_path), str(gt_path)
     return out
+
+
+# --- filter consistency: the NEES and its Monte-Carlo test --------------------------------
+#
+# Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to Tracking and Navigation*
+# (2001), §5.4.2: the normalised estimation error squared of run i at time k is
+# ε_k^i = x̃_k^iᵀ P_k^{i −1} x̃_k^i; if the filter is consistent (errors zero-mean Gaussian with
+# the covariance it reports) ε_k^i is χ² with n = dim(x) degrees of freedom. Over M independent
+# Monte-Carlo runs of one scenario the average ε̄_k = (1/M) Σ_i ε_k^i has M ε̄_k ~ χ²_{nM}, so
+# at each k the two-sided acceptance region of probability 1 − α is
+# [χ²_{nM}(α/2) / M, χ²_{nM}(1 − α/2) / M]; a consistent filter has ε̄_k inside it at a
+# fraction ≈ 1 − α of the times k (the k are tested one by one; they are not independent).
+
+
+def _regularized_lower_gamma(a: float, x: float) -> float:
+    """P(a, x) = γ(a, x) / Γ(a), the regularised lower incomplete gamma function: the power
+    series for x < a + 1, else 1 − Q(a, x) from Legendre's continued fraction for Q (evaluated
+    by the modified Lentz method). Relative accuracy ≈ 1e-14 for the a, x used here."""
+    if x <= 0.0:
+        return 0.0
+    log_prefactor = -x + a * math.log(x) - math.lgamma(a)
+    if x < a + 1.0:
+        term = 1.0 / a
+        total = term
+        n = 0
+        while abs(term) > abs(total) * 1e-16 and n < 10_000:
+            n += 1
+            term *= x / (a + n)
+            total += term
+        return min(1.0, total * math.exp(log_prefactor))
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 10_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-16:
+            break
+    return max(0.0, 1.0 - math.exp(log_prefactor) * h)
+
+
+def chi2_cdf(x: float, dof: int) -> float:
+    """The χ² cumulative distribution with ``dof`` degrees of freedom at ``x``."""
+    if not (isinstance(dof, (int, np.integer)) and dof >= 1):
+        raise InvalidInputError(f"dof must be a positive integer, got {dof!r}")
+    return _regularized_lower_gamma(0.5 * dof, 0.5 * float(x))
+
+
+def chi2_quantile(p: float, dof: int) -> float:
+    """The ``p`` quantile of χ² with ``dof`` degrees of freedom (the x with
+    ``chi2_cdf(x, dof) = p``), by bisection on :func:`chi2_cdf` to a relative 1e-13; the
+    tests check it against scipy.stats.chi2.ppf."""
+    if not (isinstance(dof, (int, np.integer)) and dof >= 1):
+        raise InvalidInputError(f"dof must be a positive integer, got {dof!r}")
+    if not 0.0 < p < 1.0:
+        raise InvalidInputError(f"p must be in (0, 1), got {p!r}")
+    lo, hi = 0.0, max(1.0, float(dof))
+    while chi2_cdf(hi, dof) < p:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_cdf(mid, dof) < p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+def nees_bounds(dof: int, runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``confidence`` region of the NEES of a ``dof``-dimensional state averaged
+    over ``runs`` independent runs: ``(χ²_{dof·runs}(α/2) / runs, χ²_{dof·runs}(1 − α/2) / runs)``,
+    α = 1 − confidence (Bar-Shalom et al. §5.4.2). ``runs = 1`` is the single-run χ²_dof region
+    (0.216, 9.35 for dof 3)."""
+    if not (isinstance(dof, (int, np.integer)) and dof >= 1):
+        raise InvalidInputError(f"dof must be a positive integer, got {dof!r}")
+    if not (isinstance(runs, (int, np.integer)) and runs >= 1):
+        raise InvalidInputError(f"runs must be a positive integer, got {runs!r}")
+    if not 0.0 < confidence < 1.0:
+        raise InvalidInputError(f"confidence must be in (0, 1), got {confidence!r}")
+    a = 0.5 * (1.0 - confidence)
+    k = int(dof) * int(runs)
+    return chi2_quantile(a, k) / runs, chi2_quantile(1.0 - a, k) / runs
+
+
+def nees(errors: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """ε = eᵀ P⁻¹ e for each row: ``errors`` (K, n), ``covariances`` (K, n, n) → (K,).
+    A row with a NaN gives NaN (missing); a singular or non-finite covariance gives +inf
+    (a filter that claims certainty it does not have). Angles must already be wrapped."""
+    e = np.asarray(errors, dtype=np.float64)
+    c = np.asarray(covariances, dtype=np.float64)
+    if e.ndim != 2 or c.ndim != 3 or c.shape != (e.shape[0], e.shape[1], e.shape[1]):
+        raise InvalidInputError(f"errors must be (K, n) and covariances (K, n, n), got {e.shape} and {c.shape}")
+    out = np.full(len(e), np.nan)
+    for k in range(len(e)):
+        if np.isnan(e[k]).any():
+            continue
+        try:
+            if not np.isfinite(c[k]).all():
+                raise np.linalg.LinAlgError("non-finite covariance")
+            out[k] = float(e[k] @ np.linalg.solve(c[k], e[k]))
+        except np.linalg.LinAlgError:
+            out[k] = math.inf
+    return out
+
+
+def monte_carlo_nees(nees_runs: np.ndarray, dof: int, confidence: float = 0.95) -> dict[str, Any]:
+    """The Monte-Carlo NEES test (Bar-Shalom et al. §5.4.2) over M runs of one scenario.
+
+    ``nees_runs`` (M, K): the NEES of run i at time k (the same K times in every run; NaN where
+    a run has no value, e.g. before its gauge exists). At each k with M_k ≥ 1 values the average
+    ε̄_k is compared with :func:`nees_bounds` ``(dof, M_k, confidence)``. Returns (arrays of
+    length K, NaN where M_k = 0): ``runs`` (M_k), ``anees`` (ε̄_k), ``lower``, ``upper``,
+    ``inside`` / ``below`` / ``above`` (bool); and over the times tested: ``n_times``,
+    ``within``, ``below_fraction``, ``above_fraction`` (fractions), ``mean`` (the grand average
+    of every ε, n for a consistent filter), ``runs_max`` (M), ``dof``, ``confidence``,
+    ``bounds`` (the region for M runs)."""
+    a = np.asarray(nees_runs, dtype=np.float64)
+    if a.ndim != 2:
+        raise InvalidInputError(f"nees_runs must be (runs, times), got shape {a.shape}")
+    if np.any(a[~np.isnan(a)] < 0):
+        raise InvalidInputError("nees_runs has negative values (a NEES is ≥ 0)")
+    present = ~np.isnan(a)
+    m_k = present.sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        anees = np.where(m_k > 0, np.nansum(np.where(present, a, 0.0), axis=0) / np.maximum(m_k, 1), np.nan)
+    lower = np.full(a.shape[1], np.nan)
+    upper = np.full(a.shape[1], np.nan)
+    for m in np.unique(m_k[m_k > 0]):
+        lo, hi = nees_bounds(dof, int(m), confidence)
+        lower[m_k == m], upper[m_k == m] = lo, hi
+    tested = m_k > 0
+    below = tested & (anees < lower)
+    above = tested & (anees > upper)
+    inside = tested & ~below & ~above
+    n = int(tested.sum())
+    frac = (lambda b: float(b.sum() / n)) if n else (lambda b: math.nan)
+    finite = a[present]
+    return {
+        "runs": m_k, "anees": anees, "lower": lower, "upper": upper,
+        "inside": inside, "below": below, "above": above,
+        "n_times": n, "within": frac(inside), "below_fraction": frac(below), "above_fraction": frac(above),
+        "mean": float(np.mean(finite)) if finite.size else math.nan,
+        "runs_max": int(a.shape[0]), "dof": int(dof), "confidence": float(confidence),
+        "bounds": list(nees_bounds(dof, int(a.shape[0]), confidence)) if a.shape[0] else [math.nan, math.nan],
+    }

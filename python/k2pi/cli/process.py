@@ -207,22 +207,27 @@ def _traj(t: np.ndarray, p: np.ndarray) -> np.ndarray:
     return a
 
 
-def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
-    """Normalised estimation error squared of each pose against the truth (3-DoF and the
-    2-DoF position part) and the fraction inside the two-sided 95 % χ² bounds."""
+def pose_nees(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The NEES of each pose against the truth: ``(3-DoF (N,), 2-DoF position part (N,))``;
+    ``est``, ``truth`` (N, 3) (x_m, y_m, yaw_rad; the yaw error is wrapped), ``cov`` (N, 3, 3).
+    A singular covariance gives +inf in both (``k2pi.evaluation.nees``)."""
+    from k2pi.evaluation import nees
     from k2pi.pipeline import wrap
 
-    e = est - truth
+    e = np.asarray(est, dtype=np.float64).reshape(-1, 3) - np.asarray(truth, dtype=np.float64).reshape(-1, 3)
     e[:, 2] = wrap(e[:, 2])
-    n3, n2 = [], []
-    for ei, ci in zip(e, cov):
-        try:
-            n3.append(float(ei @ np.linalg.solve(ci, ei)))
-            n2.append(float(ei[:2] @ np.linalg.solve(ci[:2, :2], ei[:2])))
-        except np.linalg.LinAlgError:
-            n3.append(math.inf)
-            n2.append(math.inf)
-    a3, a2 = np.array(n3), np.array(n2)
+    c = np.asarray(cov, dtype=np.float64).reshape(-1, 3, 3)
+    a3 = nees(e, c)
+    a2 = nees(e[:, :2], c[:, :2, :2])
+    a2[np.isinf(a3)] = math.inf
+    return a3, a2
+
+
+def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+    """Normalised estimation error squared of each pose against the truth (3-DoF and the
+    2-DoF position part, :func:`pose_nees`) and the fraction inside the two-sided 95 % χ²
+    bounds of one run (the Monte-Carlo test over runs: ``k2pi.evaluation.monte_carlo_nees``)."""
+    a3, a2 = pose_nees(est, cov, truth)
     return {
         "n": len(a3),
         "mean_3dof": float(np.mean(a3)) if len(a3) else math.nan,
@@ -249,12 +254,17 @@ def gauge_fixed_nees_stats(
     the estimate nor the covariance, and equally the truth's frame does not matter. With the
     gauge known exactly (frame 0 at its true pose, zero covariance and cross-covariance) it is
     the plain NEES."""
+    return nees_stats(np.asarray(rel, dtype=np.float64).reshape(-1, 3), np.asarray(rel_cov, dtype=np.float64).reshape(-1, 3, 3), gauge_truth_relative(gauge_truth, truth))
+
+
+def gauge_truth_relative(gauge_truth: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """The true ``frame0_from_vehicle`` = ``inverse(gauge_truth) ∘ truth`` of each pose:
+    ``gauge_truth`` (3,) or (N, 3), ``truth`` (N, 3) → (N, 3)."""
     from k2pi.pipeline import compose, inverse
 
     tr = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
     g = np.broadcast_to(np.asarray(gauge_truth, dtype=np.float64), tr.shape)
-    truth_rel = np.array([compose(inverse(gi), ti) for gi, ti in zip(g, tr)]).reshape(-1, 3)
-    return nees_stats(np.asarray(rel, dtype=np.float64).reshape(-1, 3), np.asarray(rel_cov, dtype=np.float64).reshape(-1, 3, 3), truth_rel)
+    return np.array([compose(inverse(gi), ti) for gi, ti in zip(g, tr)]).reshape(-1, 3)
 
 
 def _gauge_fixed_nees(a: Any) -> dict[str, Any] | None:
