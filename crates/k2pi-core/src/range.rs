@@ -135,6 +135,8 @@ pub struct RangeScratch {
     spec: Vec<Complex32>,
     cbuf: Vec<Complex32>,
     fft_scratch: Vec<Complex32>,
+    /// `e^{2πi·f·n/fs}` for the samples `n` of a ramp: the frequency shift of the current azimuth.
+    phasor: Vec<Complex32>,
     /// Windowed, de-meaned samples of the current ramp (for the detector's refinement).
     pub(crate) ywin: Vec<Complex32>,
     pub(crate) band: Vec<f32>,
@@ -222,6 +224,7 @@ impl RangeProcessor {
             spec: vec![Complex32::new(0.0, 0.0); self.m / 2 + 1],
             cbuf: vec![Complex32::new(0.0, 0.0); self.m],
             fft_scratch: vec![Complex32::new(0.0, 0.0); s],
+            phasor: vec![Complex32::new(0.0, 0.0); self.n],
             ywin: vec![Complex32::new(0.0, 0.0); self.n],
             band: vec![0.0; self.m],
         }
@@ -333,10 +336,14 @@ impl RangeProcessor {
         for a in 0..azimuths {
             let f_d = stationary_radial_velocity_mps.map_or(0.0, |v| v[a] * hz_per_mps);
             let row = &mut out[a * g..(a + 1) * g];
+            // Up ramp: f_up = f_R + f_D → shift by −f_D; down ramp by +f_D, the conjugate
+            // phasor: one table per azimuth serves both.
+            if f_d != 0.0 {
+                fill_phasor(-f_d / self.config.sample_rate_hz, &mut scratch.phasor[..n]);
+            }
             for ramp in 0..2 {
                 let x = beats.slice((2 * a + ramp) * n, n);
-                // Up ramp: f_up = f_R + f_D → shift by −f_D; down ramp by +f_D.
-                let shift = if ramp == 0 { -f_d } else { f_d };
+                let shift = if f_d == 0.0 { Shift::None } else { Shift::Phasor { conjugate: ramp == 1 } };
                 let (in_cbuf, scale) = self.transform(x, shift, false, scratch)?;
                 let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
                 let spec = &spec[self.gate_lo..self.gate_hi];
@@ -363,7 +370,7 @@ impl RangeProcessor {
         let g = self.bins();
         for r in 0..ramps {
             let x = beats.slice(r * n, n);
-            let (in_cbuf, scale) = self.transform(x, 0.0, false, scratch)?;
+            let (in_cbuf, scale) = self.transform(x, Shift::None, false, scratch)?;
             let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
             let row = &mut out[r * g..(r + 1) * g];
             let ok = power_db_into(&spec[self.gate_lo..self.gate_hi], scale, row);
@@ -389,7 +396,7 @@ impl RangeProcessor {
     /// (no frequency shift), keeping the windowed, de-meaned samples in `scratch.ywin` (for
     /// the detector's refinement). Errors (NonFinite with the index in the ramp) on NaN/inf.
     pub(crate) fn ramp_power(&self, x: Beats<'_>, lo: usize, hi: usize, s: &mut RangeScratch) -> Result<()> {
-        let (in_cbuf, scale) = self.transform(x, 0.0, true, s)?;
+        let (in_cbuf, scale) = self.transform(x, Shift::None, true, s)?;
         let spec = if in_cbuf { &s.cbuf[..] } else { &s.spec[..] };
         let mut ok = true;
         for (o, c) in s.band[..hi - lo].iter_mut().zip(&spec[lo..hi]) {
@@ -402,14 +409,14 @@ impl RangeProcessor {
         Ok(())
     }
 
-    /// Windowed (de-meaned) FFT of one ramp, shifted in frequency by `shift_hz` (0: real FFT
-    /// when the input is real). Returns which buffer holds the spectrum and the calibration
+    /// Windowed (de-meaned) FFT of one ramp, multiplied first by the phasor table
+    /// `s.phasor` (or its conjugate) when `shift` says so: a frequency shift (real input then
+    /// takes the complex FFT). Returns which buffer holds the spectrum and the calibration
     /// factor. With `keep_samples` the windowed samples are left in `s.ywin`.
-    fn transform(&self, x: Beats<'_>, shift_hz: f64, keep_samples: bool, s: &mut RangeScratch) -> Result<(bool, f32)> {
+    fn transform(&self, x: Beats<'_>, shift: Shift, keep_samples: bool, s: &mut RangeScratch) -> Result<(bool, f32)> {
         let n = self.n;
         let remove = self.options.dc_removal == DcRemoval::Mean;
         let w = &self.window[..];
-        let complex_path = x.is_complex() || shift_hz != 0.0;
         match x {
             Beats::I16(v) => {
                 let mean = if remove { sum_i16(v) as f32 / n as f32 } else { 0.0 };
@@ -437,29 +444,35 @@ impl RangeProcessor {
                 }
             }
         }
-        if !x.is_complex() && (keep_samples || complex_path) {
+        if !x.is_complex() && keep_samples {
             for (y, &r) in s.ywin.iter_mut().zip(&s.real_in[..n]) {
                 *y = Complex32::new(r, 0.0);
             }
         }
         let scale = if x.is_complex() { self.scale_complex } else { self.scale_real };
-        if complex_path {
-            let step = Complex::<f64>::from_polar(1.0, std::f64::consts::TAU * shift_hz / self.config.sample_rate_hz);
-            let mut ph = Complex::<f64>::new(1.0, 0.0);
-            for (c, y) in s.cbuf[..n].iter_mut().zip(&s.ywin[..n]) {
-                *c = *y * Complex32::new(ph.re as f32, ph.im as f32);
-                ph *= step;
+        let conj = match shift {
+            Shift::None if !x.is_complex() => {
+                s.real_in[n..].fill(0.0);
+                self.r2c
+                    .process_with_scratch(&mut s.real_in, &mut s.spec, &mut s.fft_scratch)
+                    .map_err(|e| K2piError::numerical("real FFT", e.to_string()))?;
+                return Ok((false, scale));
             }
-            s.cbuf[n..].fill(Complex32::new(0.0, 0.0));
-            self.c2c.process_with_scratch(&mut s.cbuf, &mut s.fft_scratch);
-            Ok((true, scale))
-        } else {
-            s.real_in[n..].fill(0.0);
-            self.r2c
-                .process_with_scratch(&mut s.real_in, &mut s.spec, &mut s.fft_scratch)
-                .map_err(|e| K2piError::numerical("real FFT", e.to_string()))?;
-            Ok((false, scale))
+            Shift::None => None,
+            Shift::Phasor { conjugate } => Some(conjugate),
+        };
+        let (c, ph) = (&mut s.cbuf[..n], &s.phasor[..n]);
+        match (x.is_complex(), conj) {
+            (true, None) => c.copy_from_slice(&s.ywin[..n]),
+            (true, Some(false)) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * *p),
+            (true, Some(true)) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * p.conj()),
+            // Real samples times a phasor: two products, not a complex multiplication.
+            (false, Some(false)) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, r * p.im)),
+            (false, _) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, -(r * p.im))),
         }
+        s.cbuf[n..].fill(Complex32::new(0.0, 0.0));
+        self.c2c.process_with_scratch(&mut s.cbuf, &mut s.fft_scratch);
+        Ok((true, scale))
     }
 
     /// The fast single-ramp workload (WORKLOADS `range_fft`): real f32 rows → power dB of
@@ -469,6 +482,40 @@ impl RangeProcessor {
         self.process_ramps(Beats::F32(x), ramps, out, s)
     }
 }
+
+/// The frequency shift of one ramp's samples before its FFT.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shift {
+    /// None: a real input takes the real FFT.
+    None,
+    /// Multiply by `RangeScratch::phasor` (its conjugate: the opposite shift).
+    Phasor { conjugate: bool },
+}
+
+/// `out[n] = e^{2πi·cycles_per_sample·n}`. Blocks of [`PHASOR_BLOCK`] samples are the block's
+/// first phasor times a fixed table of the block's steps, so the products are independent
+/// (they pipeline and vectorise; a running product `ph *= step` is one long dependency
+/// chain) and the chain is `n / PHASOR_BLOCK` long. In f64, then rounded to f32: the phase
+/// error after 4096 samples is ≈ 1e-14 rad.
+fn fill_phasor(cycles_per_sample: f64, out: &mut [Complex32]) {
+    let step = Complex::<f64>::from_polar(1.0, std::f64::consts::TAU * cycles_per_sample);
+    let mut table = [Complex::<f64>::new(1.0, 0.0); PHASOR_BLOCK];
+    for k in 1..PHASOR_BLOCK {
+        table[k] = table[k - 1] * step;
+    }
+    let block_step = table[PHASOR_BLOCK - 1] * step;
+    let mut base = Complex::<f64>::new(1.0, 0.0);
+    for chunk in out.chunks_mut(PHASOR_BLOCK) {
+        for (o, t) in chunk.iter_mut().zip(&table) {
+            let z = base * t;
+            *o = Complex32::new(z.re as f32, z.im as f32);
+        }
+        base *= block_step;
+    }
+}
+
+/// Samples per block of [`fill_phasor`].
+const PHASOR_BLOCK: usize = 16;
 
 fn window_real(x: impl Iterator<Item = f32>, mean: f32, w: &[f32], dst: &mut [f32]) {
     for ((d, v), &wk) in dst.iter_mut().zip(x).zip(w) {
@@ -624,6 +671,54 @@ mod tests {
             p.process_ramps(Beats::C32(&z), 1, &mut outc, &mut s).unwrap();
             for (a, b) in outc.iter().zip(&out[..p.bins()]) {
                 assert!((a - (b - 6.0206)).abs() < 0.01, "{a} vs {b}");
+            }
+        }
+    }
+
+    /// Both ramps of a revolution with per-azimuth Doppler shifts (real and complex input,
+    /// zero padding, a zero velocity among them) against an f64 DFT of the de-meaned,
+    /// windowed samples times `e^{∓2πi·f_D·n/fs}`, the two linear powers averaged.
+    #[test]
+    fn shifted_ramps_match_the_naive_shifted_dft() {
+        let cfg = RadarConfig::k2pi();
+        let mut rng = Rng::new(11);
+        let p = RangeProcessor::new(&cfg, RangeOptions { zero_pad_factor: 2, ..Default::default() }).unwrap();
+        let mut s = p.make_scratch();
+        let (n, m, g) = (p.samples(), p.fft_len(), p.bins());
+        let w = Window::Hann.coefficients(n);
+        let v_mps = [4.1667, -2.5, 0.0, 13.9];
+        let az = v_mps.len();
+        let x: Vec<i16> = (0..az * 2 * n).map(|_| (rng.normal() * 300.0 + 100.0) as i16).collect();
+        let z: Vec<Complex32> = x.iter().map(|&v| Complex32::new(v as f32, (0.5 * v as f32).round())).collect();
+        let naive = |row: &[Complex<f64>], shift_hz: f64, scale: f64| -> Vec<f64> {
+            let mean = row.iter().sum::<Complex<f64>>() / n as f64;
+            let y: Vec<Complex<f64>> = (0..n)
+                .map(|i| (row[i] - mean) * w[i] * Complex::from_polar(1.0, std::f64::consts::TAU * shift_hz * i as f64 / cfg.sample_rate_hz))
+                .collect();
+            (p.gate_lo()..p.gate_hi())
+                .map(|k| {
+                    let c: Complex<f64> = (0..n).map(|i| y[i] * Complex::from_polar(1.0, -std::f64::consts::TAU * (k * i) as f64 / m as f64)).sum();
+                    0.5 * c.norm_sqr() * scale
+                })
+                .collect()
+        };
+        for complex in [false, true] {
+            let mut out = vec![0f32; az * g];
+            let beats = if complex { Beats::C32(&z) } else { Beats::I16(&x) };
+            p.process(beats, az, Some(&v_mps), &mut out, &mut s).unwrap();
+            let scale = if complex { (1.0 / p.window_sum()).powi(2) } else { (2.0 / p.window_sum()).powi(2) };
+            for (a, &v) in v_mps.iter().enumerate() {
+                let f_d = v * cfg.doppler_hz_per_mps();
+                let ramp = |r: usize| -> Vec<Complex<f64>> {
+                    let o = (2 * a + r) * n;
+                    (0..n).map(|i| if complex { Complex::new(z[o + i].re as f64, z[o + i].im as f64) } else { Complex::new(x[o + i] as f64, 0.0) }).collect()
+                };
+                let (up, down) = (naive(&ramp(0), -f_d, scale), naive(&ramp(1), f_d, scale));
+                for k in 0..g {
+                    let want = 10.0 * (up[k] + down[k] + 1e-12).log10();
+                    let got = out[a * g + k] as f64;
+                    assert!((got - want).abs() < 0.01, "complex {complex} azimuth {a} (v {v} m/s) bin {k}: {got} vs {want} dB");
+                }
             }
         }
     }
