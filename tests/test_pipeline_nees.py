@@ -226,3 +226,77 @@ def test_compass_fit_follows_the_onset_of_a_turn(ratio: float, max_err_deg: floa
     else:
         assert np.max(np.abs(err[onset])) < max_err_deg
     assert np.sqrt(np.mean(err[straight] ** 2)) < 0.3  # 0.5° readings, 13-point fits
+
+
+def test_kink_inflation_reports_the_fit_error_at_a_turn_onset_without_moving_the_estimate() -> None:
+    """``ekf.kink_inflation_ratio`` (off by default): the same turn onset as above. Where the
+    F-test finds the kink it records |centred − one-sided fit|, which the yaw increment's
+    variance then gets; it is about the centred fit's actual error there (≈ 3°), zero on
+    nearly every reading of the straight parts, and the heading estimate is the plain fit's."""
+    from k2pi.pipeline import PipelineConfig, ScanSlam
+
+    t = np.arange(0.0, 10.0, 0.1)
+    true = np.where(t < 5.0, 1.0, 1.0 + math.radians(24.0) * (t - 5.0))
+    h = true + np.random.default_rng(17).normal(0.0, math.radians(0.5), len(t))
+    plain = ScanSlam(k2pi.RadarConfig(), PipelineConfig())._smooth_compass(t, h)
+    slam = ScanSlam(k2pi.RadarConfig(), PipelineConfig().with_overrides(ekf={"kink_inflation_ratio": 6.0}))
+    out = slam._smooth_compass(t, h)
+    assert np.array_equal(out, plain)
+    err = np.abs(np.degrees(wrap(out - true)))
+    dev = np.degrees(slam._kink_dev)
+    assert np.array_equal(slam._kink_t, t[-64:])
+    onset = np.abs(t[-64:] - 5.0) < 0.15
+    e_on = err[-64:][onset]
+    assert np.max(e_on) > 2.0
+    # At the onset the recorded deviation is the fit's error to within its noise.
+    assert np.all(np.abs(dev[onset] - e_on) < 0.8)
+    straight = (np.abs(t[-64:] - 5.0) > 1.0) & (t[-64:] < 9.0)
+    assert np.mean(dev[straight] == 0.0) > 0.9
+
+
+def test_shared_image_error_counted_once_by_sequential_updates() -> None:
+    """``matching.turn_image_*`` (off by default): n matches of one revolution share the
+    current image's error w ~ N(0, Σ) (vehicle frame). (1) The mapping: z ∘ w − z ≈ A w with
+    A = blockdiag(R(z_yaw), 1), checked by composing small draws. (2) A linear Kalman update
+    with the n measurements stacked and their true joint covariance (R_i + Σ on the diagonal
+    blocks, Σ off it) gives the same posterior as n sequential independent updates with
+    R + shared_error_covariance(z, Σ, n) each (equal R_i: exact)."""
+    from k2pi.pipeline import PipelineConfig, ScanSlam, shared_error_covariance
+
+    z = np.array([12.0, -4.0, 0.7])
+    sig = np.diag([0.13**2, 0.02**2, math.radians(0.22) ** 2])
+    rng = np.random.default_rng(3)
+    w = rng.multivariate_normal(np.zeros(3), sig, 20000)
+    d = np.array([compose(z, wi) - z for wi in w])
+    d[:, 2] = wrap(d[:, 2])
+    # z ∘ w is linear in w for a planar pose: the spread of the composed draws is A Σ̂ Aᵀ of
+    # the draws' own Σ̂, to rounding.
+    assert np.allclose(d.T @ d / len(d), shared_error_covariance(z, w.T @ w / len(w), 1), rtol=1e-9, atol=1e-15)
+    assert not np.allclose(shared_error_covariance(z, sig, 1), sig, rtol=0.1)  # the frame's rotation matters
+    assert np.allclose(shared_error_covariance(z, sig, 3), 3 * shared_error_covariance(z, sig, 1))
+    # (2) x: the vehicle pose in frame coordinates, measured directly (H = I) n times.
+    n = 3
+    p0 = np.diag([1.0, 1.0, 0.01])
+    r = np.diag([0.1**2, 0.2**2, math.radians(0.5) ** 2])
+    s = shared_error_covariance(z, sig, 1)
+    h = np.vstack([np.eye(3)] * n)
+    rj = np.kron(np.eye(n), r) + np.kron(np.ones((n, n)), s)
+    joint = np.linalg.inv(np.linalg.inv(p0) + h.T @ np.linalg.solve(rj, h))
+    p = p0.copy()
+    ri = r + shared_error_covariance(z, sig, n)
+    for _ in range(n):
+        k = p @ np.linalg.inv(p + ri)
+        p = (np.eye(3) - k) @ p
+    assert np.allclose(p, joint, rtol=1e-9, atol=1e-15)
+    # Without the inflation the sequential updates would be over-confident.
+    p_naive = np.linalg.inv(np.linalg.inv(p0) + n * np.linalg.inv(r + s))
+    assert np.all(np.linalg.eigvalsh(joint - p_naive) > 0)
+    # The pipeline applies it only in a turn, and only when configured.
+    slam = ScanSlam(k2pi.RadarConfig(), PipelineConfig().with_overrides(matching={"turn_image_std_m": 0.13, "turn_image_yaw_std_deg": 0.22}))
+    slam._rate_radps = math.radians(2.0)
+    assert slam._turn_image_covariance() is None
+    slam._rate_radps = -math.radians(10.0)
+    assert np.allclose(slam._turn_image_covariance(), np.diag([0.13**2, 0.0, math.radians(0.22) ** 2]))
+    off = ScanSlam(k2pi.RadarConfig(), PipelineConfig())
+    off._rate_radps = math.radians(20.0)
+    assert off._turn_image_covariance() is None

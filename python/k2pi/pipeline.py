@@ -124,6 +124,12 @@ class MatchingStage:
     covariance_scale: float = 10.0
     min_translation_std_m: float = 0.08  # floor added to the peak-shape covariance (speckle, moving objects)
     min_yaw_std_deg: float = 0.5  # floor on rotation (compass noise inside the images); also rotates the shift
+    # The current image's own error in a turn, shared by all its matches of the revolution
+    # (σ forward and yaw, vehicle frame; 0 = off): each of the N matches gets N × that
+    # covariance added, so that sequential updates count it once (docs/pipeline.md, Session 5).
+    turn_image_std_m: float = 0.0
+    turn_image_yaw_std_deg: float = 0.0
+    turn_rate_deg_s: float = 3.0  # a revolution whose predicted yaw rate exceeds this is "in a turn"
     max_frames: int = 3  # landmark frames matched per revolution (nearest first)
     overlap_distance_m: float = 60.0  # frames farther than this (estimated) are not matched
     min_overlap_cells: float = 0.25  # fraction of the image valid in both images
@@ -160,6 +166,7 @@ class EkfStage:
     compass_bias_std_deg: float = 2.0  # prior σ of the compass's constant bias: unobservable, reported as a rotation of the whole estimate about the start
     compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
     compass_kink_ratio: float = 0.0  # > 0: one-sided fit where the centred one's residual variance is this many times a side's (turn onsets); 0 = off
+    kink_inflation_ratio: float = 0.0  # > 0: where that F-test (this ratio) finds a kink, the yaw increment's variance gets the squared centred-minus-one-sided difference (estimate unchanged); 0 = off
     interpolate_compass: bool = True  # yaw between compass readings interpolated (the reckoner holds the last reading)
     compass_jump_deg: float = 20.0  # a step between consecutive readings larger than this is a jump
     odometer_timeout_s: float = 0.5  # no odometer message for this long: "odometer silent"
@@ -217,6 +224,9 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("matching", "ridge_along_std_m"): (0.0, 1e4),
     ("matching", "ridge_min_anisotropy"): (1.0, 1e6),
     ("matching", "max_frames"): (1, 64),
+    ("matching", "turn_image_std_m"): (0.0, 100.0),
+    ("matching", "turn_image_yaw_std_deg"): (0.0, 90.0),
+    ("matching", "turn_rate_deg_s"): (0.0, 1e4),
     ("matching", "min_translation_std_m"): (0.0, 100.0),
     ("matching", "min_yaw_std_deg"): (0.0, 90.0),
     ("matching", "overlap_distance_m"): (0.0, 1e4),
@@ -239,6 +249,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("ekf", "compass_jump_deg"): (1.0, 180.0),
     ("ekf", "compass_smoothing"): (0, 50),
     ("ekf", "compass_kink_ratio"): (0.0, 1e6),
+    ("ekf", "kink_inflation_ratio"): (0.0, 1e6),
     ("ekf", "odometer_timeout_s"): (0.01, 1e3),
     ("ekf", "max_speed_mps"): (0.0, 100.0),
     ("output", "map_cell_m"): (0.05, 10.0),
@@ -444,6 +455,18 @@ def ridge_covariance(r: np.ndarray, r_peak: np.ndarray, along_std_m: float, min_
     return 0.5 * (out + out.T)
 
 
+def shared_error_covariance(z: np.ndarray, shared_vehicle: np.ndarray, n: int) -> np.ndarray:
+    """What to add to the covariance of each of ``n`` relative measurements ``z`` =
+    ``frame_from_vehicle`` of one revolution that share one error w ~ N(0, ``shared_vehicle``)
+    of the current image (vehicle frame: forward, lateral, yaw), so that ``n`` sequential
+    updates that take them as independent count w once: ``n · A Σ Aᵀ``, A = blockdiag(R(z_yaw), 1)
+    (z ∘ w moves z's translation by R(z_yaw)·w_t). With equal covariances R the information of
+    the ``n`` inflated measurements, n (R + nΣ)⁻¹ = (R/n + Σ)⁻¹, is exactly that of the ``n``
+    correlated ones (tests/test_pipeline_nees.py)."""
+    a = _rot3(float(z[2]))
+    return n * (a @ np.asarray(shared_vehicle, dtype=np.float64) @ a.T)
+
+
 def _line_fit(t: np.ndarray, y: np.ndarray, min_points: int = 3) -> tuple[float, float] | None:
     """Least-squares line through (t, y): (its value at t = 0, the residual variance per degree
     of freedom), or None with fewer than ``min_points`` points."""
@@ -614,6 +637,11 @@ class ScanSlam:
         self._compass_offset = 0.0
         self._compass_hist_t = np.zeros(0)
         self._compass_hist_h = np.zeros(0)
+        # |centred − one-sided| heading fit where a kink was detected (ekf.kink_inflation_ratio).
+        self._kink_t = np.zeros(0)
+        self._kink_dev = np.zeros(0)
+        self._kink_prev_rad = 0.0
+        self._rate_radps = 0.0  # the predicted yaw rate of the revolution being matched
         self._searchers: dict[int, Any] = {}
         self._searcher_order: deque[int] = deque()
         w = c.imaging.width_px
@@ -750,6 +778,8 @@ class ScanSlam:
         out = np.empty(len(h))
         n0 = len(prev_t)
         kink = self.config.ekf.compass_kink_ratio
+        infl = self.config.ekf.kink_inflation_ratio
+        dev = np.zeros(len(h))
         for i in range(len(h)):
             c = n0 + i
             a = max(0, c - k)
@@ -759,6 +789,12 @@ class ScanSlam:
                 out[i] = u[c]
                 continue
             out[i] = fit[0]
+            if infl > 0:
+                sides = [f for f in (_line_fit(all_t[a:c + 1] - all_t[c], u[a:c + 1], 4), _line_fit(all_t[c:b] - all_t[c], u[c:b], 4)) if f is not None]
+                if sides:
+                    best = min(sides, key=lambda f: f[1])
+                    if fit[1] > infl * max(best[1], 1e-12):
+                        dev[i] = abs(fit[0] - best[0])
             if kink > 0:
                 # A turn starting or ending inside the window (a kink in the heading): a line
                 # through it is off at the centre by ≈ ω·h/4 (3° for a 24°/s turn starting at
@@ -772,6 +808,9 @@ class ScanSlam:
                         out[i] = best[0]
         self._compass_hist_t = all_t[-k:].copy()
         self._compass_hist_h = raw[-k:].copy()
+        if infl > 0:
+            self._kink_t = np.concatenate([self._kink_t, t])[-64:]
+            self._kink_dev = np.concatenate([self._kink_dev, dev])[-64:]
         return np.mod(out, 2 * np.pi)
 
     def _dejump(self, h: np.ndarray, t: np.ndarray, index: int) -> np.ndarray:
@@ -908,6 +947,17 @@ class ScanSlam:
         u = compose(inverse(self._prev_dr), dr_end)
         dt = max(t_ref - self._prev_tref, 0.0)
         q = self._motion_covariance(u, dt, odo_silent)
+        self._rate_radps = float(u[2]) / dt if dt > 0 else 0.0
+        if c.ekf.kink_inflation_ratio > 0:
+            # The heading fit through a turn's onset is off by ≈ ω·h/4 at the kink: the yaw
+            # increment carries this revolution's fit error minus the previous one's.
+            near = np.abs(self._kink_t - t_ref) <= 0.1
+            dev_now = float(np.max(self._kink_dev[near])) if near.any() else 0.0
+            q = q.copy()
+            q[2, 2] += dev_now**2 + self._kink_prev_rad**2
+            self._kink_prev_rad = dev_now
+            if dev_now > 0:
+                self._count("kink_inflations")
         if gap_s > 0:
             # The odometer's increments over the gap are lost with it: any motion up to the
             # top speed is possible.
@@ -1428,7 +1478,10 @@ class ScanSlam:
                 rec["ridge"] = True
                 r = ridge
             pending.append((rec, f, z, r))
+        shared = self._turn_image_covariance()
         for rec, f, z, r in pending:
+            if shared is not None:
+                r = r + shared_error_covariance(z, shared, len(pending))
             r = 0.5 * (r + r.T)
             rec["r"] = [[float(v) for v in row] for row in r]
             try:
@@ -1451,6 +1504,17 @@ class ScanSlam:
         if not out:
             self._count("revolutions_without_overlap")
         return out
+
+    def _turn_image_covariance(self) -> np.ndarray | None:
+        """The current image's own error in a turn (vehicle frame: forward, lateral, yaw), or
+        None on the straight or when ``matching.turn_image_*`` are 0. Measured on park seeds
+        0-3 (docs/pipeline.md, Session 5): matches of one revolution turning faster than 3°/s
+        share a forward error of 0.09-0.14 m and 0.2-0.27° of yaw (cross-moment between
+        matches against different frames)."""
+        m = self.config.matching
+        if (m.turn_image_std_m <= 0 and m.turn_image_yaw_std_deg <= 0) or abs(self._rate_radps) <= math.radians(m.turn_rate_deg_s):
+            return None
+        return np.diag([m.turn_image_std_m**2, 0.0, math.radians(m.turn_image_yaw_std_deg) ** 2])
 
     def _needs_frame(self) -> bool:
         assert self.ekf is not None
