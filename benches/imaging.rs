@@ -11,7 +11,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::Pose2;
-use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage};
+use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage, SlidingScanIntegrator};
 use k2pi_core::integrate::{PowerScale, SlidingIntegrator, SpatialIntegrator};
 use k2pi_core::polar2cart::{CartesianGrid, CartesianPlan, ImageFrame, PolarGeometry};
 use k2pi_core::rng::Rng;
@@ -181,6 +181,63 @@ fn integration(c: &mut Criterion) {
             b.iter_custom(|it| cpu_iter(it, || { black_box(stage.integrate_into(&refs, image_from_world, &mut out).expect("integrate")); }))
         });
     }
+    // The onboard form: per revolution ONE new scan image enters the 10-scan window and the
+    // oldest leaves (`SlidingScanIntegrator::push`: the new image warped once into the fixed
+    // north-up 1024² grid, the exact two-stack window sums, counts, the mean in dB; the
+    // suffix pass every 10th push is included, amortised). Realistic motion: 4 m and 0.3°
+    // per revolution (heading 30°), each image motion-compensated as `image_stage` makes it;
+    // the grid is centred on the middle of the 10 revolutions' track. `,yaw_corrections`:
+    // every image re-registered with a ±0.2° yaw correction (rotated warps).
+    let drive = |t: f64| {
+        let yaw = 30f64.to_radians() + 0.3f64.to_radians() * t;
+        Pose2::new(4.0 * t * 30f64.to_radians().cos(), 4.0 * t * 30f64.to_radians().sin(), yaw)
+    };
+    let drive_images: Vec<ScanImage> = scans
+        .iter()
+        .enumerate()
+        .map(|(k, scan)| {
+            let rows: Vec<Pose2> = (0..360).map(|a| drive(k as f64 + a as f64 / 360.0)).collect();
+            let mut img = ScanImage::new(1024);
+            stage.scan_image_into(&az, scan, drive(k as f64 + 0.5), &rows, &mut img).expect("scan image");
+            img
+        })
+        .collect();
+    let drive_turned: Vec<ScanImage> = drive_images
+        .iter()
+        .enumerate()
+        .map(|(k, img)| img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, (0.2 * (k as f64 - 4.5) / 4.5).to_radians()))))
+        .collect();
+    let mid = drive(5.0);
+    for (name, set) in [("integrate/sliding_scan_images_per_revolution_1024,c=0.2", &drive_images), ("integrate/sliding_scan_images_per_revolution_1024,c=0.2,yaw_corrections", &drive_turned)] {
+        let mut integ = SlidingScanIntegrator::new(1024, 0.2, 10, mid.x_m, mid.y_m).expect("sliding");
+        for img in set.iter() {
+            integ.push(img).expect("push");
+        }
+        let mut k = 0usize;
+        c.bench_function(name, |b| {
+            b.iter_custom(|it| {
+                cpu_iter(it, || {
+                    integ.push(black_box(&set[k % 10])).expect("push");
+                    k += 1;
+                })
+            })
+        });
+    }
+    // Re-centring the full window by 20 cells (4 m) east and back (one shift per iteration).
+    let mut integ = SlidingScanIntegrator::new(1024, 0.2, 10, mid.x_m, mid.y_m).expect("sliding");
+    for img in &drive_images {
+        integ.push(img).expect("push");
+    }
+    let mut east = true;
+    c.bench_function("integrate/sliding_recentre_20_cells_1024,c=0.2", |b| {
+        b.iter_custom(|it| {
+            cpu_iter(it, || {
+                let (x, y) = integ.centre_m();
+                integ.recentre(x + if east { 4.0 } else { -4.0 }, y).expect("recentre");
+                east = !east;
+            })
+        })
+    });
     let poses: Vec<Pose2> = (0..360).map(|a| Pose2::new(a as f64 / 90.0, 0.0, 0.0)).collect();
     c.bench_function("integrate/plan_build_motion_compensated/1024,c=0.2", |b| {
         b.iter_custom(|it| cpu_iter(it, || { black_box(CartesianPlan::new(black_box(&geo), &grid, &poses)).ok(); }))

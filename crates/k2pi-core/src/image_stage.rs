@@ -66,6 +66,9 @@ use crate::range::fast_db;
 use crate::scan::RangeAxis;
 use std::f64::consts::TAU;
 
+mod sliding;
+pub use sliding::SlidingScanIntegrator;
+
 /// Configuration of an [`ImageStage`]. Distances in m, angles in rad.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImageStageConfig {
@@ -1756,7 +1759,7 @@ mod tests {
         }
     }
 
-    fn stage_for_tests(width: usize, cell: f64) -> (ImageStage, Vec<f64>) {
+    pub(super) fn stage_for_tests(width: usize, cell: f64) -> (ImageStage, Vec<f64>) {
         let r: Vec<f64> = (0..200).map(|g| 3.0 + g as f64 * 0.25).collect();
         let mut cfg = ImageStageConfig::new(360);
         cfg.width = width;
@@ -1882,7 +1885,7 @@ mod tests {
     /// Naive reference of the integration's sums: every output cell of every scan by the
     /// explicit pose algebra in f64 (cell centre in B → A → (col, row)), the four bilinear
     /// taps with 0 outside the image, the valid mask `p > 0` blended alike.
-    fn naive_sums(scans: &[&ScanImage], w: usize, cell: f64, image_from_world: Pose2) -> (Vec<f64>, Vec<f64>) {
+    pub(super) fn naive_sums(scans: &[&ScanImage], w: usize, cell: f64, image_from_world: Pose2) -> (Vec<f64>, Vec<f64>) {
         let c = (w as f64 - 1.0) / 2.0;
         let mut sum = vec![0.0f64; w * w];
         let mut cnt = vec![0.0f64; w * w];

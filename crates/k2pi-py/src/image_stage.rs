@@ -2,7 +2,7 @@
 //! argument conversion, GIL release around the core call, error mapping. No algorithm here.
 
 use k2pi_core::Pose2;
-use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage, row_times, warp_rigid};
+use k2pi_core::image_stage::{ImageStage, ImageStageConfig, ScanImage, SlidingScanIntegrator, row_times, warp_rigid};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{Element, IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -219,6 +219,106 @@ impl PyScanImage {
     }
 }
 
+/// The onboard integrator of scan images: per revolution one `ScanImage` enters the window
+/// of the last `window` scans (warped once into a fixed north-up grid centred at `centre`)
+/// and the oldest leaves; exact window sums (no subtraction), the mean in dB. See
+/// `docs/imaging.md` ("Onboard sliding window of scan images").
+#[pyclass(name = "SlidingScanIntegrator", module = "k2pi._core")]
+#[derive(Debug)]
+pub struct PySlidingScanIntegrator {
+    inner: SlidingScanIntegrator,
+}
+
+impl PySlidingScanIntegrator {
+    fn image(&self, py: Python<'_>, v: Vec<f32>) -> PyResult<Py<PyArray2<f32>>> {
+        let w = self.inner.width();
+        let arr = Array2::from_shape_vec((w, w), v).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(arr.into_pyarray(py).unbind())
+    }
+}
+
+#[pymethods]
+impl PySlidingScanIntegrator {
+    #[new]
+    #[pyo3(signature = (width, cell_m, window = 10, centre = (0.0, 0.0)))]
+    fn new(width: usize, cell_m: f64, window: usize, centre: (f64, f64)) -> PyResult<Self> {
+        Ok(Self { inner: SlidingScanIntegrator::new(width, cell_m, window, centre.0, centre.1).py()? })
+    }
+    /// Adds the newest scan image (same width); when the window is full the oldest leaves.
+    fn push(&mut self, py: Python<'_>, scan: &Bound<'_, PyScanImage>) -> PyResult<()> {
+        let s = &scan.get().inner;
+        let inner = &mut self.inner;
+        py.detach(|| inner.push(s)).py()
+    }
+    /// The window's mean in dB, float32 (W, W), NaN where empty (a copy).
+    fn mean_db(&self, py: Python<'_>) -> PyResult<Py<PyArray2<f32>>> {
+        self.image(py, self.inner.mean_db().to_vec())
+    }
+    /// The window's mask sums (Σ of the warped valid masks; data where > 0.5), float32 (W, W).
+    fn mask_sums(&mut self, py: Python<'_>) -> PyResult<Py<PyArray2<f32>>> {
+        let mut out = vec![0.0f32; self.inner.width() * self.inner.width()];
+        self.inner.mask_sums_into(&mut out).py()?;
+        self.image(py, out)
+    }
+    /// The window's linear power sums, float32 (W, W).
+    fn power_sums(&self, py: Python<'_>) -> PyResult<Py<PyArray2<f32>>> {
+        let mut out = vec![0.0f32; self.inner.width() * self.inner.width()];
+        self.inner.power_sums_into(&mut out).py()?;
+        self.image(py, out)
+    }
+    /// Moves the grid by whole cells so that its centre is nearest to (x_m, y_m); returns the
+    /// shift (east, north) in cells. Cells entering the grid start empty.
+    fn recentre(&mut self, x_m: f64, y_m: f64) -> PyResult<(i64, i64)> {
+        self.inner.recentre(x_m, y_m).py()
+    }
+    /// Forgets every scan (keeps the centre).
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+    #[getter]
+    fn width(&self) -> usize {
+        self.inner.width()
+    }
+    #[getter]
+    fn cell_m(&self) -> f64 {
+        self.inner.cell_m()
+    }
+    #[getter]
+    fn window(&self) -> usize {
+        self.inner.window()
+    }
+    /// Scans in the window now.
+    #[getter]
+    fn scans(&self) -> usize {
+        self.inner.scans()
+    }
+    /// Scans pushed since the last reset.
+    #[getter]
+    fn pushed(&self) -> usize {
+        self.inner.pushed()
+    }
+    /// The grid centre in the world, (x_m, y_m).
+    #[getter]
+    fn centre(&self) -> (f64, f64) {
+        self.inner.centre_m()
+    }
+    /// The grid's frame (−centre_x, −centre_y, 0), as `ImageStage.integrate` takes it.
+    #[getter]
+    fn image_from_world(&self) -> (f64, f64, f64) {
+        let p = self.inner.image_from_world();
+        (p.x_m, p.y_m, p.yaw_rad)
+    }
+    /// Fraction of the grid's cells holding data.
+    #[getter]
+    fn valid_fraction(&self) -> f64 {
+        self.inner.valid_fraction()
+    }
+    fn __repr__(&self) -> String {
+        let (x, y) = self.inner.centre_m();
+        format!("SlidingScanIntegrator(width={}, cell_m={}, window={}, scans={}, centre=({x:.2}, {y:.2}))", self.inner.width(), self.inner.cell_m(), self.inner.window(), self.inner.scans())
+    }
+}
+
 /// `src` float32 (W, W) drawn in frame A (map layout, origin at the centre, cells of
 /// `cell_m`) resampled into frame B (`b_from_a`), bilinear, 0 outside.
 #[pyfunction]
@@ -240,6 +340,7 @@ fn warp_rigid_py<'py>(py: Python<'py>, src: &Bound<'py, PyAny>, cell_m: f64, b_f
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyImageStage>()?;
     m.add_class::<PyScanImage>()?;
+    m.add_class::<PySlidingScanIntegrator>()?;
     m.add_function(wrap_pyfunction!(warp_rigid_py, m)?)?;
     Ok(())
 }
