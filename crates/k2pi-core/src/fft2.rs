@@ -10,16 +10,20 @@
 //! - The forward transform is unnormalised; [`Fft2Plan::inverse`] divides by `H·W`
 //!   (numpy's convention), the other inverse entry points do not.
 //!
-//! Speed: the row transforms run in blocks of [`ROW_BLOCK`] rows whose spectra are written
-//! into the transposed layout one block at a time (every column receives `ROW_BLOCK`
-//! consecutive values, i.e. whole cache lines), so the transpose costs no separate pass and
-//! none of the cache-set conflicts of a power-of-two stride; the column transforms are
-//! rustfft's (AVX when the CPU has it, detected at run time).
+//! Speed: the row transforms run **two rows at a time** as one complex FFT (`z = x₁ + i·x₂`,
+//! split afterwards by Hermitian symmetry: `X₁[k] = (Z[k] + conj Z[W−k])/2`,
+//! `X₂[k] = (Z[k] − conj Z[W−k])/(2i)`; the inverse packs two half spectra the same way), in
+//! blocks of [`ROW_BLOCK`] rows whose spectra are written into the transposed layout one block
+//! at a time (every column receives `ROW_BLOCK` consecutive values, i.e. whole cache lines),
+//! so the transpose costs no separate pass and none of the cache-set conflicts of a
+//! power-of-two stride; the split is fused into that scatter. A `W`-point complex FFT of a
+//! pair costs about half of two `W`-point real FFTs (realfft's post-processing is scalar).
+//! Row and column transforms are rustfft's (AVX when the CPU has it, detected at run time).
+//! The values agree with a real FFT to rounding (tested against an f64 DFT).
 
 use std::sync::Arc;
 
 use realfft::num_complex::Complex32;
-use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
 use rustfft::{Fft, FftPlanner};
 
 use crate::error::{K2piError, Result};
@@ -35,17 +39,19 @@ pub struct Fft2Plan {
     height: usize,
     width: usize,
     wc: usize,
-    row_fwd: Arc<dyn RealToComplex<f32>>,
-    row_inv: Arc<dyn ComplexToReal<f32>>,
+    /// Complex `width`-point transforms of a pair of real rows.
+    row_fwd: Arc<dyn Fft<f32>>,
+    row_inv: Arc<dyn Fft<f32>>,
     col_fwd: Arc<dyn Fft<f32>>,
     col_inv: Arc<dyn Fft<f32>>,
-    /// `ROW_BLOCK` row spectra (`wc` used of each `bs`), row-major.
+    /// `ROW_BLOCK / 2` pair spectra (`width` used of each `bs`), row-major.
     block: Vec<Complex32>,
-    /// Row stride of `block`: `wc` rounded up to an odd number of cache lines, so that the
+    /// Row stride of `block`: `width` rounded up to an odd number of cache lines, so that the
     /// block's rows fall in different cache sets (a stride near 4 KiB would alias).
     bs: usize,
-    /// One real row (input of a forward row transform, output of an inverse one).
+    /// Two real rows (inputs of a forward pair transform, outputs of an inverse one).
     row_buf: Vec<f32>,
+    row_buf2: Vec<f32>,
     row_scratch: Vec<Complex32>,
     col_scratch: Vec<Complex32>,
 }
@@ -65,18 +71,17 @@ impl Fft2Plan {
                 format!("height and width must be ≥ 4 and width even, got {height}×{width}"),
             ));
         }
-        let mut rp = RealFftPlanner::<f32>::new();
-        let row_fwd = rp.plan_fft_forward(width);
-        let row_inv = rp.plan_fft_inverse(width);
         let mut cp = FftPlanner::<f32>::new();
+        let row_fwd = cp.plan_fft_forward(width);
+        let row_inv = cp.plan_fft_inverse(width);
         let col_fwd = cp.plan_fft_forward(height);
         let col_inv = cp.plan_fft_inverse(height);
         let wc = width / 2 + 1;
-        let mut bs = wc.div_ceil(8) * 8;
+        let mut bs = width.div_ceil(8) * 8;
         if (bs / 8) % 2 == 0 {
             bs += 8;
         }
-        let row_scratch_len = row_fwd.get_scratch_len().max(row_inv.get_scratch_len());
+        let row_scratch_len = row_fwd.get_inplace_scratch_len().max(row_inv.get_inplace_scratch_len());
         let col_scratch_len = col_fwd.get_inplace_scratch_len().max(col_inv.get_inplace_scratch_len());
         Ok(Self {
             height,
@@ -86,9 +91,10 @@ impl Fft2Plan {
             row_inv,
             col_fwd,
             col_inv,
-            block: vec![Complex32::default(); ROW_BLOCK * bs],
+            block: vec![Complex32::default(); ROW_BLOCK / 2 * bs],
             bs,
             row_buf: vec![0.0; width],
+            row_buf2: vec![0.0; width],
             row_scratch: vec![Complex32::default(); row_scratch_len],
             col_scratch: vec![Complex32::default(); col_scratch_len],
         })
@@ -138,21 +144,41 @@ impl Fft2Plan {
     /// [`Self::forward_column`]).
     pub fn forward_rows<F: FnMut(usize, &mut [f32])>(&mut self, mut fill: F, spec: &mut [Complex32]) -> Result<()> {
         self.check_spec("fft2 spectrum", spec)?;
-        let (h, wc, bs) = (self.height, self.wc, self.bs);
+        let (h, w, bs) = (self.height, self.width, self.bs);
         let mut r0 = 0;
         while r0 < h {
             let nb = ROW_BLOCK.min(h - r0);
-            for i in 0..nb {
-                fill(r0 + i, &mut self.row_buf);
-                self.row_fwd
-                    .process_with_scratch(&mut self.row_buf, &mut self.block[i * bs..i * bs + wc], &mut self.row_scratch)
-                    .map_err(|e| K2piError::numerical("row rfft", e.to_string()))?;
+            let np = nb.div_ceil(2);
+            for p in 0..np {
+                // Rows r0 + 2p (real part) and r0 + 2p + 1 (imaginary part; zero past the end).
+                fill(r0 + 2 * p, &mut self.row_buf);
+                let z = &mut self.block[p * bs..p * bs + w];
+                if 2 * p + 1 < nb {
+                    fill(r0 + 2 * p + 1, &mut self.row_buf2);
+                    for ((zz, &a), &b) in z.iter_mut().zip(&self.row_buf).zip(&self.row_buf2) {
+                        *zz = Complex32::new(a, b);
+                    }
+                } else {
+                    for (zz, &a) in z.iter_mut().zip(&self.row_buf) {
+                        *zz = Complex32::new(a, 0.0);
+                    }
+                }
+                self.row_fwd.process_with_scratch(z, &mut self.row_scratch);
             }
-            // Scatter the block: every column receives `nb` consecutive values.
+            // Split each pair and scatter the block: every column receives `nb` consecutive values.
+            let pairs = nb / 2;
             for (kx, col) in spec.chunks_exact_mut(h).enumerate() {
+                let kn = (w - kx) % w;
                 let dst = &mut col[r0..r0 + nb];
-                for (i, d) in dst.iter_mut().enumerate() {
-                    *d = self.block[i * bs + kx];
+                for (p, d) in dst.chunks_exact_mut(2).enumerate().take(pairs) {
+                    let (a, c) = (self.block[p * bs + kx], self.block[p * bs + kn]);
+                    d[0] = Complex32::new(0.5 * (a.re + c.re), 0.5 * (a.im - c.im));
+                    d[1] = Complex32::new(0.5 * (a.im + c.im), 0.5 * (c.re - a.re));
+                }
+                if nb % 2 == 1 {
+                    let p = pairs;
+                    let (a, c) = (self.block[p * bs + kx], self.block[p * bs + kn]);
+                    dst[nb - 1] = Complex32::new(0.5 * (a.re + c.re), 0.5 * (a.im - c.im));
                 }
             }
             r0 += nb;
@@ -198,38 +224,80 @@ impl Fft2Plan {
     /// (`width` values, unnormalised). `spec` is not modified.
     pub fn inverse_rows<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], mut sink: F) -> Result<()> {
         self.check_spec("ifft2 spectrum", spec)?;
-        let (h, wc, bs) = (self.height, self.wc, self.bs);
+        let h = self.height;
         if let Some(&bad) = rows.iter().find(|&&r| r >= h) {
             return Err(K2piError::out_of_range("row", bad as f64, format!("< {h}")));
         }
-        for chunk in rows.chunks(ROW_BLOCK) {
-            let nb = chunk.len();
-            let contiguous = chunk.windows(2).all(|p| p[1] == p[0] + 1);
-            // Gather the block's row spectra from the columns.
-            for (kx, col) in spec.chunks_exact(h).enumerate() {
-                if contiguous {
-                    let src = &col[chunk[0]..chunk[0] + nb];
-                    for (i, &v) in src.iter().enumerate() {
-                        self.block[i * bs + kx] = v;
-                    }
-                } else {
-                    for (i, &r) in chunk.iter().enumerate() {
-                        self.block[i * bs + kx] = col[r];
-                    }
-                }
+        // Rows are always transformed in the pairs (2j, 2j + 1) (the last row of an odd height
+        // with zero), whichever rows are asked for, so that a row's values do not depend on
+        // which other rows are computed (a windowed search equals the full one bit for bit).
+        // A group: (pair base row, want the even row, want the odd row).
+        let mut group = [(0usize, false, false); ROW_BLOCK / 2];
+        let mut ng = 0;
+        for &r in rows {
+            let base = r & !1;
+            let odd = r & 1 == 1;
+            if let Some(g) = group[..ng].iter_mut().find(|g| g.0 == base) {
+                if odd { g.2 = true } else { g.1 = true }
+                continue;
             }
-            for (i, &r) in chunk.iter().enumerate() {
-                let row_spec = &mut self.block[i * bs..i * bs + wc];
-                // A real signal has real DC and Nyquist bins; rounding leaves a tiny imaginary part.
-                row_spec[0].im = 0.0;
-                row_spec[wc - 1].im = 0.0;
-                self.row_inv
-                    .process_with_scratch(row_spec, &mut self.row_buf, &mut self.row_scratch)
-                    .map_err(|e| K2piError::numerical("row irfft", e.to_string()))?;
-                sink(r, &self.row_buf);
+            if ng == group.len() {
+                self.inverse_pairs(spec, &group[..ng], &mut sink);
+                ng = 0;
             }
+            group[ng] = (base, !odd, odd);
+            ng += 1;
+        }
+        if ng > 0 {
+            self.inverse_pairs(spec, &group[..ng], &mut sink);
         }
         Ok(())
+    }
+
+    /// The row inverse of the pairs `(base, want_even, want_odd)` (at most `ROW_BLOCK / 2`).
+    fn inverse_pairs<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], group: &[(usize, bool, bool)], sink: &mut F) {
+        let (h, w, wc, bs) = (self.height, self.width, self.wc, self.bs);
+        let np = group.len();
+        let b0 = group[0].0;
+        // Consecutive pairs with both rows inside the image: one contiguous slice per column.
+        let contiguous = group.iter().enumerate().all(|(p, g)| g.0 == b0 + 2 * p) && b0 + 2 * np <= h;
+        // Gather the pairs' row spectra from the columns, two rows per complex row:
+        // Z[k] = Y₁[k] + i·Y₂[k], Z[W−k] = conj Y₁[k] + i·conj Y₂[k]. A real signal has real DC
+        // and Nyquist bins (rounding leaves a tiny imaginary part: dropped).
+        for (kx, col) in spec.chunks_exact(h).enumerate() {
+            let kn = (w - kx) % w;
+            let edge = kx == 0 || kx == wc - 1;
+            let block = &mut self.block;
+            let mut put = |p: usize, y1: Complex32, y2: Complex32| {
+                let (y1, y2) = if edge { (Complex32::new(y1.re, 0.0), Complex32::new(y2.re, 0.0)) } else { (y1, y2) };
+                block[p * bs + kx] = Complex32::new(y1.re - y2.im, y1.im + y2.re);
+                block[p * bs + kn] = Complex32::new(y1.re + y2.im, y2.re - y1.im);
+            };
+            if contiguous {
+                for (p, y) in col[b0..b0 + 2 * np].chunks_exact(2).enumerate() {
+                    put(p, y[0], y[1]);
+                }
+            } else {
+                for (p, g) in group.iter().enumerate() {
+                    let y2 = if g.0 + 1 < h { col[g.0 + 1] } else { Complex32::default() };
+                    put(p, col[g.0], y2);
+                }
+            }
+        }
+        for (p, g) in group.iter().enumerate() {
+            let z = &mut self.block[p * bs..p * bs + w];
+            self.row_inv.process_with_scratch(z, &mut self.row_scratch);
+            for ((a, b), v) in self.row_buf.iter_mut().zip(self.row_buf2.iter_mut()).zip(z.iter()) {
+                *a = v.re;
+                *b = v.im;
+            }
+            if g.1 {
+                sink(g.0, &self.row_buf);
+            }
+            if g.2 && g.0 + 1 < h {
+                sink(g.0 + 1, &self.row_buf2);
+            }
+        }
     }
 
     /// Inverse transform, normalised by `1/(H·W)`. `spec` is destroyed.
@@ -331,6 +399,79 @@ mod tests {
                 }
             })
             .unwrap();
+        }
+    }
+
+    /// The 2-D DFT in f64, separable (rows then columns), transposed half spectrum.
+    fn dft2_f64(img: &[f32], h: usize, w: usize) -> Vec<(f64, f64)> {
+        let wc = w / 2 + 1;
+        let mut rows = vec![(0.0f64, 0.0f64); h * wc];
+        for r in 0..h {
+            for kx in 0..wc {
+                let (mut re, mut im) = (0.0, 0.0);
+                for c in 0..w {
+                    let ph = -std::f64::consts::TAU * ((kx * c) % w) as f64 / w as f64;
+                    re += img[r * w + c] as f64 * ph.cos();
+                    im += img[r * w + c] as f64 * ph.sin();
+                }
+                rows[r * wc + kx] = (re, im);
+            }
+        }
+        let mut out = vec![(0.0f64, 0.0f64); h * wc];
+        for kx in 0..wc {
+            for ky in 0..h {
+                let (mut re, mut im) = (0.0, 0.0);
+                for r in 0..h {
+                    let ph = -std::f64::consts::TAU * ((ky * r) % h) as f64 / h as f64;
+                    let (a, b) = rows[r * wc + kx];
+                    re += a * ph.cos() - b * ph.sin();
+                    im += a * ph.sin() + b * ph.cos();
+                }
+                out[kx * h + ky] = (re, im);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn paired_row_transforms_match_an_f64_dft() {
+        // The rows run two at a time as one complex FFT, split by Hermitian symmetry (the
+        // inverse packs two half spectra): against an f64 DFT, the error is f32 rounding
+        // (≤ 1e-5 of the spectrum's RMS; measured ≈ 1e-7). Sizes with several row blocks, an
+        // odd last block (a row paired with zero) and a non-power-of-two width.
+        for &(h, w) in &[(131usize, 48usize), (64, 256), (7, 10)] {
+            let mut rng = Rng::new(40 + h as u64);
+            let img: Vec<f32> = (0..h * w).map(|_| (rng.normal() + 0.3) as f32).collect();
+            let mut plan = Fft2Plan::new(h, w).unwrap();
+            let mut spec = vec![Complex32::default(); plan.spectrum_len()];
+            let mut buf = img.clone();
+            plan.forward(&mut buf, &mut spec).unwrap();
+            let want = dft2_f64(&img, h, w);
+            let rms = (want.iter().map(|&(a, b)| a * a + b * b).sum::<f64>() / want.len() as f64).sqrt();
+            let err = spec.iter().zip(&want).map(|(g, &(a, b))| (g.re as f64 - a).hypot(g.im as f64 - b)).fold(0.0, f64::max);
+            assert!(err <= 1e-5 * rms, "{h}×{w}: forward error {err} (rms {rms})");
+            // The inverse against the f64 image, and any subset of rows (any order, repeats)
+            // bit for bit equal to the same rows of the full inverse.
+            let mut back = vec![0.0f32; h * w];
+            let mut s2 = spec.clone();
+            plan.inverse(&mut s2, &mut back).unwrap();
+            let scale = (img.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / (h * w) as f64).sqrt();
+            let err = img.iter().zip(&back).map(|(&a, &b)| (a as f64 - b as f64).abs()).fold(0.0, f64::max);
+            assert!(err <= 1e-5 * scale, "{h}×{w}: inverse error {err}");
+            let mut cols = spec.clone();
+            plan.inverse_columns(&mut cols).unwrap();
+            let mut full = vec![0.0f32; h * w];
+            plan.inverse_all_rows(&cols, &mut full, 1.0).unwrap();
+            let subset = [h - 1, 3, 2, 0, 3, h / 2 + 1];
+            let mut seen = 0;
+            plan.inverse_rows(&cols, &subset, |r, row| {
+                seen += 1;
+                for c in 0..w {
+                    assert_eq!(row[c].to_bits(), full[r * w + c].to_bits(), "{h}×{w} row {r}");
+                }
+            })
+            .unwrap();
+            assert_eq!(seen, 5, "each requested row once");
         }
     }
 
