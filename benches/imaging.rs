@@ -213,6 +213,18 @@ fn integration(c: &mut Criterion) {
         for img in set.iter() {
             integ.push(img).expect("push");
         }
+        // The push that runs the suffix pass (every 10th) against the others, printed once
+        // (wall time: the thread CPU clock of /proc is updated at scheduler ticks, too coarse
+        // for one call; the minimum over 5 rounds of each push's phase in the cycle).
+        let mut best = [f64::INFINITY; 10];
+        for k in 0..50 {
+            let t0 = std::time::Instant::now();
+            integ.push(&set[k % 10]).expect("push");
+            best[k % 10] = best[k % 10].min(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        let mut sorted = best;
+        sorted.sort_by(f64::total_cmp);
+        println!("{name}: per push (wall, best of 5 per phase of the 10-push cycle): median {:.2} ms, slowest {:.2} ms (the suffix pass), fastest {:.2} ms", sorted[5], sorted[9], sorted[0]);
         let mut k = 0usize;
         c.bench_function(name, |b| {
             b.iter_custom(|it| {
