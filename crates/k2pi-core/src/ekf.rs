@@ -6,11 +6,15 @@
 //! - State layout: `x = [x_c, y_c, θ_c, x_0, y_0, θ_0, …, x_{k−1}, y_{k−1}, θ_{k−1}]`, all
 //!   `world_from_*` poses (m, m, rad), angles wrapped to (−π, π]. Frame `j` occupies
 //!   indices `3 + 3j .. 6 + 3j`. Frames are never removed, so an index is a stable id.
-//! - Covariance: the full joint `P` (n × n, column-major), kept exactly symmetric: every
-//!   write goes to both triangles with the same value, and the update is the rank-3
-//!   downdate `P ← P − W Wᵀ` with `W = P Hᵀ L⁻ᵀ`, `S = L Lᵀ` (Cholesky), which is
-//!   symmetric by construction. Only the rows and columns of the blocks involved are read
-//!   (`P Hᵀ` uses 6 columns), so an update costs O(n²) and a predict O(n).
+//! - Covariance: the joint `P` (n × n, column-major), exactly symmetric because only its
+//!   **lower triangle** (row ≥ column) is stored state: the strict upper triangle of the
+//!   buffer is not maintained and never read; every reader takes `P[i][j]` from
+//!   `(max(i, j), min(i, j))`, and [`TrajectoryEkf::covariance`] returns the mirrored copy.
+//!   The update is the rank-3 downdate `P ← P − W Wᵀ` with `W = P Hᵀ L⁻ᵀ`, `S = L Lᵀ`
+//!   (Cholesky), applied to the lower triangle only: half the arithmetic and memory traffic
+//!   of the full matrix, with the same value in every cell as the full downdate (its two
+//!   triangles were equal bit for bit). Only the rows and columns of the blocks involved are
+//!   read (`P Hᵀ` uses 6 columns), so an update costs O(n²) and a predict O(n).
 //! - Prediction: an increment `u = (dx, dy, dyaw)` in the vehicle frame at the previous pose
 //!   (`world_from_vehicle ← world_from_vehicle ∘ u`) with a 3×3 covariance in that frame.
 //! - Measurement: `z = frame_from_vehicle = (R(θ_j)ᵀ(p_c − p_j), wrap(θ_c − θ_j))` with a
@@ -47,6 +51,8 @@ pub struct TrajectoryEkf {
     pub gate_mahalanobis2: f64,
     // Scratch for the update (n × 3 each, as 3 columns), kept to avoid allocation.
     pht: [Vec<f64>; 3],
+    // Scratch: the 3 columns of `P` of the measured frame (symmetric reads), n each.
+    cols: [Vec<f64>; 3],
 }
 
 fn mat3(m: &[[f64; 3]; 3]) -> Matrix3<f64> {
@@ -90,6 +96,7 @@ impl TrajectoryEkf {
             p,
             gate_mahalanobis2: 16.27,
             pht: [Vec::new(), Vec::new(), Vec::new()],
+            cols: [Vec::new(), Vec::new(), Vec::new()],
         })
     }
 
@@ -119,7 +126,7 @@ impl TrajectoryEkf {
         for i in (2..n).step_by(3) {
             xv[i] = wrap_angle(xv[i]);
         }
-        Ok(Self { x: xv, p, gate_mahalanobis2: 16.27, pht: [Vec::new(), Vec::new(), Vec::new()] })
+        Ok(Self { x: xv, p, gate_mahalanobis2: 16.27, pht: [Vec::new(), Vec::new(), Vec::new()], cols: [Vec::new(), Vec::new(), Vec::new()] })
     }
 
     /// State dimension n = 3 + 3k.
@@ -137,9 +144,23 @@ impl TrajectoryEkf {
         &self.x
     }
 
-    /// The joint covariance.
-    pub fn covariance(&self) -> &DMatrix<f64> {
-        &self.p
+    /// A copy of the joint covariance (n × n, exactly symmetric: the stored lower triangle
+    /// mirrored). O(n²): the per-pose readers below read 3×3 blocks instead.
+    pub fn covariance(&self) -> DMatrix<f64> {
+        let n = self.dim();
+        let mut out = self.p.clone();
+        for j in 1..n {
+            for i in 0..j {
+                out[(i, j)] = self.p[(j, i)];
+            }
+        }
+        out
+    }
+
+    /// `P[i][j]` from the stored lower triangle.
+    #[inline]
+    fn sym(&self, i: usize, j: usize) -> f64 {
+        if i >= j { self.p[(i, j)] } else { self.p[(j, i)] }
     }
 
     /// The current vehicle pose `world_from_vehicle`.
@@ -164,7 +185,7 @@ impl TrajectoryEkf {
         let mut out = [[0.0; 3]; 3];
         for (r, row) in out.iter_mut().enumerate() {
             for (c, v) in row.iter_mut().enumerate() {
-                *v = self.p[(a + r, b + c)];
+                *v = self.sym(a + r, b + c);
             }
         }
         out
@@ -198,19 +219,15 @@ impl TrajectoryEkf {
         let f12 = c * dx - s * dy;
         let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
         let n = self.dim();
-        // Rows/cols 0 and 1 gain f·(row/col 2): apply to the cross blocks (columns 3..n) and
-        // mirror, then do the 3×3 block exactly.
+        // Rows/cols 0 and 1 gain f·(row/col 2): in the lower triangle the cross blocks are
+        // columns 0, 1 and 2 below row 3 (contiguous); then the 3×3 block exactly.
         for j in 3..n {
-            let p2 = self.p[(2, j)];
-            let a = self.p[(0, j)] + f02 * p2;
-            let b = self.p[(1, j)] + f12 * p2;
-            self.p[(0, j)] = a;
-            self.p[(1, j)] = b;
-            self.p[(j, 0)] = a;
-            self.p[(j, 1)] = b;
+            let p2 = self.p[(j, 2)];
+            self.p[(j, 0)] += f02 * p2;
+            self.p[(j, 1)] += f12 * p2;
         }
         let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
-        let pcc = Matrix3::from_fn(|r, k| self.p[(r, k)]);
+        let pcc = Matrix3::from_fn(|r, k| self.sym(r, k));
         let mut new_cc = f * pcc * f.transpose() + g * q * g.transpose();
         new_cc = (new_cc + new_cc.transpose()) * 0.5;
         for r in 0..3 {
@@ -231,16 +248,16 @@ impl TrajectoryEkf {
         let m = n + 3;
         let mut p = DMatrix::zeros(m, m);
         p.view_mut((0, 0), (n, n)).copy_from(&self.p);
+        // The new frame's rows (lower triangle: columns 0..n, then its own block) are the
+        // vehicle's: Cov(frame_k, ·) = Cov(vehicle_k, ·).
         for r in 0..n {
             for k in 0..3 {
-                let v = self.p[(r, k)];
-                p[(r, n + k)] = v;
-                p[(n + k, r)] = v;
+                p[(n + k, r)] = self.sym(r, k);
             }
         }
         for r in 0..3 {
             for k in 0..3 {
-                p[(n + r, n + k)] = self.p[(r, k)];
+                p[(n + r, n + k)] = self.sym(r, k);
             }
         }
         self.p = p;
@@ -340,25 +357,48 @@ impl TrajectoryEkf {
         let o = 3 + 3 * j;
         let (zh, hc, hj) = self.h(j);
         let nu = Vector3::new(z.x_m - zh[0], z.y_m - zh[1], wrap_angle(z.yaw_rad - zh[2]));
-        // PHᵀ (n×3) = P[:, c]·Hcᵀ + P[:, j]·Hjᵀ, built column by column.
-        for col in self.pht.iter_mut() {
+        // PHᵀ (n×3) = P[:, c]·Hcᵀ + P[:, j]·Hjᵀ, built column by column. The vehicle's
+        // columns 0..3 are stored whole below row 2 (rows 0..3 from the 3×3 block); the
+        // frame's columns o..o+3 are stored from row o down, and above it as rows o..o+3
+        // (three adjacent values per column).
+        for col in self.pht.iter_mut().chain(self.cols.iter_mut()) {
             col.resize(n, 0.0);
+        }
+        let mut vc = [[0.0; 3]; 3];
+        for (i, row) in vc.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = self.sym(i, k);
+            }
+        }
+        {
+            let [f0, f1, f2] = &mut self.cols;
+            let data = self.p.as_slice();
+            for i in 0..o {
+                let r = &data[i * n + o..i * n + o + 3];
+                (f0[i], f1[i], f2[i]) = (r[0], r[1], r[2]);
+            }
+            for (k, f) in [&mut *f0, &mut *f1, &mut *f2].into_iter().enumerate() {
+                for i in o..n {
+                    f[i] = if i >= o + k { data[(o + k) * n + i] } else { data[i * n + o + k] };
+                }
+            }
         }
         {
             let pc0 = self.p.column(0);
             let pc1 = self.p.column(1);
             let pc2 = self.p.column(2);
-            let pj0 = self.p.column(o);
-            let pj1 = self.p.column(o + 1);
-            let pj2 = self.p.column(o + 2);
+            // (Rows 0..3 of these three columns are redone from `vc` below.)
             let (a0, a1, a2) = (pc0.as_slice(), pc1.as_slice(), pc2.as_slice());
-            let (b0, b1, b2) = (pj0.as_slice(), pj1.as_slice(), pj2.as_slice());
+            let (b0, b1, b2) = (&self.cols[0][..], &self.cols[1][..], &self.cols[2][..]);
             for m in 0..3 {
                 let (h0, h1, h2) = (hc[(m, 0)], hc[(m, 1)], hc[(m, 2)]);
                 let (g0, g1, g2) = (hj[(m, 0)], hj[(m, 1)], hj[(m, 2)]);
                 let out = &mut self.pht[m];
                 for i in 0..n {
                     out[i] = a0[i] * h0 + a1[i] * h1 + a2[i] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
+                }
+                for (i, v) in vc.iter().enumerate() {
+                    out[i] = v[0] * h0 + v[1] * h1 + v[2] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
                 }
             }
         }
@@ -399,16 +439,8 @@ impl TrajectoryEkf {
         for i in (2..n).step_by(3) {
             self.x[i] = wrap_angle(self.x[i]);
         }
-        // P ← P − W Wᵀ, column by column (the product is exactly symmetric).
-        let (w0, w1, w2) = (&self.pht[0], &self.pht[1], &self.pht[2]);
-        for col in 0..n {
-            let (c0, c1, c2) = (w0[col], w1[col], w2[col]);
-            let pcol = self.p.column_mut(col);
-            let ps = pcol.data.into_slice_mut();
-            for ((pv, ((&a, &b), &cc)), _) in ps.iter_mut().zip(w0.iter().zip(w1.iter()).zip(w2.iter())).zip(0..n) {
-                *pv -= a * c0 + b * c1 + cc * c2;
-            }
-        }
+        // P ← P − W Wᵀ on the lower triangle.
+        downdate_rank3_lower(self.p.as_mut_slice(), n, [&self.pht[0][..n], &self.pht[1][..n], &self.pht[2][..n]]);
         // A cheap health check on the diagonal (a full PD check is O(n³): `is_positive_definite`).
         for i in 0..n {
             let v = self.p[(i, i)];
@@ -437,16 +469,17 @@ impl TrajectoryEkf {
         if !outcome.accepted {
             return Ok(outcome);
         }
-        let w: Vec<f64> = (0..n).map(|i| self.p[(i, 2)] / s.sqrt()).collect();
+        let p2: Vec<f64> = (0..n).map(|i| self.sym(i, 2)).collect();
+        let w: Vec<f64> = p2.iter().map(|v| v / s.sqrt()).collect();
         for i in 0..n {
-            self.x[i] += self.p[(i, 2)] / s * nu;
+            self.x[i] += p2[i] / s * nu;
         }
         for i in (2..n).step_by(3) {
             self.x[i] = wrap_angle(self.x[i]);
         }
         for col in 0..n {
             let wc = w[col];
-            for (row, &wr) in w.iter().enumerate() {
+            for (row, &wr) in w.iter().enumerate().skip(col) {
                 self.p[(row, col)] -= wr * wc;
             }
         }
@@ -455,7 +488,48 @@ impl TrajectoryEkf {
 
     /// Full positive-definiteness check (Cholesky, O(n³)): for tests and diagnostics.
     pub fn is_positive_definite(&self) -> bool {
-        self.p.clone().cholesky().is_some()
+        self.covariance().cholesky().is_some()
+    }
+}
+
+/// `P ← P − W Wᵀ` on the lower triangle (rows ≥ column) of a column-major `n × n` `p`, `W`
+/// given as its 3 columns. Four columns of `P` at a time, so that each row's `(w0, w1, w2)` is
+/// loaded once for four columns (one column at a time was bound by those loads). Every cell
+/// gets `p − (w0ᵢ·w0ⱼ + w1ᵢ·w1ⱼ + w2ᵢ·w2ⱼ)`, in this order.
+fn downdate_rank3_lower(p: &mut [f64], n: usize, w: [&[f64]; 3]) {
+    let [w0, w1, w2] = w;
+    let cell = |i: usize, j: usize| w0[i] * w0[j] + w1[i] * w1[j] + w2[i] * w2[j];
+    let mut j = 0;
+    while j < n {
+        if j + 4 <= n {
+            let (a, b, c) = (&w0[j..j + 4], &w1[j..j + 4], &w2[j..j + 4]);
+            let block = &mut p[j * n..(j + 4) * n];
+            let (c0, rest) = block.split_at_mut(n);
+            let (c1, rest) = rest.split_at_mut(n);
+            let (c2, c3) = rest.split_at_mut(n);
+            // The 4×4 diagonal block's lower half, then every row below it for the 4 columns.
+            for k in 0..4 {
+                for i in j + k..j + 4 {
+                    [&mut *c0, &mut *c1, &mut *c2, &mut *c3][k][i] -= cell(i, j + k);
+                }
+            }
+            let (c0, c1, c2, c3) = (&mut c0[j + 4..], &mut c1[j + 4..], &mut c2[j + 4..], &mut c3[j + 4..]);
+            let (x, y, z) = (&w0[j + 4..n], &w1[j + 4..n], &w2[j + 4..n]);
+            for i in 0..n - j - 4 {
+                let (x, y, z) = (x[i], y[i], z[i]);
+                c0[i] -= x * a[0] + y * b[0] + z * c[0];
+                c1[i] -= x * a[1] + y * b[1] + z * c[1];
+                c2[i] -= x * a[2] + y * b[2] + z * c[2];
+                c3[i] -= x * a[3] + y * b[3] + z * c[3];
+            }
+            j += 4;
+        } else {
+            // The last n mod 4 columns, one at a time.
+            for i in j..n {
+                p[j * n + i] -= cell(i, j);
+            }
+            j += 1;
+        }
     }
 }
 
@@ -522,6 +596,25 @@ mod tests {
         x[2] = 0.02 * k as f64;
         let pr: Vec<f64> = (0..n * n).map(|i| p[(i / n, i % n)]).collect();
         TrajectoryEkf::from_state(&x, &pr).unwrap()
+    }
+
+    /// The blocked lower-triangle downdate against the per-cell formula, bit for bit, for
+    /// every n mod 4; the strict upper triangle is left as it was.
+    #[test]
+    fn blocked_downdate_equals_the_per_cell_formula_on_the_lower_triangle() {
+        let mut rng = Rng::new(5);
+        for n in 1..=13 {
+            let w: Vec<Vec<f64>> = (0..3).map(|_| (0..n).map(|_| rng.normal()).collect()).collect();
+            let p0: Vec<f64> = (0..n * n).map(|_| rng.normal()).collect();
+            let mut p = p0.clone();
+            downdate_rank3_lower(&mut p, n, [&w[0], &w[1], &w[2]]);
+            for j in 0..n {
+                for i in 0..n {
+                    let want = if i >= j { p0[j * n + i] - (w[0][i] * w[0][j] + w[1][i] * w[1][j] + w[2][i] * w[2][j]) } else { p0[j * n + i] };
+                    assert_eq!(p[j * n + i].to_bits(), want.to_bits(), "n {n} cell ({i}, {j})");
+                }
+            }
+        }
     }
 
     #[test]
@@ -675,7 +768,7 @@ mod tests {
             // prediction separates them.
             f.predict(Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: 0.0 }, q).unwrap();
             let p = f.covariance();
-            prop_assert!((p - p.transpose()).abs().max() == 0.0);
+            prop_assert!((&p - p.transpose()).abs().max() == 0.0);
             prop_assert!(f.is_positive_definite());
         }
     }
