@@ -471,8 +471,8 @@ impl TrajectoryEkf {
         }
         let p2: Vec<f64> = (0..n).map(|i| self.sym(i, 2)).collect();
         let w: Vec<f64> = p2.iter().map(|v| v / s.sqrt()).collect();
-        for i in 0..n {
-            self.x[i] += p2[i] / s * nu;
+        for (x, &v) in self.x.iter_mut().zip(&p2) {
+            *x += v / s * nu;
         }
         for i in (2..n).step_by(3) {
             self.x[i] = wrap_angle(self.x[i]);
