@@ -1201,8 +1201,8 @@ impl RotateTaps {
     /// The tap of output column `col` of a row whose origin is `(base_x, base_y)`: the
     /// top-left source cell (x0, y0) of the 2×2 (clamped into the image so that every tap
     /// index is valid), the weights (fx, fy), the cell index, and whether the source point
-    /// lies inside the image.
-    #[inline(always)]
+    /// lies inside the image. (The reference the register kernel is tested against.)
+    #[cfg(test)]
     fn tap(&self, base_x: f32, base_y: f32, col: usize) -> (f32, f32, f32, f32, u32, bool) {
         // x + ROUND − ROUND rounds x to an integer (|x| < 2²²); the low 23 mantissa bits of
         // n + 2²³ are the integer n (0 ≤ n < 2²³).
@@ -1224,69 +1224,20 @@ impl RotateTaps {
         (x0, y0, sx - x0, sy - y0, idx, ok)
     }
 
-    /// The 8 lanes of an interior chunk (every source point at least a cell inside the image,
-    /// so no clamp applies and every lane is valid) whose cells are consecutive along the row
-    /// and span at most two row pairs: the values of `tap` + the bilinear formula from
-    /// contiguous loads. Returns false (nothing written) when the cells are not such a run.
-    #[inline(always)]
-    fn interior_run(src: &[f32], width: usize, sxs: &[f32; TAP_LANES], sys: &[f32; TAP_LANES], o: &mut [f32]) -> bool {
-        const L: usize = TAP_LANES;
-        const ROUND: f32 = 12_582_912.0;
-        const TWO23: f32 = 8_388_608.0;
-        let mut x0 = [0.0f32; L];
-        let mut y0 = [0.0f32; L];
-        for l in 0..L {
-            x0[l] = ((sxs[l] - 0.5) + ROUND) - ROUND;
-            y0[l] = ((sys[l] - 0.5) + ROUND) - ROUND;
-        }
-        let (xa, ya) = (x0[0], y0[0]);
-        let mut run = true;
-        let mut two_rows = false;
-        for l in 0..L {
-            run &= (x0[l] == xa + l as f32) & ((y0[l] == ya) | (y0[l] == ya + 1.0));
-            two_rows |= y0[l] != ya;
-        }
-        if !run || o.len() < L {
-            return false;
-        }
-        let i0 = (((ya * width as f32 + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-        let third = if two_rows { i0 + 2 * width } else { i0 + width };
-        let (Some(a), Some(b), Some(c)) = (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) else {
-            return false;
-        };
-        let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
-        if two_rows {
-            for l in 0..L {
-                let (fx, fy) = (sxs[l] - x0[l], sys[l] - y0[l]);
-                let up = 0u32.wrapping_sub(u32::from(y0[l] != ya));
-                let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
-                let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
-                let top = v00 + fx * (v01 - v00);
-                let bot = v10 + fx * (v11 - v10);
-                o[l] = top + fy * (bot - top);
-            }
-        } else {
-            for l in 0..L {
-                let (fx, fy) = (sxs[l] - x0[l], sys[l] - y0[l]);
-                let top = a[l] + fx * (a[l + 1] - a[l]);
-                let bot = b[l] + fx * (b[l + 1] - b[l]);
-                o[l] = top + fy * (bot - top);
-            }
-        }
-        true
-    }
-
     /// Output row `r`, columns `c0..c0 + out.len()` (`src` is the H×W source), straight
-    /// into `out` with no scratch: the taps of 8 columns are computed in registers; when
-    /// their cells are consecutive along the row and span at most two source row pairs (a
-    /// rotation below ~7°: the source row changes every `1/|sin θ|` columns) the 8 values
+    /// into `out` with no scratch, [`COORD_BLOCK`] columns at a time in two passes: first the
+    /// taps of every column of the block (source cell, weights, inside flag: branch-free lane
+    /// loops over stack arrays, which vectorise without spilling), then the values 8 columns
+    /// at a time: when the 8 cells are consecutive along the row and span at most two source
+    /// row pairs (a rotation below ~7°: the source row changes every `1/|sin θ|` columns) they
     /// come from contiguous loads of three source rows and a per-lane row select, else each
-    /// lane is gathered alone. Every lane does the same arithmetic in both paths, so the
-    /// values are those of the scalar bilinear tap bit for bit (NaN where the source point
+    /// lane is gathered alone. Every lane does the same arithmetic as the scalar [`Self::tap`]
+    /// and bilinear formula, so the values are those bit for bit (NaN where the source point
     /// is outside the image).
     #[inline]
     fn row_segment(&self, src: &[f32], r: usize, c0: usize, out: &mut [f32]) {
         const L: usize = TAP_LANES;
+        const B: usize = COORD_BLOCK;
         let width = self.width;
         let (base_x, base_y) = self.base(r);
         let scalar = |i: usize, fx: f32, fy: f32| -> f32 {
@@ -1299,38 +1250,25 @@ impl RotateTaps {
         const ROUND: f32 = 12_582_912.0; // 1.5·2²³ (see `tap`)
         const TWO23: f32 = 8_388_608.0;
         let (cf, sf, wm, hm, xmax, ymax, wf) = (self.cf, self.sf, self.wm, self.hm, self.xmax, self.ymax, self.wf);
-        let mut lane = [0.0f32; L];
+        let mut lane = [0.0f32; B];
         for (l, v) in lane.iter_mut().enumerate() {
             *v = l as f32;
         }
-        let mut chunks = out.chunks_exact_mut(L);
-        let mut col = c0;
-        for o in &mut chunks {
-            // `tap` for 8 columns, written as lane loops so that they vectorise (the same
-            // operations in the same order: (col + l) as f32 is exact, as is col + l in f32).
-            let colf0 = col as f32;
-            let mut sxs = [0.0f32; L];
-            let mut sys = [0.0f32; L];
-            for l in 0..L {
+        // Bitwise selects (not `if` on floats: those compile to per-lane branches).
+        let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
+        let mut x0 = [0.0f32; B];
+        let mut y0 = [0.0f32; B];
+        let mut fx = [0.0f32; B];
+        let mut fy = [0.0f32; B];
+        let mut ok = [0u32; B];
+        for (bi, ob) in out.chunks_mut(B).enumerate() {
+            let col_b = c0 + bi * B;
+            // Pass 1: `tap` for B columns ((col + l) as f32 is exact, as is col + l in f32).
+            let colf0 = col_b as f32;
+            for l in 0..B {
                 let colf = colf0 + lane[l];
-                sxs[l] = base_x + cf * colf;
-                sys[l] = base_y - sf * colf;
-            }
-            // sx and sy are monotonic along the row (f32 rounding is monotonic), so the end
-            // lanes bound the chunk: inside by a cell, no lane is clamped or outside.
-            let (x_lo, x_hi) = (sxs[0].min(sxs[L - 1]), sxs[0].max(sxs[L - 1]));
-            let (y_lo, y_hi) = (sys[0].min(sys[L - 1]), sys[0].max(sys[L - 1]));
-            if x_lo >= 1.0 && x_hi <= wm - 1.0 && y_lo >= 1.0 && y_hi <= hm - 1.0 && Self::interior_run(src, width, &sxs, &sys, o) {
-                col += L;
-                continue;
-            }
-            let mut x0 = [0.0f32; L];
-            let mut y0 = [0.0f32; L];
-            let mut fx = [0.0f32; L];
-            let mut fy = [0.0f32; L];
-            let mut ok = [0u32; L];
-            for l in 0..L {
-                let (sx, sy) = (sxs[l], sys[l]);
+                let sx = base_x + cf * colf;
+                let sy = base_y - sf * colf;
                 let inside = sx >= 0.0 && sy >= 0.0 && sx <= wm && sy <= hm;
                 let a = ((sx - 0.5) + ROUND) - ROUND;
                 let b = ((sy - 0.5) + ROUND) - ROUND;
@@ -1344,61 +1282,79 @@ impl RotateTaps {
                 fy[l] = sy - b;
                 ok[l] = 0u32.wrapping_sub(u32::from(inside));
             }
-            let (xa, ya) = (x0[0], y0[0]);
-            let mut run = true;
-            let mut two_rows = false;
-            for l in 0..L {
-                run &= (x0[l] == xa + lane[l]) & ((y0[l] == ya) | (y0[l] == ya + 1.0));
-                two_rows |= y0[l] != ya;
-            }
-            let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-            let rows = if run {
-                let third = if two_rows { i0 + 2 * width } else { i0 + width };
-                match (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) {
-                    (Some(a), Some(b), Some(c)) => Some((a, b, c)),
-                    _ => None,
+            // Pass 2: the values, 8 columns at a time.
+            let mut chunks = ob.chunks_exact_mut(L);
+            let mut k = 0;
+            for o in &mut chunks {
+                let (x0c, y0c) = (&x0[k..k + L], &y0[k..k + L]);
+                let (fxc, fyc, okc) = (&fx[k..k + L], &fy[k..k + L], &ok[k..k + L]);
+                // The chunk's upper source row: y0 is monotonic along the row (either way).
+                let xa = x0c[0];
+                let ya = if y0c[L - 1] < y0c[0] { y0c[L - 1] } else { y0c[0] };
+                let mut run = true;
+                let mut two_rows = false;
+                let mut any_inside = 0u32;
+                for l in 0..L {
+                    run &= (x0c[l] == xa + lane[l]) & ((y0c[l] == ya) | (y0c[l] == ya + 1.0));
+                    two_rows |= y0c[l] != ya;
+                    any_inside |= okc[l];
                 }
-            } else {
-                None
-            };
-            // Bitwise selects (not `if` on floats: those compile to per-lane branches).
-            let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
-            if let Some((a, b, c)) = rows {
-                let (a, b, c) = (&a[..L + 1], &b[..L + 1], &c[..L + 1]);
-                if two_rows {
-                    for l in 0..L {
-                        let up = 0u32.wrapping_sub(u32::from(y0[l] != ya));
-                        let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
-                        let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
-                        let top = v00 + fx[l] * (v01 - v00);
-                        let bot = v10 + fx[l] * (v11 - v10);
-                        let v = top + fy[l] * (bot - top);
-                        o[l] = sel(ok[l], f32::NAN, v);
+                if any_inside == 0 {
+                    // Every source point outside the image (a corner of the rotated frame).
+                    o.fill(f32::NAN);
+                    k += L;
+                    continue;
+                }
+                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                let rows = if run {
+                    let third = if two_rows { i0 + 2 * width } else { i0 + width };
+                    match (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) {
+                        (Some(a), Some(b), Some(c)) => Some((a, b, c)),
+                        _ => None,
+                    }
+                } else {
+                    None
+                };
+                if let Some((a, b, c)) = rows {
+                    let (a, b, c) = (&a[..L + 1], &b[..L + 1], &c[..L + 1]);
+                    if two_rows {
+                        for l in 0..L {
+                            let up = 0u32.wrapping_sub(u32::from(y0c[l] != ya));
+                            let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
+                            let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
+                            let top = v00 + fxc[l] * (v01 - v00);
+                            let bot = v10 + fxc[l] * (v11 - v10);
+                            let v = top + fyc[l] * (bot - top);
+                            o[l] = sel(okc[l], f32::NAN, v);
+                        }
+                    } else {
+                        for l in 0..L {
+                            let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
+                            let top = v00 + fxc[l] * (v01 - v00);
+                            let bot = v10 + fxc[l] * (v11 - v10);
+                            let v = top + fyc[l] * (bot - top);
+                            o[l] = sel(okc[l], f32::NAN, v);
+                        }
                     }
                 } else {
                     for l in 0..L {
-                        let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
-                        let top = v00 + fx[l] * (v01 - v00);
-                        let bot = v10 + fx[l] * (v11 - v10);
-                        let v = top + fy[l] * (bot - top);
-                        o[l] = sel(ok[l], f32::NAN, v);
+                        let i = (((y0c[l] * wf + x0c[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                        o[l] = sel(okc[l], f32::NAN, scalar(i, fxc[l], fyc[l]));
                     }
                 }
-            } else {
-                for l in 0..L {
-                    let i = (((y0[l] * wf + x0[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                    o[l] = sel(ok[l], f32::NAN, scalar(i, fx[l], fy[l]));
-                }
+                k += L;
             }
-            col += L;
-        }
-        for (k, o) in chunks.into_remainder().iter_mut().enumerate() {
-            let (_, _, fx, fy, idx, ok) = self.tap(base_x, base_y, col + k);
-            let v = scalar(idx as usize, fx, fy);
-            *o = if ok { v } else { f32::NAN };
+            for (j, o) in chunks.into_remainder().iter_mut().enumerate() {
+                let l = k + j;
+                let i = (((y0[l] * wf + x0[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                *o = sel(ok[l], f32::NAN, scalar(i, fx[l], fy[l]));
+            }
         }
     }
 }
+
+/// Columns whose taps [`RotateTaps::row_segment`] computes together (a multiple of [`TAP_LANES`]).
+const COORD_BLOCK: usize = 64;
 
 /// Row `r` of [`rotate_bilinear_with`]'s output (`theta_rad` as there; same arithmetic, so the
 /// same values), written into `out` (`width` values); returns whether the f32 path applied
@@ -1788,19 +1744,35 @@ impl RotationSearch {
         let mut h = step / 2.0;
         let mut curvature = f64::NAN;
         let mut iters = 0;
+        // After a move, the side moved away from is the previous centre: its score is known
+        // (`known` = that angle and score, on the side of the flag `true` = below).
+        let mut known: Option<(bool, f64, f64)> = None;
         while h > 0.0 && iters < self.refine_steps + 4 {
             iters += 1;
-            let mm = self.eval(image, theta - h, near, false)?;
-            let sm = self.score(&mm);
-            let mp = self.eval(image, theta + h, near, false)?;
-            let sp = self.score(&mp);
+            let (tm, sm) = match known {
+                Some((true, t, sc)) => (t, sc),
+                _ => {
+                    let t = theta - h;
+                    (t, self.eval(image, t, near, false).map(|m| self.score(&m))?)
+                }
+            };
+            let (tp, sp) = match known {
+                Some((false, t, sc)) => (t, sc),
+                _ => {
+                    let t = theta + h;
+                    (t, self.eval(image, t, near, false).map(|m| self.score(&m))?)
+                }
+            };
+            known = None;
             if sm > s0 || sp > s0 {
                 // Not bracketed: move towards the better side, keep the step.
                 if sm > sp {
-                    theta -= h;
+                    known = Some((false, theta, s0));
+                    theta = tm;
                     s0 = sm;
                 } else {
-                    theta += h;
+                    known = Some((true, theta, s0));
+                    theta = tp;
                     s0 = sp;
                 }
                 continue;
@@ -1852,7 +1824,8 @@ impl RotationSearch {
             coarse.rotation_variance_scale = self.rotation_variance_scale;
             coarse.newton_rotation_variance_scale = self.newton_rotation_variance_scale;
             coarse.newton_translation_scale = self.newton_translation_scale;
-            block_average(image, h, w, f, &mut self.small);
+            // The full image's mean (for the final derotated match) in the same pass.
+            let (mean, _) = block_average_and_mean(image, h, w, f, &mut self.small, "current")?;
             let fit = coarse.search_theta(&self.small, candidates_rad)?;
             // With the joint step: first on the coarse level (cheap), so that the full-resolution
             // step starts close (its linearisation error grows with the square of its step).
@@ -1864,7 +1837,7 @@ impl RotationSearch {
             let near = SearchRegion::Near { dy_px: dy_c * ff, dx_px: dx_c * ff, max_shift_px: 2 * f + 4 };
             // (The translation Newton iterations stay: one joint step from the three-point fit
             // instead was measured less accurate, 0.02 px and 0.003° on the 1024² workload.)
-            let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch, None)?;
+            let m = self.correlator.match_rotated(image, -theta_c, near, true, &mut self.rot_scratch, Some(mean))?;
             (theta_c, fit.var_theta, m)
         } else {
             let fit = self.search_theta(image, candidates_rad)?;
@@ -1944,12 +1917,30 @@ impl RotationSearch {
 /// cell; an infinity is an error naming its index, and an image with no valid cell is
 /// `Empty`. Shared by the correlator and the Fourier–Mellin estimator.
 pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
-    // f32 lanes within blocks of 1024 values (vectorised), f64 across blocks.
-    const L: usize = 8;
-    let mut sum = 0.0f64;
-    let mut valid = 0usize;
-    let mut any_inf = false;
-    for block in image.chunks(1024) {
+    let mut acc = MeanAcc::default();
+    for block in image.chunks(MEAN_BLOCK) {
+        acc.add(block);
+    }
+    acc.finish(image, what)
+}
+
+/// Values per f32 partial sum of [`valid_mean`] (f64 across blocks).
+const MEAN_BLOCK: usize = 1024;
+
+/// The running sums of [`valid_mean`], fed block by block in order ([`MEAN_BLOCK`] values
+/// each, the last one shorter), so that a caller walking the image for another reason
+/// (`block_average_and_mean`) gets the same mean bit for bit.
+#[derive(Default)]
+struct MeanAcc {
+    sum: f64,
+    valid: usize,
+    any_inf: bool,
+}
+
+impl MeanAcc {
+    /// Adds one block (f32 lanes, vectorised).
+    fn add(&mut self, block: &[f32]) {
+        const L: usize = 8;
         let mut s = [0.0f32; L];
         let mut n = [0u32; L];
         let mut mx = [0.0f32; L];
@@ -1971,21 +1962,48 @@ pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
             if !v.is_nan() {
                 bs += v as f64;
                 bn += 1;
-                any_inf |= v.is_infinite();
+                self.any_inf |= v.is_infinite();
             }
         }
-        any_inf |= mx.iter().any(|v| v.is_infinite());
-        sum += bs;
-        valid += bn;
+        self.any_inf |= mx.iter().any(|v| v.is_infinite());
+        self.sum += bs;
+        self.valid += bn;
     }
-    if any_inf {
-        let i = image.iter().position(|v| v.is_infinite()).unwrap_or(0);
-        return Err(K2piError::NonFinite { what: what.to_string(), index: i });
+
+    /// The mean and the number of valid cells of `image` (the blocks added), or the error.
+    fn finish(&self, image: &[f32], what: &str) -> Result<(f32, usize)> {
+        if self.any_inf {
+            let i = image.iter().position(|v| v.is_infinite()).unwrap_or(0);
+            return Err(K2piError::NonFinite { what: what.to_string(), index: i });
+        }
+        if self.valid == 0 {
+            return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
+        }
+        Ok(((self.sum / self.valid as f64) as f32, self.valid))
     }
-    if valid == 0 {
-        return Err(K2piError::Empty { what: format!("{what} (every cell is empty/NaN)") });
+}
+
+/// [`block_average`] and [`valid_mean`] of `src` in one pass over it (the same values as the
+/// two calls: the mean's blocks are added in the same order while the block rows are in
+/// cache) when `f · width` is a multiple of the mean's block, else the two calls.
+pub(crate) fn block_average_and_mean(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32], what: &str) -> Result<(f32, usize)> {
+    let group = f * width;
+    if !group.is_multiple_of(MEAN_BLOCK) || f == 0 || !height.is_multiple_of(f) || src.len() != height * width {
+        let m = valid_mean(src, what)?;
+        block_average(src, height, width, f, dst);
+        return Ok(m);
     }
-    Ok(((sum / valid as f64) as f32, valid))
+    let ws = width / f;
+    let mut acc = MeanAcc::default();
+    for (rs, rows) in src.chunks_exact(group).enumerate() {
+        for block in rows.chunks_exact(MEAN_BLOCK) {
+            acc.add(block);
+        }
+        if let Some(out) = dst.get_mut(rs * ws..(rs + 1) * ws) {
+            block_average(rows, f, width, f, out);
+        }
+    }
+    acc.finish(src, what)
 }
 
 #[cfg(test)]
@@ -2255,6 +2273,25 @@ mod tests {
         }
         assert!(RotationSearch::with_downsample(h, w, CorrelatorConfig::default(), 3).is_err());
         assert!(RotationSearch::with_downsample(h, w, CorrelatorConfig::default(), 0).is_err());
+    }
+
+    #[test]
+    fn fused_block_average_and_mean_equal_the_two_passes_bit_for_bit() {
+        // 512 × 8 (f·W = 2048: the fused pass) and 36 × 20 (not a multiple: the two calls).
+        for &(h, w, f) in &[(8usize, 512usize, 4usize), (36, 20, 2), (16, 1024, 4)] {
+            let mut rng = Rng::new(70 + w as u64);
+            let mut img: Vec<f32> = (0..h * w).map(|_| (rng.normal() * 3.0 + 1.0) as f32).collect();
+            img[5] = f32::NAN;
+            img[h * w - 3] = f32::NAN;
+            let (mut a, mut b) = (vec![0.0f32; h * w / (f * f)], vec![0.0f32; h * w / (f * f)]);
+            let fused = block_average_and_mean(&img, h, w, f, &mut a, "x").unwrap();
+            let mean = valid_mean(&img, "x").unwrap();
+            block_average(&img, h, w, f, &mut b);
+            assert_eq!((fused.0.to_bits(), fused.1), (mean.0.to_bits(), mean.1), "{h}×{w}");
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{h}×{w}");
+            img[7] = f32::INFINITY;
+            assert!(matches!(block_average_and_mean(&img, h, w, f, &mut a, "x"), Err(K2piError::NonFinite { index: 7, .. })));
+        }
     }
 
     #[test]
