@@ -1,8 +1,14 @@
 //! A criterion measurement of the calling thread's CPU time (the shared 2-core machine runs
 //! other engineers' simulations: the wall clock also counts the time they held the core).
-//! Read from `/proc/thread-self/schedstat` (its first field is the thread's run time in ns,
-//! the live value); no `unsafe`, no extra crate. Linux only: elsewhere it panics at the
-//! first reading, which is a benchmark, not library code.
+//! Read from `/proc/thread-self/schedstat` (its first field is the thread's run time in ns);
+//! no `unsafe`, no extra crate. Linux only: elsewhere it panics at the first reading, which is
+//! a benchmark, not library code.
+//!
+//! Resolution: on this project's machine the value advances at scheduler ticks (4 ms) while
+//! the thread runs, so one sample must span many ticks. Benches using this clock keep
+//! criterion's samples long (`sample_size(10)` in `slam_step`; `--sample-size 10` on the command
+//! line for `slam`, as `scripts/measure.sh` does): with 100 short samples some read zero and
+//! criterion stops with "took zero time per iteration".
 
 use criterion::Throughput;
 use criterion::measurement::{Measurement, ValueFormatter};
