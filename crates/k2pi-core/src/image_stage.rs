@@ -1882,6 +1882,37 @@ mod tests {
     }
     }
 
+    /// What one cell of an integration is, checked against the naive f64 sums.
+    pub(super) enum NaiveCell {
+        /// The naive mask sum is within 1e-4 of the 0.5 validity threshold: either answer is right.
+        Threshold,
+        /// A valid cell: the mean's error in dB against the naive mean.
+        Valid(f64),
+        /// An empty cell (checked: the mean is NaN).
+        Empty,
+    }
+
+    /// Checks cell `k` of an integration (power sum, mask sum, mean dB) against the naive sums
+    /// `ns`, `nc` of [`naive_sums`]: the sums within 1e-5 relative (plus 1e-5 absolute) and,
+    /// away from the validity threshold, the mean within 5e-4 dB of the naive mean or the cell
+    /// empty where the naive mask sum is ≤ 0.5. `what` names the case in the messages.
+    pub(super) fn check_cell_against_naive(what: &str, k: usize, sum: f64, mask: f64, db: f32, ns: f64, nc: f64) -> NaiveCell {
+        assert!((sum - ns).abs() <= 1e-5 * (ns + 1.0), "{what} cell {k}: power sum {sum} vs {ns}");
+        assert!((mask - nc).abs() <= 1e-5 * (nc + 1.0), "{what} cell {k}: mask sum {mask} vs {nc}");
+        if (nc - 0.5).abs() < 1e-4 {
+            return NaiveCell::Threshold;
+        }
+        if nc > 0.5 {
+            let truth = 10.0 * (ns.max(1e-30) / nc).log10();
+            let err = (db as f64 - truth).abs();
+            assert!(err < 5e-4, "{what} cell {k}: {db} vs {truth} dB (naive)");
+            NaiveCell::Valid(err)
+        } else {
+            assert!(db.is_nan(), "{what} cell {k}: {db} where the naive mask sum is {nc}");
+            NaiveCell::Empty
+        }
+    }
+
     /// Naive reference of the integration's sums: every output cell of every scan by the
     /// explicit pose algebra in f64 (cell centre in B → A → (col, row)), the four bilinear
     /// taps with 0 outside the image, the valid mask `p > 0` blended alike.
@@ -1981,18 +2012,9 @@ mod tests {
             for k in 0..w * w {
                 let (gs, gc) = (sums[k] as f64, cnts[k] as f64);
                 worst_rel = worst_rel.max((gs - ns[k]).abs() / (ns[k] + 1.0)).max((gc - nc[k]).abs() / (nc[k] + 1.0));
-                assert!((gs - ns[k]).abs() <= 1e-5 * (ns[k] + 1.0), "case {case} cell {k}: sum {gs} vs {}", ns[k]);
-                assert!((gc - nc[k]).abs() <= 1e-5 * (nc[k] + 1.0), "case {case} cell {k}: count {gc} vs {}", nc[k]);
-                if (nc[k] - 0.5).abs() < 1e-4 {
-                    continue; // on the validity threshold: either answer is right
-                }
-                if nc[k] > 0.5 {
+                if let NaiveCell::Valid(err) = check_cell_against_naive(&format!("case {case}"), k, gs, gc, out[k], ns[k], nc[k]) {
                     valid += 1;
-                    let want = 10.0 * (ns[k].max(1e-30) / nc[k]).log10();
-                    worst_db = worst_db.max((out[k] as f64 - want).abs());
-                    assert!((out[k] as f64 - want).abs() < 5e-4, "case {case} cell {k}: {} vs {want} dB", out[k]);
-                } else {
-                    assert!(out[k].is_nan(), "case {case} cell {k}: {} where the naive count is {}", out[k], nc[k]);
+                    worst_db = worst_db.max(err);
                 }
             }
             assert!(valid > w * w / 10, "case {case}: only {valid} valid cells");

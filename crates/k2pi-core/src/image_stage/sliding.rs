@@ -635,7 +635,7 @@ fn shift_plane<T: Copy>(p: &mut [T], w: usize, sx: i64, sy: i64, fill: T) {
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{naive_sums, stage_for_tests};
+    use super::super::tests::{NaiveCell, check_cell_against_naive, naive_sums, stage_for_tests};
     use super::super::{ImageStage, ImageStageConfig};
     use super::*;
     use crate::rng::Rng;
@@ -695,19 +695,14 @@ mod tests {
         let got = integ.mean_db();
         let (mut valid, mut worst) = (0usize, 0.0f64);
         for k in (0..w * w).filter(|&k| select(k)) {
-            assert!((ps[k] as f64 - ns[k]).abs() <= 1e-5 * (ns[k] + 1.0), "{tag} cell {k}: power sum {} vs {}", ps[k], ns[k]);
-            assert!((ms[k] as f64 - nc[k]).abs() <= 1e-5 * (nc[k] + 1.0), "{tag} cell {k}: mask sum {} vs {}", ms[k], nc[k]);
-            if (nc[k] - 0.5).abs() < 1e-4 {
-                continue; // on the validity threshold: either answer is right
-            }
-            if nc[k] > 0.5 {
-                valid += 1;
-                let truth = 10.0 * (ns[k].max(1e-30) / nc[k]).log10();
-                worst = worst.max((got[k] as f64 - truth).abs());
-                assert!((got[k] as f64 - truth).abs() < 5e-4, "{tag} cell {k}: {} vs {truth} dB (naive)", got[k]);
-                assert!((got[k] - want[k]).abs() < 1e-4, "{tag} cell {k}: {} vs {} dB (integrate_into)", got[k], want[k]);
-            } else {
-                assert!(got[k].is_nan() && want[k].is_nan(), "{tag} cell {k}: {} / {} where the naive mask sum is {}", got[k], want[k], nc[k]);
+            match check_cell_against_naive(tag, k, ps[k] as f64, ms[k] as f64, got[k], ns[k], nc[k]) {
+                NaiveCell::Threshold => {}
+                NaiveCell::Valid(err) => {
+                    valid += 1;
+                    worst = worst.max(err);
+                    assert!((got[k] - want[k]).abs() < 1e-4, "{tag} cell {k}: {} vs {} dB (integrate_into)", got[k], want[k]);
+                }
+                NaiveCell::Empty => assert!(want[k].is_nan(), "{tag} cell {k}: integrate_into gives {} where the naive mask sum is {}", want[k], nc[k]),
             }
         }
         (valid, worst)
