@@ -158,22 +158,28 @@ fn integration(c: &mut Criterion) {
     cfg.highpass_sigma_m = 0.0;
     let mut stage = ImageStage::new(&r, cfg).expect("image stage");
     let az: Vec<f64> = (0..360).map(|a| a as f64 * TAU / 360.0).collect();
-    let track = |s: f64| Pose2::new(s, 0.05 * s * s, 0.01 * s);
-    let images: Vec<ScanImage> = scans
-        .iter()
-        .enumerate()
-        .map(|(k, scan)| {
-            let rows: Vec<Pose2> = (0..360).map(|a| track(k as f64 + a as f64 / 360.0)).collect();
-            let mut img = ScanImage::new(1024);
-            stage.scan_image_into(&az, scan, track(k as f64 + 0.5), &rows, &mut img).expect("scan image");
-            img
-        })
-        .collect();
-    let turned: Vec<ScanImage> = images
-        .iter()
-        .enumerate()
-        .map(|(k, img)| img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, (0.2 * (k as f64 - 4.5) / 4.5).to_radians()))))
-        .collect();
+    // Revolution k's scan image along `track` (revolutions → pose), each row at its own pose.
+    let images_along = |stage: &mut ImageStage, track: &dyn Fn(f64) -> Pose2| -> Vec<ScanImage> {
+        scans
+            .iter()
+            .enumerate()
+            .map(|(k, scan)| {
+                let rows: Vec<Pose2> = (0..360).map(|a| track(k as f64 + a as f64 / 360.0)).collect();
+                let mut img = ScanImage::new(1024);
+                stage.scan_image_into(&az, scan, track(k as f64 + 0.5), &rows, &mut img).expect("scan image");
+                img
+            })
+            .collect()
+    };
+    // The same images re-registered with yaw corrections spread over ±0.2°.
+    let turned_copies = |set: &[ScanImage]| -> Vec<ScanImage> {
+        set.iter()
+            .enumerate()
+            .map(|(k, img)| img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, (0.2 * (k as f64 - 4.5) / 4.5).to_radians()))))
+            .collect()
+    };
+    let images = images_along(&mut stage, &|s: f64| Pose2::new(s, 0.05 * s * s, 0.01 * s));
+    let turned = turned_copies(&images);
     let image_from_world = Pose2::new(-grid.centre_x_m, -grid.centre_y_m, 0.0);
     for (name, set) in [("integrate/10_scan_images_1024,c=0.2", &turned), ("integrate/10_scan_images_1024,c=0.2,translations", &images)] {
         let refs: Vec<&ScanImage> = set.iter().collect();
@@ -192,21 +198,8 @@ fn integration(c: &mut Criterion) {
         let yaw = 30f64.to_radians() + 0.3f64.to_radians() * t;
         Pose2::new(4.0 * t * 30f64.to_radians().cos(), 4.0 * t * 30f64.to_radians().sin(), yaw)
     };
-    let drive_images: Vec<ScanImage> = scans
-        .iter()
-        .enumerate()
-        .map(|(k, scan)| {
-            let rows: Vec<Pose2> = (0..360).map(|a| drive(k as f64 + a as f64 / 360.0)).collect();
-            let mut img = ScanImage::new(1024);
-            stage.scan_image_into(&az, scan, drive(k as f64 + 0.5), &rows, &mut img).expect("scan image");
-            img
-        })
-        .collect();
-    let drive_turned: Vec<ScanImage> = drive_images
-        .iter()
-        .enumerate()
-        .map(|(k, img)| img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, (0.2 * (k as f64 - 4.5) / 4.5).to_radians()))))
-        .collect();
+    let drive_images = images_along(&mut stage, &drive);
+    let drive_turned = turned_copies(&drive_images);
     let mid = drive(5.0);
     for (name, set) in [("integrate/sliding_scan_images_per_revolution_1024,c=0.2", &drive_images), ("integrate/sliding_scan_images_per_revolution_1024,c=0.2,yaw_corrections", &drive_turned)] {
         let mut integ = SlidingScanIntegrator::new(1024, 0.2, 10, mid.x_m, mid.y_m).expect("sliding");
