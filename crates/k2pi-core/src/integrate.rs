@@ -372,6 +372,27 @@ pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
     }
 }
 
+/// `ln 10 / 10`: linear power = `exp(dB · DB_K)`.
+const DB_K: f32 = (std::f64::consts::LN_10 / 10.0) as f32;
+
+/// One value of the dB → linear conversions below, polynomial path: `(10^(v/10) clamped to
+/// ≥ f32::MIN_POSITIVE, or 0 where v is not finite; whether v was finite; whether v was in the
+/// polynomial's range)`. `abs() < ∞` is false for NaN and ±∞: one packed compare. Branch-free,
+/// so the callers' loops vectorise.
+#[inline(always)]
+fn db_to_linear_poly(v: f32) -> (f32, bool, bool) {
+    let finite = v.abs() < f32::INFINITY;
+    let t = if finite { v * (DB_K * std::f32::consts::LOG2_E) } else { 0.0 };
+    let e = pow2_poly(t.clamp(-125.0, 125.0));
+    (if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 }, finite, t.abs() <= 125.0)
+}
+
+/// The exact path of the same conversion (libm's exp), for a block with a value out of range.
+#[inline]
+fn db_to_linear_exact(v: f32) -> f32 {
+    if v.is_finite() { (v * DB_K).exp().max(f32::MIN_POSITIVE) } else { 0.0 }
+}
+
 /// `dst[i] = 10^(src[i]/10)` clamped to ≥ `f32::MIN_POSITIVE` where `src[i]` is finite, and 0
 /// where it is not (an empty cell); returns the number of finite values. The empty cells do
 /// not send their block to the exact path (unlike [`exp_scaled_into`] on NaN); a block with a
@@ -379,25 +400,18 @@ pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
 /// reference of [`db_to_linear4`], which the scan images use.)
 #[cfg(test)]
 pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
-    let k = (std::f64::consts::LN_10 / 10.0) as f32;
-    let k2 = k * std::f32::consts::LOG2_E;
     let mut valid = 0usize;
     for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
         let mut ok = true;
-        let mut n_ok = 0u32;
         for (d, &v) in d.iter_mut().zip(s) {
-            // `abs() < ∞` is false for NaN and ±∞: one packed compare.
-            let finite = v.abs() < f32::INFINITY;
-            let t = if finite { v * k2 } else { 0.0 };
-            ok &= t.abs() <= 125.0;
-            let e = pow2_poly(t.clamp(-125.0, 125.0));
-            *d = if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 };
-            n_ok += finite as u32;
+            let (e, finite, in_range) = db_to_linear_poly(v);
+            *d = e;
+            ok &= in_range;
+            valid += finite as usize;
         }
-        valid += n_ok as usize;
         if !ok {
             for (d, &v) in d.iter_mut().zip(s) {
-                *d = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+                *d = db_to_linear_exact(v);
             }
         }
     }
@@ -408,24 +422,18 @@ pub(crate) fn db_to_linear_valid(dst: &mut [f32], src: &[f32]) -> usize {
 /// range, then libm's exp for the 4), and how many were finite.
 #[inline(always)]
 pub(crate) fn db_to_linear4(v: [f32; 4]) -> ([f32; 4], u32) {
-    let k = (std::f64::consts::LN_10 / 10.0) as f32;
-    let k2 = k * std::f32::consts::LOG2_E;
     let mut ok = true;
     let mut n_ok = 0u32;
     let mut d = [0.0f32; 4];
     for l in 0..4 {
-        let x = v[l];
-        let finite = x.abs() < f32::INFINITY;
-        let t = if finite { x * k2 } else { 0.0 };
-        ok &= t.abs() <= 125.0;
-        let e = pow2_poly(t.clamp(-125.0, 125.0));
-        d[l] = if finite { e.max(f32::MIN_POSITIVE) } else { 0.0 };
+        let (e, finite, in_range) = db_to_linear_poly(v[l]);
+        d[l] = e;
+        ok &= in_range;
         n_ok += finite as u32;
     }
     if !ok {
         for l in 0..4 {
-            let x = v[l];
-            d[l] = if x.is_finite() { (x * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+            d[l] = db_to_linear_exact(v[l]);
         }
     }
     (d, n_ok)
@@ -434,27 +442,22 @@ pub(crate) fn db_to_linear4(v: [f32; 4]) -> ([f32; 4], u32) {
 /// [`db_to_linear_valid`] in place (the same blocks of 64, so the same values on the same
 /// slice).
 pub(crate) fn db_to_linear_in_place(xs: &mut [f32]) -> usize {
-    let k = (std::f64::consts::LN_10 / 10.0) as f32;
-    let k2 = k * std::f32::consts::LOG2_E;
     let mut valid = 0usize;
     for d in xs.chunks_mut(BLOCK) {
         let mut ok = true;
         let mut n_ok = 0u32;
         let mut exact = [0.0f32; BLOCK];
         for (x, e) in d.iter_mut().zip(exact.iter_mut()) {
-            let v = *x;
-            *e = v;
-            let finite = v.abs() < f32::INFINITY;
-            let t = if finite { v * k2 } else { 0.0 };
-            ok &= t.abs() <= 125.0;
-            let p = pow2_poly(t.clamp(-125.0, 125.0));
-            *x = if finite { p.max(f32::MIN_POSITIVE) } else { 0.0 };
+            *e = *x;
+            let (p, finite, in_range) = db_to_linear_poly(*x);
+            *x = p;
+            ok &= in_range;
             n_ok += finite as u32;
         }
         valid += n_ok as usize;
         if !ok {
             for (x, &v) in d.iter_mut().zip(exact.iter()) {
-                *x = if v.is_finite() { (v * k).exp().max(f32::MIN_POSITIVE) } else { 0.0 };
+                *x = db_to_linear_exact(v);
             }
         }
     }
