@@ -450,25 +450,21 @@ impl RangeProcessor {
             }
         }
         let scale = if x.is_complex() { self.scale_complex } else { self.scale_real };
-        let conj = match shift {
-            Shift::None if !x.is_complex() => {
+        let (c, ph) = (&mut s.cbuf[..n], &s.phasor[..n]);
+        match (shift, x.is_complex()) {
+            (Shift::None, false) => {
                 s.real_in[n..].fill(0.0);
                 self.r2c
                     .process_with_scratch(&mut s.real_in, &mut s.spec, &mut s.fft_scratch)
                     .map_err(|e| K2piError::numerical("real FFT", e.to_string()))?;
                 return Ok((false, scale));
             }
-            Shift::None => None,
-            Shift::Phasor { conjugate } => Some(conjugate),
-        };
-        let (c, ph) = (&mut s.cbuf[..n], &s.phasor[..n]);
-        match (x.is_complex(), conj) {
-            (true, None) => c.copy_from_slice(&s.ywin[..n]),
-            (true, Some(false)) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * *p),
-            (true, Some(true)) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * p.conj()),
+            (Shift::None, true) => c.copy_from_slice(&s.ywin[..n]),
+            (Shift::Phasor { conjugate: false }, true) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * *p),
+            (Shift::Phasor { conjugate: true }, true) => c.iter_mut().zip(&s.ywin[..n]).zip(ph).for_each(|((c, y), p)| *c = *y * p.conj()),
             // Real samples times a phasor: two products, not a complex multiplication.
-            (false, Some(false)) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, r * p.im)),
-            (false, _) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, -(r * p.im))),
+            (Shift::Phasor { conjugate: false }, false) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, r * p.im)),
+            (Shift::Phasor { conjugate: true }, false) => c.iter_mut().zip(&s.real_in[..n]).zip(ph).for_each(|((c, &r), p)| *c = Complex32::new(r * p.re, -(r * p.im))),
         }
         s.cbuf[n..].fill(Complex32::new(0.0, 0.0));
         self.c2c.process_with_scratch(&mut s.cbuf, &mut s.fft_scratch);
