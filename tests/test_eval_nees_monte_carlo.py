@@ -31,9 +31,11 @@ def test_chi2_quantile_and_cdf_match_scipy(dof: int) -> None:
 
 
 def test_bounds_are_the_chi2_region_of_the_run_average() -> None:
-    # Single run: the constants the per-run NEES has always used.
-    assert nees_bounds(3) == pytest.approx((CHI2_3_LO, CHI2_3_HI), abs=1e-3)
-    assert nees_bounds(2) == pytest.approx((CHI2_2_LO, CHI2_2_HI), abs=1e-3)
+    # Single run: the per-run NEES's constants (now computed by nees_bounds) are the printed
+    # tables' values and scipy's.
+    assert (CHI2_3_LO, CHI2_3_HI) == nees_bounds(3) == pytest.approx((0.2158, 9.348), abs=1e-3)
+    assert (CHI2_2_LO, CHI2_2_HI) == nees_bounds(2) == pytest.approx((0.0506, 7.378), abs=1e-3)
+    assert nees_bounds(3) == pytest.approx((chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)), rel=1e-10)
     # M runs: χ²_{nM}(α/2) / M, χ²_{nM}(1 − α/2) / M (8 runs of a 3-DoF pose: 1.55, 4.92).
     for m in (2, 8, 16):
         lo, hi = nees_bounds(3, m)

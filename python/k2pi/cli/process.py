@@ -41,9 +41,10 @@ from typing import Any
 import numpy as np
 
 from k2pi.errors import InvalidInputError
+from k2pi.evaluation import nees_bounds
 
-CHI2_3_LO, CHI2_3_HI = 0.2158, 9.348  # two-sided 95 % bounds of χ²₃
-CHI2_2_LO, CHI2_2_HI = 0.0506, 7.378  # two-sided 95 % bounds of χ²₂
+CHI2_3_LO, CHI2_3_HI = nees_bounds(3)  # two-sided 95 % bounds of χ²₃ (0.2158, 9.348)
+CHI2_2_LO, CHI2_2_HI = nees_bounds(2)  # two-sided 95 % bounds of χ²₂ (0.0506, 7.378)
 #: Results kept in memory by ``k2pi process`` / ``k2pi live`` (the rest are in ``steps.jsonl``).
 KEEP_RESULTS = 10
 STEP_LOG = "steps.jsonl"
