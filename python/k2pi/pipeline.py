@@ -789,23 +789,19 @@ class ScanSlam:
                 out[i] = u[c]
                 continue
             out[i] = fit[0]
-            if infl > 0:
-                sides = [f for f in (_line_fit(all_t[a:c + 1] - all_t[c], u[a:c + 1], 4), _line_fit(all_t[c:b] - all_t[c], u[c:b], 4)) if f is not None]
-                if sides:
-                    best = min(sides, key=lambda f: f[1])
-                    if fit[1] > infl * max(best[1], 1e-12):
-                        dev[i] = abs(fit[0] - best[0])
-            if kink > 0:
+            if infl > 0 or kink > 0:
                 # A turn starting or ending inside the window (a kink in the heading): a line
                 # through it is off at the centre by ≈ ω·h/4 (3° for a 24°/s turn starting at
-                # the reading, h = 0.6 s; measured: +2.5-3.3° at each turn onset of park). Then
-                # the one-sided fit on the straight side: taken when the centred fit's residual
-                # variance is `compass_kink_ratio` times the better side's (an F-test).
+                # the reading, h = 0.6 s; measured: +2.5-3.3° at each turn onset of park). The
+                # one-sided fit on the straight side tells it: an F-test of the centred fit's
+                # residual variance against the better side's, at each option's ratio.
                 sides = [f for f in (_line_fit(all_t[a:c + 1] - all_t[c], u[a:c + 1], 4), _line_fit(all_t[c:b] - all_t[c], u[c:b], 4)) if f is not None]
                 if sides:
                     best = min(sides, key=lambda f: f[1])
-                    if fit[1] > kink * max(best[1], 1e-12):
-                        out[i] = best[0]
+                    if infl > 0 and fit[1] > infl * max(best[1], 1e-12):
+                        dev[i] = abs(fit[0] - best[0])  # ekf.kink_inflation_ratio: the variance
+                    if kink > 0 and fit[1] > kink * max(best[1], 1e-12):
+                        out[i] = best[0]  # ekf.compass_kink_ratio: take the one-sided fit
         self._compass_hist_t = all_t[-k:].copy()
         self._compass_hist_h = raw[-k:].copy()
         if infl > 0:
