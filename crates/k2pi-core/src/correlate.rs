@@ -285,6 +285,180 @@ fn slice_max(v: &[f32]) -> f32 {
     m
 }
 
+/// Lanes of the spectral reductions: lane `l` of a column sum runs over the elements
+/// `i ≡ l (mod TAYLOR_LANES)` in order; the caller sums the lanes in f64 afterwards.
+const TAYLOR_LANES: usize = 8;
+
+/// Elements per block of the lane kernels (a multiple of `TAYLOR_LANES`, so that an element
+/// stays in its lane; the blocks' temporaries stay in L1).
+const LANE_BLOCK: usize = 256;
+
+/// `acc[l] += a[i]` over the lanes (`a.len()` a multiple of `TAYLOR_LANES`).
+#[inline(always)]
+fn lanes_add(acc: &mut [f32; TAYLOR_LANES], a: &[f32]) {
+    for a8 in a.as_chunks::<TAYLOR_LANES>().0 {
+        for l in 0..TAYLOR_LANES {
+            acc[l] += a8[l];
+        }
+    }
+}
+
+/// `acc[l] += o[i]·a[i]` over the lanes.
+#[inline(always)]
+fn lanes_add_mul(acc: &mut [f32; TAYLOR_LANES], o: &[f32], a: &[f32]) {
+    for (o8, a8) in o.as_chunks::<TAYLOR_LANES>().0.iter().zip(a.as_chunks::<TAYLOR_LANES>().0) {
+        for l in 0..TAYLOR_LANES {
+            acc[l] += o8[l] * a8[l];
+        }
+    }
+}
+
+/// `acc[l] += o[i]·(o[i]·a[i])` over the lanes.
+#[inline(always)]
+fn lanes_add_mul2(acc: &mut [f32; TAYLOR_LANES], o: &[f32], a: &[f32]) {
+    for (o8, a8) in o.as_chunks::<TAYLOR_LANES>().0.iter().zip(a.as_chunks::<TAYLOR_LANES>().0) {
+        for l in 0..TAYLOR_LANES {
+            acc[l] += o8[l] * (o8[l] * a8[l]);
+        }
+    }
+}
+
+/// The column reduction of [`Correlator::spectral_taylor`]: with `u = x·p` (complex,
+/// `x = xr + i·xi`, `p = pr + i·pi`) and `o = om`, per lane
+/// `[Σ u.re, Σ u.im, Σ o·u.re, Σ o·u.im, Σ o·(o·u.re), Σ o·(o·u.im)]` over the whole chunks
+/// of `TAYLOR_LANES` (the caller handles the remainder).
+///
+/// Speed: `u` is formed for a block of elements first (an element-wise loop, which the
+/// compiler vectorises), then each sum runs as its own lane reduction over the block: one
+/// 8-lane accumulator at a time is what the compiler vectorises across the lanes (six at
+/// once, it packed across the six sums with scalar loads, the largest cost of a 1024² phase
+/// correlation). Same operations on the same lanes in the same order as the one-pass
+/// definition ([`taylor_lanes_scalar`], tested bit for bit).
+fn taylor_lanes(xr: &[f32], xi: &[f32], pr: &[f32], pi: &[f32], om: &[f32]) -> [[f32; TAYLOR_LANES]; 6] {
+    let n = xr.len().min(xi.len()).min(pr.len()).min(pi.len()).min(om.len()) / TAYLOR_LANES * TAYLOR_LANES;
+    let mut acc = [[0.0f32; TAYLOR_LANES]; 6];
+    let (mut ur, mut ui) = ([0.0f32; LANE_BLOCK], [0.0f32; LANE_BLOCK]);
+    let mut i0 = 0;
+    while i0 < n {
+        let m = LANE_BLOCK.min(n - i0);
+        let span = i0..i0 + m;
+        let (ur, ui) = (&mut ur[..m], &mut ui[..m]);
+        for ((((r, i), &x), &y), (&p, &q)) in
+            ur.iter_mut().zip(ui.iter_mut()).zip(&xr[span.clone()]).zip(&xi[span.clone()]).zip(pr[span.clone()].iter().zip(&pi[span.clone()]))
+        {
+            *r = x * p - y * q;
+            *i = x * q + y * p;
+        }
+        let o = &om[span];
+        let [a0, a1, a2, a3, a4, a5] = &mut acc;
+        lanes_add(a0, ur);
+        lanes_add(a1, ui);
+        lanes_add_mul(a2, o, ur);
+        lanes_add_mul(a3, o, ui);
+        lanes_add_mul2(a4, o, ur);
+        lanes_add_mul2(a5, o, ui);
+        i0 += m;
+    }
+    acc
+}
+
+/// The column reduction of [`Correlator::rotation_terms`]: with `β = b·p` (complex), per lane
+/// `[Σ Re(conj g₁·β), Σ Im(conj g₁·β), Σ o·Re(conj g₁·β), Σ o·Im(conj g₁·β), Σ Re(conj g₂·β),
+/// Σ Im(conj g₂·β)]` (`g₁ = g[0] + i·g[1]`, `g₂ = g[2] + i·g[3]`, `p = q[0] + i·q[1]`,
+/// `o = q[2]`) over the whole chunks of `TAYLOR_LANES`; blocked as [`taylor_lanes`]
+/// (definition: [`rotation_lanes_scalar`], tested bit for bit).
+fn rotation_lanes(b: &[Complex32], g: [&[f32]; 4], q: [&[f32]; 3]) -> [[f32; TAYLOR_LANES]; 6] {
+    let [g1r, g1i, g2r, g2i] = g;
+    let [pr, pi, om] = q;
+    let n = [g1r.len(), g1i.len(), g2r.len(), g2i.len(), pr.len(), pi.len(), om.len()].into_iter().fold(b.len(), usize::min);
+    let n = n / TAYLOR_LANES * TAYLOR_LANES;
+    let mut acc = [[0.0f32; TAYLOR_LANES]; 6];
+    let mut t = [[0.0f32; LANE_BLOCK]; 4];
+    let mut i0 = 0;
+    while i0 < n {
+        let m = LANE_BLOCK.min(n - i0);
+        let span = i0..i0 + m;
+        let [ur, ui, vr, vi] = &mut t;
+        let (ur, ui, vr, vi) = (&mut ur[..m], &mut ui[..m], &mut vr[..m], &mut vi[..m]);
+        let pq = pr[span.clone()].iter().zip(&pi[span.clone()]);
+        let g1 = g1r[span.clone()].iter().zip(&g1i[span.clone()]);
+        let g2 = g2r[span.clone()].iter().zip(&g2i[span.clone()]);
+        for (((((r, i), (r2, i2)), bb), (&p, &s)), ((&ar, &ai), (&cr, &ci))) in ur
+            .iter_mut()
+            .zip(ui.iter_mut())
+            .zip(vr.iter_mut().zip(vi.iter_mut()))
+            .zip(&b[span.clone()])
+            .zip(pq)
+            .zip(g1.zip(g2))
+        {
+            let (re, im) = (bb.re, bb.im);
+            let br = re * p - im * s;
+            let bi = re * s + im * p;
+            *r = ar * br + ai * bi;
+            *i = ar * bi - ai * br;
+            *r2 = cr * br + ci * bi;
+            *i2 = cr * bi - ci * br;
+        }
+        let o = &om[span];
+        let [a0, a1, a2, a3, a4, a5] = &mut acc;
+        lanes_add(a0, ur);
+        lanes_add(a1, ui);
+        lanes_add_mul(a2, o, ur);
+        lanes_add_mul(a3, o, ui);
+        lanes_add(a4, vr);
+        lanes_add(a5, vi);
+        i0 += m;
+    }
+    acc
+}
+
+/// The one-pass definition of [`taylor_lanes`] (the reference of its test).
+#[cfg(test)]
+fn taylor_lanes_scalar(xr: &[f32], xi: &[f32], pr: &[f32], pi: &[f32], om: &[f32]) -> [[f32; TAYLOR_LANES]; 6] {
+    const L: usize = TAYLOR_LANES;
+    let mut acc = [[0.0f32; L]; 6];
+    let n = xr.len() / L * L;
+    for i in 0..n {
+        let l = i % L;
+        let ur = xr[i] * pr[i] - xi[i] * pi[i];
+        let ui = xr[i] * pi[i] + xi[i] * pr[i];
+        let our = om[i] * ur;
+        let oui = om[i] * ui;
+        acc[0][l] += ur;
+        acc[1][l] += ui;
+        acc[2][l] += our;
+        acc[3][l] += oui;
+        acc[4][l] += om[i] * our;
+        acc[5][l] += om[i] * oui;
+    }
+    acc
+}
+
+/// The one-pass definition of [`rotation_lanes`] (the reference of its test).
+#[cfg(test)]
+fn rotation_lanes_scalar(b: &[Complex32], g: [&[f32]; 4], q: [&[f32]; 3]) -> [[f32; TAYLOR_LANES]; 6] {
+    const L: usize = TAYLOR_LANES;
+    let [g1r, g1i, g2r, g2i] = g;
+    let [pr, pi, om] = q;
+    let mut acc = [[0.0f32; L]; 6];
+    let n = b.len() / L * L;
+    for i in 0..n {
+        let l = i % L;
+        let (re, im) = (b[i].re, b[i].im);
+        let br = re * pr[i] - im * pi[i];
+        let bi = re * pi[i] + im * pr[i];
+        let ur = g1r[i] * br + g1i[i] * bi;
+        let ui = g1r[i] * bi - g1i[i] * br;
+        acc[0][l] += ur;
+        acc[1][l] += ui;
+        acc[2][l] += om[i] * ur;
+        acc[3][l] += om[i] * ui;
+        acc[4][l] += g2r[i] * br + g2i[i] * bi;
+        acc[5][l] += g2r[i] * bi - g2i[i] * br;
+    }
+    acc
+}
+
 impl Correlator {
     /// A correlator for `height × width` images.
     pub fn new(height: usize, width: usize, cfg: CorrelatorConfig) -> Result<Self> {
@@ -902,7 +1076,7 @@ impl Correlator {
             self.phasor_y_im[k] = s as f32;
         }
         let (mut s1, mut s1y, mut s1x, mut s2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        const L: usize = 8;
+        const L: usize = TAYLOR_LANES;
         let chunks = h / L;
         for kx in 0..wc {
             let weight = if kx == 0 || (w % 2 == 0 && kx == w / 2) { 1.0 } else { 2.0 };
@@ -915,42 +1089,12 @@ impl Correlator {
             let (g2r, g2i) = (&self.rot_planar[2][span.clone()], &self.rot_planar[3][span.clone()]);
             let b = &self.cur_spec[span];
             // Z = Σ_ky conj(G)·B·e^{iω_y t_y} (and ω_y-weighted for ∂/∂t_y), in L lanes.
-            let mut acc = [[0.0f32; L]; 6];
             let n8 = chunks * L;
-            // Small lane loops (one large loop body is neither unrolled nor vectorised); the
-            // same operations in the same order per lane.
-            for (((((((b8, ar8), ai8), cr8), ci8), pr8), pi8), om8) in b[..n8]
-                .chunks_exact(L)
-                .zip(g1r[..n8].chunks_exact(L))
-                .zip(g1i[..n8].chunks_exact(L))
-                .zip(g2r[..n8].chunks_exact(L))
-                .zip(g2i[..n8].chunks_exact(L))
-                .zip(self.phasor_y_re[..n8].chunks_exact(L))
-                .zip(self.phasor_y_im[..n8].chunks_exact(L))
-                .zip(self.omega_y[..n8].chunks_exact(L))
-            {
-                let (mut br, mut bi) = ([0.0f32; L], [0.0f32; L]);
-                for l in 0..L {
-                    let (re, im) = (b8[l].re, b8[l].im);
-                    br[l] = re * pr8[l] - im * pi8[l];
-                    bi[l] = re * pi8[l] + im * pr8[l];
-                }
-                let (mut ur, mut ui) = ([0.0f32; L], [0.0f32; L]);
-                for l in 0..L {
-                    ur[l] = ar8[l] * br[l] + ai8[l] * bi[l];
-                    ui[l] = ar8[l] * bi[l] - ai8[l] * br[l];
-                }
-                for l in 0..L {
-                    acc[0][l] += ur[l];
-                    acc[1][l] += ui[l];
-                    acc[2][l] += om8[l] * ur[l];
-                    acc[3][l] += om8[l] * ui[l];
-                }
-                for l in 0..L {
-                    acc[4][l] += cr8[l] * br[l] + ci8[l] * bi[l];
-                    acc[5][l] += cr8[l] * bi[l] - ci8[l] * br[l];
-                }
-            }
+            let acc = rotation_lanes(
+                &b[..n8],
+                [&g1r[..n8], &g1i[..n8], &g2r[..n8], &g2i[..n8]],
+                [&self.phasor_y_re[..n8], &self.phasor_y_im[..n8], &self.omega_y[..n8]],
+            );
             let mut z = [0.0f64; 6];
             for (zi, lanes) in z.iter_mut().zip(&acc) {
                 *zi = lanes.iter().map(|&v| v as f64).sum();
@@ -1012,7 +1156,7 @@ impl Correlator {
         let mut hxy = 0.0f64;
         let mut gy = 0.0f64;
         let mut gx = 0.0f64;
-        const L: usize = 8;
+        const L: usize = TAYLOR_LANES;
         let chunks = h / L;
         let (pr_all, pi_all, om_all) = (&self.phasor_y_re[..chunks * L], &self.phasor_y_im[..chunks * L], &self.omega_y[..chunks * L]);
         for kx in 0..wc {
@@ -1024,33 +1168,7 @@ impl Correlator {
             let xi_col = &self.cross_im[kx * h..(kx + 1) * h];
             // Column sums Z_m = Σ_ky ω_yᵐ · X · e^{iω_y t_y} (m = 0, 1, 2), in L lanes so that
             // the reduction vectorises; the column's e^{iω_x t_x} is applied once afterwards.
-            let mut acc = [[0.0f32; L]; 6];
-            for ((((xr8, xi8), pr8), pi8), om8) in xr_col[..chunks * L]
-                .chunks_exact(L)
-                .zip(xi_col[..chunks * L].chunks_exact(L))
-                .zip(pr_all.chunks_exact(L))
-                .zip(pi_all.chunks_exact(L))
-                .zip(om_all.chunks_exact(L))
-            {
-                // Small lane loops, as in `rotation_terms` (same operations, same order).
-                let (mut ur, mut ui) = ([0.0f32; L], [0.0f32; L]);
-                for l in 0..L {
-                    let (xr, xi) = (xr8[l], xi8[l]);
-                    ur[l] = xr * pr8[l] - xi * pi8[l];
-                    ui[l] = xr * pi8[l] + xi * pr8[l];
-                }
-                for l in 0..L {
-                    let oy = om8[l];
-                    let our = oy * ur[l];
-                    let oui = oy * ui[l];
-                    acc[0][l] += ur[l];
-                    acc[1][l] += ui[l];
-                    acc[2][l] += our;
-                    acc[3][l] += oui;
-                    acc[4][l] += oy * our;
-                    acc[5][l] += oy * oui;
-                }
-            }
+            let acc = taylor_lanes(&xr_col[..chunks * L], &xi_col[..chunks * L], pr_all, pi_all, om_all);
             let mut z = [0.0f64; 6];
             for (zi, lanes) in z.iter_mut().zip(&acc) {
                 *zi = lanes.iter().map(|&v| v as f64).sum();
@@ -2291,6 +2409,24 @@ mod tests {
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{h}×{w}");
             img[7] = f32::INFINITY;
             assert!(matches!(block_average_and_mean(&img, h, w, f, &mut a, "x"), Err(K2piError::NonFinite { index: 7, .. })));
+        }
+    }
+
+    #[test]
+    fn lane_kernels_equal_their_scalar_definition() {
+        // The blocked kernels of the Newton and rotation-term passes against their one-pass
+        // definitions, bit for bit: lengths below, at and across the block size, and with a
+        // remainder that is not a whole chunk (ignored by both).
+        let mut rng = Rng::new(77);
+        for &n in &[8usize, 24, LANE_BLOCK, LANE_BLOCK + 8, 3 * LANE_BLOCK + 13, 1030] {
+            let mut v = |s: f64| -> Vec<f32> { (0..n).map(|_| (s * rng.normal()) as f32).collect() };
+            let (xr, xi, pr, pi, om) = (v(300.0), v(300.0), v(1.0), v(1.0), v(3.0));
+            let (g1r, g1i, g2r, g2i) = (v(50.0), v(50.0), v(900.0), v(900.0));
+            let b: Vec<Complex32> = xr.iter().zip(&xi).map(|(&r, &i)| Complex32::new(r, i)).collect();
+            let bits = |a: [[f32; TAYLOR_LANES]; 6]| a.map(|r| r.map(f32::to_bits));
+            assert_eq!(bits(taylor_lanes(&xr, &xi, &pr, &pi, &om)), bits(taylor_lanes_scalar(&xr, &xi, &pr, &pi, &om)), "taylor n={n}");
+            let (g, q) = ([&g1r[..], &g1i, &g2r, &g2i], [&pr[..], &pi, &om]);
+            assert_eq!(bits(rotation_lanes(&b, g, q)), bits(rotation_lanes_scalar(&b, g, q)), "rotation n={n}");
         }
     }
 
