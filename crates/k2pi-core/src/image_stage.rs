@@ -198,12 +198,27 @@ impl ScanImage {
 
     /// Recomputes `valid_runs` / `run_rows` from the image (cells outside `spans` are 0).
     /// Blocks of 16 cells that are all valid or all empty are decided by one count.
+    #[cfg(test)]
     fn index_valid_runs(&mut self) {
+        self.index_valid_runs_known(None);
+    }
+
+    /// [`ScanImage::index_valid_runs`], where `known` may say for some rows what their runs
+    /// are ([`KnownRuns`]); the other rows are scanned.
+    fn index_valid_runs_known(&mut self, known: Option<KnownRuns<'_>>) {
         let w = self.width;
         self.valid_runs.clear();
         self.run_rows.clear();
         self.run_rows.push(0);
         for (y, row) in self.linear.chunks_exact(w).enumerate() {
+            if let Some(KnownRuns { runs, run_rows, full }) = known
+                && let (Some(true), Some(&a), Some(&b)) = (full.get(y), run_rows.get(y), run_rows.get(y + 1))
+                && let Some(r) = runs.get(a as usize..b as usize)
+            {
+                self.valid_runs.extend_from_slice(r);
+                self.run_rows.push(self.valid_runs.len() as u32);
+                continue;
+            }
             let (lo, hi) = self.spans.get(y).map_or((0, 0), |&(a, b)| (a as usize, (b as usize).min(w)));
             let mut open: Option<usize> = None;
             let mut j = lo;
@@ -270,6 +285,16 @@ impl ScanImage {
     pub fn valid_cells(&self) -> usize {
         self.valid_cells
     }
+}
+
+/// Rows whose valid runs are known without scanning them: for a row `y` with `full[y]`, the
+/// cells holding data are exactly the plan's, whose maximal runs (the layout of
+/// `ScanImage::valid_runs`) are `runs[run_rows[y]..run_rows[y + 1]]`.
+#[derive(Debug, Clone, Copy)]
+struct KnownRuns<'a> {
+    runs: &'a [(u32, u32)],
+    run_rows: &'a [u32],
+    full: &'a [bool],
 }
 
 /// Time of each row of the revolution's polar grid (see the module docs) into `out`
@@ -352,6 +377,17 @@ pub struct ImageStage {
     spans: Vec<(u32, u32)>,
     /// The farthest valid cell centre of the plan from the image centre (cells).
     reach_px: f64,
+    /// Per output row of the last integration, the columns `lo..hi` outside which no scan
+    /// reached (empty cells): the per-cell passes after the warps skip the rest.
+    extents: Vec<(u32, u32)>,
+    /// Every row's extent the whole row (the reference of the extents; tests only).
+    full_extents: bool,
+    /// The plan's valid cells as maximal runs per image row (the layout of
+    /// `ScanImage::valid_runs`), and per image row whether the last scan image filled all of
+    /// its plan cells (then its runs are these).
+    plan_runs: Vec<(u32, u32)>,
+    plan_run_rows: Vec<u32>,
+    full_rows: Vec<bool>,
 }
 
 impl ImageStage {
@@ -382,6 +418,42 @@ impl ImageStage {
                 len -= take;
             }
         });
+        // The plan's runs per row, sorted and merged where they touch.
+        let mut by_row: Vec<(usize, u32, u32)> = Vec::new();
+        plan.for_each_valid_run(|mut start, mut len| {
+            while len > 0 {
+                let (row, col) = (start / w, start % w);
+                let take = len.min(w - col);
+                by_row.push((row, col as u32, (col + take) as u32));
+                start += take;
+                len -= take;
+            }
+        });
+        by_row.sort_unstable();
+        let mut plan_runs: Vec<(u32, u32)> = Vec::with_capacity(by_row.len());
+        let mut plan_run_rows = vec![0u32; w + 1];
+        // plan_run_rows[y] = where row y's runs start (rows before the first run start at 0).
+        let mut cur_row = 0usize;
+        for &(row, a, b) in &by_row {
+            while cur_row < row.min(w) {
+                cur_row += 1;
+                if let Some(r) = plan_run_rows.get_mut(cur_row) {
+                    *r = plan_runs.len() as u32;
+                }
+            }
+            let row_start = plan_run_rows.get(cur_row).copied().unwrap_or(0) as usize;
+            let n = plan_runs.len();
+            match plan_runs.last_mut() {
+                Some(last) if n > row_start && last.1 == a => last.1 = b,
+                _ => plan_runs.push((a, b)),
+            }
+        }
+        while cur_row < w {
+            cur_row += 1;
+            if let Some(r) = plan_run_rows.get_mut(cur_row) {
+                *r = plan_runs.len() as u32;
+            }
+        }
         let c = (w as f64 - 1.0) / 2.0;
         let mut reach_px = 0.0f64;
         for (row, s) in spans.iter_mut().enumerate() {
@@ -417,6 +489,11 @@ impl ImageStage {
             blur,
             spans,
             reach_px,
+            extents: Vec::with_capacity(w),
+            full_extents: false,
+            plan_runs,
+            plan_run_rows,
+            full_rows: vec![false; w],
         })
     }
 
@@ -564,13 +641,15 @@ impl ImageStage {
             *out = ScanImage::new(self.cfg.width);
         }
         // Resampled and converted to linear power in one pass (no dB image in between).
-        let valid = self.plan.apply_db_to_linear(&self.comp, &mut out.linear)?;
+        let valid = self.plan.apply_db_to_linear_rows(&self.comp, &mut out.linear, &mut self.full_rows)?;
         out.valid_cells = valid;
         out.world_from_radar = world_from_radar_mid;
         out.radar_from_image = world_from_radar_mid.inverse().compose(&world_from_image);
         out.spans.clone_from(&self.spans);
         out.reach_px = self.reach_px;
-        out.index_valid_runs();
+        // The rows whose plan cells all received data have the plan's runs; the rest are scanned.
+        let known = (!self.per_bin_gather).then_some(KnownRuns { runs: &self.plan_runs, run_rows: &self.plan_run_rows, full: &self.full_rows });
+        out.index_valid_runs_known(known);
         Ok(())
     }
 
@@ -586,29 +665,38 @@ impl ImageStage {
         // The high-pass's decimation runs on each band's dB rows while they are in cache.
         let mut blur = self.blur.take();
         let band_rows = blur.as_ref().map_or(BAND_ROWS, Blur::band_rows);
-        let summed = self.sum_bands(scans, image_from_world, band_rows, |i0, acc, cnt| {
+        let summed = self.sum_bands(scans, image_from_world, band_rows, |i0, acc, cnt, ext| {
             let Some(o_band) = out.get_mut(i0 * w..i0 * w + acc.len()) else { return };
-            // A u32 count and plain compares (the sums are never NaN) keep this loop 4 lanes
-            // wide: a usize count and f32::max's NaN rules made it 2.
-            let mut n_ok = 0u32;
-            for ((o, &a), &c) in o_band.iter_mut().zip(acc.iter()).zip(cnt.iter()) {
-                let ok = c > 0.5;
-                n_ok += ok as u32;
-                let a1 = if a > 1e-30 { a } else { 1e-30 };
-                let c1 = if c > 1e-6 { c } else { 1e-6 };
-                let db = fast_db(a1 / c1);
-                *o = if ok { db } else { f32::NAN };
+            // Only the columns some scan reached (`ext`, per row) can hold data: the rest
+            // are empty without the arithmetic.
+            for (((o_row, a_row), c_row), &(lo, hi)) in o_band.chunks_exact_mut(w).zip(acc.chunks_exact(w)).zip(cnt.chunks_exact(w)).zip(ext) {
+                let (lo, hi) = (lo as usize, (hi as usize).min(w));
+                let (lo, hi) = if lo < hi { (lo, hi) } else { (0, 0) };
+                let (Some(o), Some(a_in), Some(c_in)) = (o_row.get_mut(lo..hi), a_row.get(lo..hi), c_row.get(lo..hi)) else { continue };
+                // A u32 count and plain compares (the sums are never NaN) keep this loop 4
+                // lanes wide: a usize count and f32::max's NaN rules made it 2.
+                let mut n_ok = 0u32;
+                for ((o, &a), &c) in o.iter_mut().zip(a_in).zip(c_in) {
+                    let ok = c > 0.5;
+                    n_ok += ok as u32;
+                    let a1 = if a > 1e-30 { a } else { 1e-30 };
+                    let c1 = if c > 1e-6 { c } else { 1e-6 };
+                    let db = fast_db(a1 / c1);
+                    *o = if ok { db } else { f32::NAN };
+                }
+                valid += n_ok as usize;
+                o_row[..lo].fill(f32::NAN);
+                o_row[hi..].fill(f32::NAN);
             }
-            valid += n_ok as usize;
             if let Some(b) = blur.as_mut() {
-                b.decimate_band(i0, o_band);
+                b.decimate_band(i0, o_band, ext);
             }
         });
         self.blur = blur;
         summed?;
         let floor = self.cfg.floor_db;
         if let Some(blur) = self.blur.as_mut() {
-            blur.highpass(out, &mut self.acc, &mut self.cnt, floor, true);
+            blur.highpass(out, &mut self.acc, &mut self.cnt, floor, true, Some(&self.extents));
         } else if self.cfg.normalise {
             for o in out.iter_mut() {
                 if !o.is_nan() {
@@ -629,7 +717,11 @@ impl ImageStage {
     /// across all scans jumps between 2N pages per row and waits for memory). Where a cell's
     /// four taps are all valid, its mask (exactly 1) is not blended but counted by stretch
     /// ([`FullCounts`]) and added once per band.
-    fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, band_rows: usize, mut per_band: impl FnMut(usize, &[f32], &[f32])) -> Result<()> {
+    ///
+    /// `per_band`'s last argument is, per band row, the output columns `lo..hi` outside
+    /// which no scan added anything (sum and mask sum 0 there); the same extents end up in
+    /// `self.extents` for the whole image.
+    fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, band_rows: usize, mut per_band: impl FnMut(usize, &[f32], &[f32], &[(u32, u32)])) -> Result<()> {
         let w = self.cfg.width;
         if scans.is_empty() {
             return Err(K2piError::Empty { what: "scans".into() });
@@ -652,20 +744,33 @@ impl ImageStage {
         let (Some(acc_band), Some(cnt_band)) = (self.acc.get_mut(..band * w), self.cnt.get_mut(..band * w)) else {
             return Err(K2piError::shape("scratch", format!("{}", band * w), "fewer"));
         };
+        self.extents.clear();
+        self.extents.resize(w, (u32::MAX, 0));
         for i0 in (0..w).step_by(band) {
             let rows = band.min(w - i0);
             let (acc, cnt) = (&mut acc_band[..rows * w], &mut cnt_band[..rows * w]);
             acc.fill(0.0);
             cnt.fill(0.0);
             self.events.clear();
+            let Some(ext) = self.extents.get_mut(i0..i0 + rows) else { break };
             for (s, m) in scans.iter().zip(&self.maps) {
-                for (r, (acc_row, cnt_row)) in acc.chunks_exact_mut(w).zip(cnt.chunks_exact_mut(w)).enumerate() {
+                for (r, ((acc_row, cnt_row), e)) in acc.chunks_exact_mut(w).zip(cnt.chunks_exact_mut(w)).zip(ext.iter_mut()).enumerate() {
                     let mut full = FullCounts { events: &mut self.events, row: r as u64 };
                     warp_row_within(&s.linear, w, Some(s), Some(&mut full), s.reach_px, m, i0 + r, acc_row, cnt_row);
+                    // The columns `warp_row_within` may have touched (its own bounds).
+                    let (ja, jb) = if self.full_extents { (0, w) } else { touched_columns(s, w, m, i0 + r) };
+                    if ja < jb {
+                        *e = (e.0.min(ja as u32), e.1.max(jb as u32));
+                    }
+                }
+            }
+            for e in ext.iter_mut() {
+                if e.0 >= e.1 {
+                    *e = (0, 0);
                 }
             }
             add_full_counts(&mut self.events, cnt, w);
-            per_band(i0, acc, cnt);
+            per_band(i0, acc, cnt, ext);
         }
         Ok(())
     }
@@ -996,6 +1101,13 @@ fn data_columns(spans: &[(u32, u32)], w: usize, m: &AffineMap, i: usize) -> (usi
     let ja = ((lo as f64 - 1.0 - x0) / m.a00).floor() - 1.0;
     let jb = ((hi as f64 - x0) / m.a00).ceil() + 1.0;
     (ja.clamp(0.0, w as f64) as usize, jb.clamp(0.0, w as f64) as usize)
+}
+
+/// The output columns of row `i` outside which [`warp_row_within`] (with `scan` as its
+/// source, as in `ImageStage::sum_bands`) adds nothing: [`data_columns`] on the
+/// small-rotation path, [`disc_columns`] on the per-cell path.
+fn touched_columns(scan: &ScanImage, w: usize, m: &AffineMap, i: usize) -> (usize, usize) {
+    if m.a00 >= SMALL_ROTATION_COS { data_columns(&scan.spans, w, m, i) } else { disc_columns(w, scan.reach_px, m, i) }
 }
 
 /// The output columns `ja..jb` of row `i` whose source point lies within `reach_px + 2`
@@ -1431,7 +1543,8 @@ impl Blur {
     /// The decimation (k > 1) of the fine rows `i0..i0 + band.len() / W` (`i0` and the row
     /// count multiples of k) into the coarse images, while they are in cache; then
     /// [`Blur::highpass`] with `decimated = true` skips its own pass over the image.
-    fn decimate_band(&mut self, i0: usize, band: &[f32]) {
+    /// `ext`: per band row, the columns `lo..hi` outside which the row is empty (NaN).
+    fn decimate_band(&mut self, i0: usize, band: &[f32], ext: &[(u32, u32)]) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
             return;
@@ -1440,14 +1553,19 @@ impl Blur {
         for (q, rows) in band.chunks_exact(k * w).enumerate() {
             let ci = i0 / k + q;
             let (Some(s_row), Some(c_row)) = (self.coarse_a.get_mut(ci * wc..(ci + 1) * wc), self.coarse_b.get_mut(ci * wc..(ci + 1) * wc)) else { return };
-            decimate_row(rows, w, k, s_row, c_row, &mut self.row_s, &mut self.row_c);
+            // The hull of the k rows' extents (an empty cell adds +0 to both sums).
+            let (lo, hi) = ext.get(q * k..(q + 1) * k).unwrap_or(&[]).iter().fold((w, 0), |(a, b), &(lo, hi)| {
+                if lo < hi { (a.min(lo as usize), b.max(hi as usize)) } else { (a, b) }
+            });
+            decimate_row(rows, w, k, (lo, hi), s_row, c_row, &mut self.row_s, &mut self.row_c);
         }
     }
 
     /// `img` (W², dB, NaN = empty) ← `max(img − blur(img·valid)/blur(valid), floor)` on the
     /// valid cells. `fa`, `fb`: W² scratch. `decimated`: the coarse images already hold the
     /// decimation of `img` ([`Blur::decimate_band`] over every row).
-    fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32, decimated: bool) {
+    /// `extents` (if given): per row, the columns `lo..hi` outside which `img` is empty.
+    fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32, decimated: bool, extents: Option<&[(u32, u32)]>) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
             for ((f, wt), &v) in fa.iter_mut().zip(fb.iter_mut()).zip(img.iter()) {
@@ -1483,9 +1601,16 @@ impl Blur {
         }
         for (i, o_row) in img.chunks_exact_mut(w).enumerate() {
             let Some(&(r0, r1, fy)) = self.up.get(i) else { return };
+            // Empty cells stay empty: only the row's extent.
+            let (lo, hi) = match extents.and_then(|e| e.get(i)) {
+                Some(&(lo, hi)) if lo < hi => ((lo as usize).min(w), (hi as usize).min(w)),
+                Some(_) => continue,
+                None => (0, w),
+            };
+            let Some(o_row) = o_row.get_mut(lo..hi) else { continue };
             let (r0, r1) = (r0 as usize * w, r1 as usize * w);
             let (Some(a0), Some(a1), Some(b0), Some(b1)) =
-                (self.hup_a.get(r0..r0 + w), self.hup_a.get(r1..r1 + w), self.hup_b.get(r0..r0 + w), self.hup_b.get(r1..r1 + w))
+                (self.hup_a.get(r0 + lo..r0 + hi), self.hup_a.get(r1 + lo..r1 + hi), self.hup_b.get(r0 + lo..r0 + hi), self.hup_b.get(r1 + lo..r1 + hi))
             else {
                 return;
             };
@@ -1509,20 +1634,26 @@ fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut 
     let wc = w / k;
     for (ci, (s_row, c_row)) in sum.chunks_exact_mut(wc).zip(count.chunks_exact_mut(wc)).enumerate().take(wc) {
         let Some(rows) = img.get(ci * k * w..(ci + 1) * k * w) else { return };
-        decimate_row(rows, w, k, s_row, c_row, rs, rc);
+        decimate_row(rows, w, k, (0, w), s_row, c_row, rs, rc);
     }
 }
 
-/// One coarse row of [`decimate_valid`] from its `k` fine rows `rows` (k·w values).
-fn decimate_row(rows: &[f32], w: usize, k: usize, s_row: &mut [f32], c_row: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
+/// One coarse row of [`decimate_valid`] from its `k` fine rows `rows` (k·w values), whose
+/// cells outside the columns `ext` (`lo..hi`) are empty: they would add +0 to sums that
+/// start at +0 (never −0), so they are skipped.
+#[allow(clippy::too_many_arguments)]
+fn decimate_row(rows: &[f32], w: usize, k: usize, ext: (usize, usize), s_row: &mut [f32], c_row: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
     let wc = w / k;
     let inv = 1.0 / (k * k) as f32;
     let (Some(rs), Some(rc)) = (rs.get_mut(..wc * k), rc.get_mut(..wc * k)) else { return };
     rs.fill(0.0);
     rc.fill(0.0);
+    let (lo, hi) = (ext.0.min(wc * k), ext.1.min(wc * k));
+    let (lo, hi) = if lo < hi { (lo, hi) } else { (0, 0) };
+    let (Some(rs_in), Some(rc_in)) = (rs.get_mut(lo..hi), rc.get_mut(lo..hi)) else { return };
     for r in 0..k {
-        let Some(row) = rows.get(r * w..r * w + wc * k) else { return };
-        for ((s, c), &v) in rs.iter_mut().zip(rc.iter_mut()).zip(row) {
+        let Some(row) = rows.get(r * w + lo..r * w + hi) else { return };
+        for ((s, c), &v) in rs_in.iter_mut().zip(rc_in.iter_mut()).zip(row) {
             let ok = !v.is_nan();
             *s += if ok { v } else { 0.0 };
             *c += if ok { 1.0 } else { 0.0 };
@@ -1543,8 +1674,108 @@ fn reflect(i: isize, n: usize) -> usize {
     (if m < n { m } else { p - 1 - m }) as usize
 }
 
+/// Columns per register block of [`fir2`]: 4 SSE vectors of accumulators.
+const FIR_BLOCK: usize = 16;
+
 /// Separable FIR of the (w, w) image `img` in place (`tmp`: w² scratch, `pad`: ≥ w + 2r).
+/// Per output cell `c0·v + Σ_d c_d·(v₋d + v₊d)`, d = 1..r in order (the kernel is symmetric),
+/// mirror-reflected at the border. Blocks of [`FIR_BLOCK`] output cells keep their sums in
+/// registers over all taps (two loads per tap instead of a load and a store of the sums
+/// too); the same operations in the same order per cell as one pass per tap, so the same
+/// values bit for bit (tested against [`fir2_reference`]).
 fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32]) {
+    let r = taps.len() / 2;
+    let c0 = taps.get(r).copied().unwrap_or(1.0);
+    let (Some(coef), Some(img_all), Some(tmp_all)) = (taps.get(r + 1..), img.get(..w * w), tmp.get_mut(..w * w)) else { return };
+    let nb = w / FIR_BLOCK;
+    // Vertical: tmp row i from the rows reflect(i ± d).
+    for (i, out) in tmp_all.chunks_exact_mut(w).enumerate() {
+        let Some(mid) = img_all.get(i * w..(i + 1) * w) else { return };
+        let row_at = |d: usize| -> (usize, usize) {
+            let up = if d <= i { i - d } else { reflect(i as isize - d as isize, w) };
+            let dn = if i + d < w { i + d } else { reflect((i + d) as isize, w) };
+            (up * w, dn * w)
+        };
+        for b in 0..nb {
+            let j = b * FIR_BLOCK;
+            let Some(v) = block(mid, j) else { return };
+            let mut acc = [0.0f32; FIR_BLOCK];
+            for l in 0..FIR_BLOCK {
+                acc[l] = c0 * v[l];
+            }
+            for (d, &c) in (1..=r).zip(coef) {
+                let (u, n) = row_at(d);
+                let (Some(a), Some(z)) = (block(img_all, u + j), block(img_all, n + j)) else { return };
+                for l in 0..FIR_BLOCK {
+                    acc[l] += c * (a[l] + z[l]);
+                }
+            }
+            if let Some(o) = out.get_mut(j..j + FIR_BLOCK) {
+                o.copy_from_slice(&acc);
+            }
+        }
+        // The columns past the last whole block, one pass per tap.
+        let j0 = nb * FIR_BLOCK;
+        let (Some(o), Some(m)) = (out.get_mut(j0..), mid.get(j0..)) else { return };
+        for (o, &v) in o.iter_mut().zip(m) {
+            *o = c0 * v;
+        }
+        for (d, &c) in (1..=r).zip(coef) {
+            let (u, n) = row_at(d);
+            let (Some(ru), Some(rd)) = (img_all.get(u + j0..u + w), img_all.get(n + j0..n + w)) else { return };
+            for ((o, &a), &b) in o.iter_mut().zip(ru).zip(rd) {
+                *o += c * (a + b);
+            }
+        }
+    }
+    // Horizontal, each row through a reflected, padded copy (only the 2r edge cells need
+    // the reflection).
+    let Some(pad) = pad.get_mut(..w + 2 * r) else { return };
+    for (row, out) in tmp_all.chunks_exact(w).zip(img.chunks_exact_mut(w)) {
+        pad[r..r + w].copy_from_slice(row);
+        for p in (0..r).chain(r + w..w + 2 * r) {
+            pad[p] = row[reflect(p as isize - r as isize, w)];
+        }
+        let pad: &[f32] = pad;
+        for b in 0..nb {
+            let j = b * FIR_BLOCK;
+            let Some(v) = block(pad, r + j) else { return };
+            let mut acc = [0.0f32; FIR_BLOCK];
+            for l in 0..FIR_BLOCK {
+                acc[l] = c0 * v[l];
+            }
+            for (d, &c) in (1..=r).zip(coef) {
+                let (Some(a), Some(z)) = (block(pad, r + j - d), block(pad, r + j + d)) else { return };
+                for l in 0..FIR_BLOCK {
+                    acc[l] += c * (a[l] + z[l]);
+                }
+            }
+            if let Some(o) = out.get_mut(j..j + FIR_BLOCK) {
+                o.copy_from_slice(&acc);
+            }
+        }
+        let j0 = nb * FIR_BLOCK;
+        let (Some(o), Some(m)) = (out.get_mut(j0..), pad.get(r + j0..r + w)) else { return };
+        for (o, &v) in o.iter_mut().zip(m) {
+            *o = c0 * v;
+        }
+        for (d, &c) in (1..=r).zip(coef) {
+            for ((o, &a), &b) in o.iter_mut().zip(&pad[r + j0 - d..r - d + w]).zip(&pad[r + j0 + d..r + d + w]) {
+                *o += c * (a + b);
+            }
+        }
+    }
+}
+
+/// The [`FIR_BLOCK`] values of `v` from `j` (None past the end).
+#[inline(always)]
+fn block(v: &[f32], j: usize) -> Option<&[f32; FIR_BLOCK]> {
+    v.get(j..j + FIR_BLOCK).and_then(|s| s.try_into().ok())
+}
+
+/// The per-tap passes form of [`fir2`] (its reference: the same sums in the same order).
+#[cfg(test)]
+fn fir2_reference(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32]) {
     let r = taps.len() / 2;
     let c0 = taps.get(r).copied().unwrap_or(1.0);
     // Vertical: tmp row i = Σ_t taps[t]·img row reflect(i + t − r); the kernel is symmetric,
@@ -1741,7 +1972,7 @@ mod tests {
             assert_eq!(blur.k > 1, sigma > EXACT_SIGMA_MAX);
             let mut got = img.clone();
             let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
-            blur.highpass(&mut got, &mut fa, &mut fb, -1e9, false);
+            blur.highpass(&mut got, &mut fa, &mut fb, -1e9, false, None);
             let mut worst = 0.0f64;
             for k in 0..w * w {
                 if img[k].is_nan() {
@@ -1754,7 +1985,7 @@ mod tests {
             // The blurred background spans ≈20 dB: 0.05 dB is 0.25 % of it (seen: 0.027).
             assert!(worst <= tol_db, "σ={sigma}: worst error {worst} dB");
             let mut floored = img.clone();
-            blur.highpass(&mut floored, &mut fa, &mut fb, 0.0, false);
+            blur.highpass(&mut floored, &mut fa, &mut fb, 0.0, false, None);
             assert!(floored.iter().all(|v| v.is_nan() || *v >= 0.0));
         }
     }
@@ -2001,7 +2232,7 @@ mod tests {
         for (case, (set, frame)) in cases.iter().enumerate() {
             let refs: Vec<&ScanImage> = set.iter().collect();
             stage
-                .sum_bands(&refs, *frame, BAND_ROWS, |i0, acc, cnt| {
+                .sum_bands(&refs, *frame, BAND_ROWS, |i0, acc, cnt, _| {
                     sums[i0 * w..i0 * w + acc.len()].copy_from_slice(acc);
                     cnts[i0 * w..i0 * w + cnt.len()].copy_from_slice(cnt);
                 })
@@ -2130,11 +2361,109 @@ mod tests {
             plain.integrate_into(&refs, frame, &mut want).unwrap();
             let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
             let mut blur = Blur::new(w, sigma_m / cell).unwrap();
-            blur.highpass(&mut want, &mut fa, &mut fb, cfg.floor_db, false);
+            blur.highpass(&mut want, &mut fa, &mut fb, cfg.floor_db, false, None);
             assert!(want.iter().filter(|v| !v.is_nan()).count() > w * w / 3);
             for (x, y) in fused.iter().zip(&want) {
                 assert!(x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()), "{x} vs {y}");
             }
+        }
+    }
+
+    /// The register-blocked FIR gives the per-tap passes' values bit for bit: whole blocks
+    /// and a tail, radii below and above the width (reflections of reflections).
+    #[test]
+    fn blocked_fir_equals_the_per_tap_passes() {
+        let mut rng = Rng::new(53);
+        for (w, r) in [(256usize, 20usize), (37, 5), (16, 3), (20, 30), (64, 1)] {
+            let taps: Vec<f32> = (0..=2 * r).map(|t| (-0.5 * ((t as f64 - r as f64) / (0.3 * r as f64 + 0.5)).powi(2)).exp() as f32).collect();
+            let img: Vec<f32> = (0..w * w).map(|_| (rng.normal() * 10.0) as f32).collect();
+            let (mut a, mut b) = (img.clone(), img.clone());
+            let (mut ta, mut tb) = (vec![0.0; w * w], vec![0.0; w * w]);
+            let (mut pa, mut pb) = (vec![0.0; w + 2 * r], vec![0.0; w + 2 * r]);
+            fir2(&mut a, &mut ta, w, &taps, &mut pa);
+            fir2_reference(&mut b, &mut tb, w, &taps, &mut pb);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "w {w} r {r}");
+            assert!(a.iter().zip(&img).any(|(x, y)| x != y));
+        }
+    }
+
+    /// Restricting the per-cell passes after the warps (mean dB, decimation, high-pass) to
+    /// the columns the scans reached gives the same image bit for bit as running them over
+    /// every column: translations, small and large rotations, scans partly and wholly
+    /// outside the frame, exact (σ ≤ 8 cells) and decimated high-pass.
+    #[test]
+    fn row_extents_give_the_same_image() {
+        let (w, cell) = (96usize, 0.5);
+        let (base, r) = stage_for_tests(w, cell);
+        // Data out to 17.75 m in a ±24 m image: the corners are empty.
+        let r = &r[..60];
+        let n = 360;
+        let mut rng = Rng::new(61);
+        let keep: Vec<usize> = (0..n).filter(|a| !(200..215).contains(a)).collect();
+        let az: Vec<f64> = keep.iter().map(|&a| a as f64 * TAU / n as f64).collect();
+        for sigma_m in [0.0, 3.0, 9.0] {
+            let cfg = ImageStageConfig { highpass_sigma_m: sigma_m, ..*base.config() };
+            let mut fast = ImageStage::new(r, cfg).unwrap();
+            let mut slow = ImageStage::new(r, cfg).unwrap();
+            slow.full_extents = true;
+            let mut scans = Vec::new();
+            for q in 0..3 {
+                let power: Vec<f32> = (0..keep.len() * r.len()).map(|_| (10.0 + 10.0 * rng.uniform()) as f32).collect();
+                let p = Pose2::new(2.0 * q as f64, 0.5 - q as f64, 0.2 * q as f64);
+                let rows: Vec<Pose2> = (0..n).map(|a| Pose2::new(p.x_m + 0.5 * a as f64 / n as f64, p.y_m, p.yaw_rad)).collect();
+                let mut s = ScanImage::new(w);
+                fast.scan_image_into(&az, &power, p, &rows, &mut s).unwrap();
+                scans.push(s);
+            }
+            let turned = |s: &ScanImage, d: f64| s.moved(s.world_from_radar().compose(&Pose2::new(0.0, 0.0, d)));
+            let sets: Vec<(Vec<ScanImage>, Pose2)> = vec![
+                (scans.clone(), Pose2::new(-2.0, -0.5, 0.0)),
+                (scans.iter().enumerate().map(|(k, s)| turned(s, 0.01 * k as f64)).collect(), Pose2::new(-1.0, 0.3, 0.0)),
+                (scans.iter().enumerate().map(|(k, s)| turned(s, 0.7 * k as f64)).collect(), Pose2::new(-1.0, 0.3, 0.2)),
+                (scans.clone(), Pose2::new(0.6 * w as f64 * cell, -0.3 * w as f64 * cell, 0.02)),
+                (vec![scans[0].clone(), scans[1].moved(Pose2::new(1000.0, 0.0, 0.0))], Pose2::new(0.0, 0.0, 0.0)),
+            ];
+            for (case, (set, frame)) in sets.iter().enumerate() {
+                let refs: Vec<&ScanImage> = set.iter().collect();
+                let (mut a, mut b) = (vec![0.0; w * w], vec![0.0; w * w]);
+                let fa = fast.integrate_into(&refs, *frame, &mut a).unwrap();
+                let fb = slow.integrate_into(&refs, *frame, &mut b).unwrap();
+                assert_eq!(fa, fb, "σ {sigma_m} case {case}");
+                assert!(fa > 0.1, "σ {sigma_m} case {case}: {fa}");
+                assert!(fast.extents.iter().any(|&(lo, hi)| hi - lo < w as u32), "σ {sigma_m} case {case}: no row skipped anything");
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()), "σ {sigma_m} case {case}: {x} vs {y}");
+                }
+            }
+        }
+    }
+
+    /// The scan image's index of valid runs taken from the plan for the rows the symmetric
+    /// pass filled completely is the index scanned from the image: at rest and moving (bins
+    /// beyond the range axis), with missing rows and a gap wider than the limit, on the
+    /// symmetric table and on a general one (an odd number of rows).
+    #[test]
+    fn valid_runs_from_the_plan_equal_the_scanned_index() {
+        let (base, r) = stage_for_tests(80, 0.5);
+        let mut rng = Rng::new(71);
+        for (n, moving, missing) in [(360usize, false, false), (360, true, false), (360, true, true), (359, true, false)] {
+            let mut stage = ImageStage::new(&r, ImageStageConfig { azimuths: n, ..*base.config() }).unwrap();
+            let keep: Vec<usize> = (0..n).filter(|a| !missing || !((40..52).contains(a) || a % 31 == 7)).collect();
+            let az: Vec<f64> = keep.iter().map(|&a| a as f64 * TAU / n as f64).collect();
+            let power: Vec<f32> = (0..keep.len() * r.len()).map(|_| (10.0 + 10.0 * rng.uniform()) as f32).collect();
+            let p = Pose2::new(1.0, -2.0, 0.3);
+            let rows: Vec<Pose2> = (0..n).map(|a| if moving { Pose2::new(p.x_m + 6.0 * (a as f64 / n as f64 - 0.5), p.y_m, p.yaw_rad) } else { p }).collect();
+            let mut s = ScanImage::new(80);
+            stage.scan_image_into(&az, &power, p, &rows, &mut s).unwrap();
+            let mut scanned = s.clone();
+            scanned.index_valid_runs();
+            assert_eq!(s.valid_runs, scanned.valid_runs, "n {n} moving {moving} missing {missing}");
+            assert_eq!(s.run_rows, scanned.run_rows, "n {n} moving {moving} missing {missing}");
+            let full = stage.full_rows.iter().filter(|&&f| f).count();
+            let symmetric = stage.plan.is_symmetric();
+            assert_eq!(symmetric, n % 2 == 0, "n {n}");
+            assert!(!symmetric || (full > 0) != missing, "n {n} moving {moving} missing {missing}: {full} full rows");
+            assert!(s.valid_cells() > 1000 && (s.valid_cells() < stage.plan_valid_cells()) == (moving || missing), "{} of {}", s.valid_cells(), stage.plan_valid_cells());
         }
     }
 

@@ -915,7 +915,7 @@ impl CartesianPlan {
                 }
             }
             Table::Quadrant(q) => {
-                self.quadrant_pass::<WRITE>(q, power, out);
+                self.quadrant_pass::<WRITE>(q, power, out, None);
             }
         }
         Ok(())
@@ -955,7 +955,25 @@ impl CartesianPlan {
                 }
                 Ok(valid)
             }
-            Table::Quadrant(q) => Ok(self.quadrant_pass::<LINEAR>(q, power_db, out)),
+            Table::Quadrant(q) => Ok(self.quadrant_pass::<LINEAR>(q, power_db, out, None)),
+        }
+    }
+
+    /// [`CartesianPlan::apply_db_to_linear`] (the same values), also saying per image row
+    /// whether every valid cell of the plan in that row received data (`full_rows[i]`,
+    /// `height` flags): then the row's cells holding data are exactly the plan's. Known from
+    /// the symmetric table's pass; the general table says `false` for every row.
+    pub(crate) fn apply_db_to_linear_rows(&self, power_db: &[f32], out: &mut [f32], full_rows: &mut [bool]) -> Result<usize> {
+        if full_rows.len() != self.grid.height {
+            return Err(K2piError::shape("full_rows", format!("{} flags", self.grid.height), format!("{}", full_rows.len())));
+        }
+        full_rows.fill(false);
+        match &self.table {
+            Table::Quadrant(q) => {
+                self.check(power_db, out.len(), "out")?;
+                Ok(self.quadrant_pass::<LINEAR>(q, power_db, out, Some(full_rows)))
+            }
+            Table::General { .. } => self.apply_db_to_linear(power_db, out),
         }
     }
 
@@ -981,7 +999,7 @@ impl CartesianPlan {
                 }
             }
             Table::Quadrant(q) => {
-                self.quadrant_pass::<ADD>(q, power, sum);
+                self.quadrant_pass::<ADD>(q, power, sum, None);
             }
         }
         // A separate pass so it vectorises.
@@ -1001,7 +1019,10 @@ impl CartesianPlan {
     /// [`LINEAR`] writes the linear power of the dB samples (0 = empty, see
     /// [`CartesianPlan::apply_db_to_linear`]). Returns the cells written with data in
     /// [`LINEAR`] mode (0 otherwise).
-    fn quadrant_pass<const MODE: u8>(&self, q: &Quadrant, power: &[f32], out: &mut [f32]) -> usize {
+    ///
+    /// `full_rows` ([`LINEAR`] only): set `true` for the image rows whose plan cells all
+    /// received data.
+    fn quadrant_pass<const MODE: u8>(&self, q: &Quadrant, power: &[f32], out: &mut [f32], mut full_rows: Option<&mut [bool]>) -> usize {
         let (w, h) = (self.grid.width, self.grid.height);
         let (hw, hh) = (w / 2, h / 2);
         let bins = self.bins;
@@ -1022,8 +1043,9 @@ impl CartesianPlan {
         let scale = 1.0 / WEIGHT_ONE;
         let (top, bottom) = out.split_at_mut(hh * w);
         let pairs = top.chunks_exact_mut(w).zip(bottom.chunks_exact_mut(w).rev());
-        for ((trow, brow), &(lo, hi, off)) in pairs.zip(&q.rows) {
+        for (i, ((trow, brow), &(lo, hi, off))) in pairs.zip(&q.rows).enumerate() {
             let (lo, hi, off) = (lo as usize, hi as usize, off as usize);
+            let valid_before = valid;
             let (tl, tr) = trow.split_at_mut(hw);
             let (bl, br) = brow.split_at_mut(hw);
             if MODE != ADD {
@@ -1045,6 +1067,14 @@ impl CartesianPlan {
                 }
             }
             if hi <= lo {
+                // No plan cell in these two rows: trivially all received data.
+                if let Some(f) = full_rows.as_deref_mut() {
+                    for r in [i, h - 1 - i] {
+                        if let Some(x) = f.get_mut(r) {
+                            *x = true;
+                        }
+                    }
+                }
                 continue;
             }
             let (Some(e), Some(o0), Some(o1), Some(o2), Some(o3)) = (
@@ -1056,7 +1086,6 @@ impl CartesianPlan {
             ) else {
                 continue; // unreachable: rows and lut are built together, lo <= hi <= hw
             };
-            let outs = o0.iter_mut().zip(o1.iter_mut().rev()).zip(o2).zip(o3.iter_mut().rev());
             // LINEAR: the row buffer is converted in place as one slice (vectorised) before the
             // scatter; the direct path below converts per cell.
             let converted = MODE == LINEAR && guard.is_some();
@@ -1099,11 +1128,23 @@ impl CartesianPlan {
                     if MODE == LINEAR {
                         valid += crate::integrate::db_to_linear_in_place(row.as_flattened_mut());
                     }
-                    for (o, v) in outs.zip(row.iter()) {
-                        put(o, v);
+                    // Pass 2: lane l to its image row, one tight loop per mirror (the left
+                    // halves backward).
+                    let row: &[[f32; 4]] = row;
+                    if MODE == ADD {
+                        o0.iter_mut().zip(row).for_each(|(o, v)| *o += v[0]);
+                        o1.iter_mut().rev().zip(row).for_each(|(o, v)| *o += v[1]);
+                        o2.iter_mut().zip(row).for_each(|(o, v)| *o += v[2]);
+                        o3.iter_mut().rev().zip(row).for_each(|(o, v)| *o += v[3]);
+                    } else {
+                        o0.iter_mut().zip(row).for_each(|(o, v)| *o = v[0]);
+                        o1.iter_mut().rev().zip(row).for_each(|(o, v)| *o = v[1]);
+                        o2.iter_mut().zip(row).for_each(|(o, v)| *o = v[2]);
+                        o3.iter_mut().rev().zip(row).for_each(|(o, v)| *o = v[3]);
                     }
                 }
                 None => {
+                    let outs = o0.iter_mut().zip(o1.iter_mut().rev()).zip(o2).zip(o3.iter_mut().rev());
                     let Some(last) = power.len().checked_sub(2) else {
                         return valid; // unreachable: power.len() == azimuths·bins ≥ 4 was checked
                     };
@@ -1128,6 +1169,17 @@ impl CartesianPlan {
                 }
             }
             valid += cell_valid;
+            // The four mirrors of these cells lie in image rows i and h − 1 − i: all of them
+            // valid means both rows' plan cells are.
+            if let Some(f) = full_rows.as_deref_mut()
+                && valid - valid_before == 4 * (hi - lo)
+            {
+                for r in [i, h - 1 - i] {
+                    if let Some(x) = f.get_mut(r) {
+                        *x = true;
+                    }
+                }
+            }
         }
         valid
     }
