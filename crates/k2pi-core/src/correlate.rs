@@ -723,7 +723,7 @@ impl Correlator {
             let work = &mut self.work_spec[span.clone()];
             let xr = &mut self.cross_re[span.clone()];
             let xi = &mut self.cross_im[span.clone()];
-            // In lanes of L so that the loop vectorises (sqrt and a select, no branch).
+            // The sum of |whitened|² in L lanes (lane l: the elements ≡ l mod L, in order).
             const L: usize = 8;
             let mut lanes = [0.0f32; L];
             let n8 = h / L * L;
@@ -736,41 +736,35 @@ impl Correlator {
                     inv_n
                 }
             };
-            for ((((a8, b8), w8), xr8), xi8) in refc[..n8]
-                .chunks_exact(L)
-                .zip(cur[..n8].chunks_exact(L))
-                .zip(work[..n8].chunks_exact_mut(L))
-                .zip(xr[..n8].chunks_exact_mut(L))
-                .zip(xi[..n8].chunks_exact_mut(L))
-            {
-                // Planar lanes (the interleaved complex layout defeats the vectoriser), and
-                // bitwise selects (an `if` on floats compiles to a branch per lane); the same
-                // operations in the same order as `whiten`, so the same values.
-                let (mut ar, mut ai, mut br, mut bi) = ([0.0f32; L], [0.0f32; L], [0.0f32; L], [0.0f32; L]);
-                for l in 0..L {
-                    (ar[l], ai[l], br[l], bi[l]) = (a8[l].re, a8[l].im, b8[l].re, b8[l].im);
-                }
-                let (mut or, mut oi) = ([0.0f32; L], [0.0f32; L]);
-                for l in 0..L {
+            // Blocks: an element-wise loop (cross power, whitening; the compiler vectorises
+            // it, the select without a branch), then the lane reduction of the block's
+            // |whitened|² on its own (one accumulator: vectorised across the lanes).
+            let mut e2 = [0.0f32; LANE_BLOCK];
+            let mut i0 = 0;
+            while i0 < n8 {
+                let m = LANE_BLOCK.min(n8 - i0);
+                let span = i0..i0 + m;
+                let e2 = &mut e2[..m];
+                for (((((a, b), o), r), i), e) in refc[span.clone()]
+                    .iter()
+                    .zip(&cur[span.clone()])
+                    .zip(work[span.clone()].iter_mut())
+                    .zip(xr[span.clone()].iter_mut())
+                    .zip(xi[span.clone()].iter_mut())
+                    .zip(e2.iter_mut())
+                {
                     // conj(a)·b
-                    let re = ar[l] * br[l] + ai[l] * bi[l];
-                    let im = ar[l] * bi[l] - ai[l] * br[l];
-                    xr8[l] = re;
-                    xi8[l] = im;
-                    let s = if phase {
-                        let m2 = re * re + im * im;
-                        let keep = 0u32.wrapping_sub(u32::from(m2 > 1e-30));
-                        f32::from_bits((inv_n / m2.sqrt()).to_bits() & keep)
-                    } else {
-                        inv_n
-                    };
-                    or[l] = re * s;
-                    oi[l] = im * s;
-                    lanes[l] += or[l] * or[l] + oi[l] * oi[l];
+                    let re = a.re * b.re + a.im * b.im;
+                    let im = a.re * b.im - a.im * b.re;
+                    *r = re;
+                    *i = im;
+                    let s = whiten(re, im);
+                    let (or, oi) = (re * s, im * s);
+                    *o = Complex32::new(or, oi);
+                    *e = or * or + oi * oi;
                 }
-                for l in 0..L {
-                    w8[l] = Complex32::new(or[l], oi[l]);
-                }
+                lanes_add(&mut lanes, e2);
+                i0 += m;
             }
             let mut acc: f32 = lanes.iter().sum();
             for i in n8..h {
@@ -841,14 +835,30 @@ impl Correlator {
         }
         self.row_want = std::mem::replace(&mut self.row_valid, want);
         let surface = &mut self.surface;
-        self.plan.inverse_rows(&self.work_spec, &self.rows, |r, row| {
-            surface[r * w..(r + 1) * w].copy_from_slice(row);
-        })?;
-        // Arg-max over the box.
+        // Arg-max over the box: for the whole surface, fused into the row inverse while each
+        // row is in L1 (the rows arrive in increasing order, so the first maximum in
+        // row-major order wins as in the separate scan below, which a box uses).
+        let whole = rs == (0, h) && cs == (0, w);
         let mut best_v = f32::NEG_INFINITY;
         let mut best = (0usize, 0usize);
         let mut finite = true;
-        for i in 0..rs.1 {
+        self.plan.inverse_rows(&self.work_spec, &self.rows, |r, row| {
+            surface[r * w..(r + 1) * w].copy_from_slice(row);
+            if whole {
+                // `slice_max` is never NaN: −∞ means the row holds no number.
+                let m = slice_max(row);
+                if m > best_v {
+                    if let Some(j) = row.iter().position(|&x| x == m) {
+                        best_v = m;
+                        best = (r, j);
+                    }
+                } else if m == f32::NEG_INFINITY {
+                    finite = false;
+                }
+            }
+        })?;
+        let box_rows = if whole { 0 } else { rs.1 };
+        for i in 0..box_rows {
             let r = (rs.0 + i) % h;
             let row = &self.surface[r * w..(r + 1) * w];
             let segs: [(usize, usize); 2] = if cs.0 + cs.1 <= w {
@@ -2056,26 +2066,29 @@ struct MeanAcc {
 }
 
 impl MeanAcc {
-    /// Adds one block (f32 lanes, vectorised).
+    /// Adds one block (f32 lanes, vectorised): the sum in 8 lanes (lane l: the values ≡ l mod
+    /// 8, in order), then the NaN and ±∞ counts from the bit patterns in a second pass over the
+    /// block (in L1; integer counts vectorise in any order, and one f32 accumulator per pass
+    /// is what the compiler vectorises across the lanes).
     fn add(&mut self, block: &[f32]) {
         const L: usize = 8;
         let mut s = [0.0f32; L];
-        let mut n = [0u32; L];
-        let mut mx = [0.0f32; L];
-        let ch = block.chunks_exact(L);
-        let rem = ch.remainder();
-        for c in ch {
+        let (chunks, rem) = block.as_chunks::<L>();
+        for c in chunks {
             for l in 0..L {
                 let v = c[l];
-                let ok = !v.is_nan();
-                s[l] += if ok { v } else { 0.0 };
-                n[l] += ok as u32;
-                let a = if ok { v.abs() } else { 0.0 };
-                mx[l] = if a > mx[l] { a } else { mx[l] };
+                s[l] += if v.is_nan() { 0.0 } else { v };
             }
         }
+        let whole = &block[..chunks.len() * L];
+        let (mut nan, mut inf) = (0u32, 0u32);
+        for &v in whole {
+            let a = v.to_bits() & 0x7fff_ffff;
+            nan += u32::from(a > 0x7f80_0000);
+            inf += u32::from(a == 0x7f80_0000);
+        }
         let mut bs: f64 = s.iter().map(|&v| v as f64).sum();
-        let mut bn: usize = n.iter().map(|&v| v as usize).sum();
+        let mut bn: usize = whole.len() - nan as usize;
         for &v in rem {
             if !v.is_nan() {
                 bs += v as f64;
@@ -2083,7 +2096,7 @@ impl MeanAcc {
                 self.any_inf |= v.is_infinite();
             }
         }
-        self.any_inf |= mx.iter().any(|v| v.is_infinite());
+        self.any_inf |= inf > 0;
         self.sum += bs;
         self.valid += bn;
     }
@@ -2428,6 +2441,45 @@ mod tests {
             let (g, q) = ([&g1r[..], &g1i, &g2r, &g2i], [&pr[..], &pi, &om]);
             assert_eq!(bits(rotation_lanes(&b, g, q)), bits(rotation_lanes_scalar(&b, g, q)), "rotation n={n}");
         }
+    }
+
+    #[test]
+    fn valid_mean_equals_its_lane_definition_with_nan_and_inf() {
+        // The per-block lane sums (lane l: the values ≡ l mod 8 of a block, in order; f64
+        // across lanes and blocks; the remainder in f64), NaN excluded and counted out, ±∞ an
+        // error: against that definition written out, bit for bit.
+        let mut rng = Rng::new(91);
+        let n = 3 * MEAN_BLOCK + 37;
+        let mut img: Vec<f32> = (0..n).map(|_| (2.0 + rng.normal()) as f32).collect();
+        for i in (0..n).step_by(13) {
+            img[i] = f32::NAN;
+        }
+        let mut sum = 0.0f64;
+        let mut valid = 0usize;
+        for block in img.chunks(MEAN_BLOCK) {
+            let whole = block.len() / 8 * 8;
+            let mut lanes = [0.0f32; 8];
+            for (i, &v) in block[..whole].iter().enumerate() {
+                lanes[i % 8] += if v.is_nan() { 0.0 } else { v };
+            }
+            let mut bs: f64 = lanes.iter().map(|&v| v as f64).sum();
+            for &v in &block[whole..] {
+                if !v.is_nan() {
+                    bs += v as f64;
+                }
+            }
+            sum += bs;
+            valid += block.iter().filter(|v| !v.is_nan()).count();
+        }
+        let (mean, count) = valid_mean(&img, "img").unwrap();
+        assert_eq!(count, valid);
+        assert_eq!(mean.to_bits(), ((sum / valid as f64) as f32).to_bits());
+        for pos in [5usize, MEAN_BLOCK + 8, n - 2] {
+            let mut bad = img.clone();
+            bad[pos] = if pos % 2 == 0 { f32::NEG_INFINITY } else { f32::INFINITY };
+            assert!(matches!(valid_mean(&bad, "img"), Err(K2piError::NonFinite { index, .. }) if index == pos), "inf at {pos}");
+        }
+        assert!(matches!(valid_mean(&[f32::NAN; 20], "img"), Err(K2piError::Empty { .. })));
     }
 
     #[test]
