@@ -189,8 +189,8 @@ fn integration(c: &mut Criterion) {
     }
     // The onboard form: per revolution ONE new scan image enters the 10-scan window and the
     // oldest leaves (`SlidingScanIntegrator::push`: the new image warped once into the fixed
-    // north-up 1024² grid, the exact two-stack window sums, counts, the mean in dB; the
-    // suffix pass every 10th push is included, amortised). Realistic motion: 4 m and 0.3°
+    // north-up 1024² grid, the exact block window sums (one suffix step per push), counts,
+    // the mean in dB). Realistic motion: 4 m and 0.3°
     // per revolution (heading 30°), each image motion-compensated as `image_stage` makes it;
     // the grid is centred on the middle of the 10 revolutions' track. `,yaw_corrections`:
     // every image re-registered with a ±0.2° yaw correction (rotated warps).
@@ -206,9 +206,10 @@ fn integration(c: &mut Criterion) {
         for img in set.iter() {
             integ.push(img).expect("push");
         }
-        // The push that runs the suffix pass (every 10th) against the others, printed once
-        // (wall time: the thread CPU clock of /proc is updated at scheduler ticks, too coarse
-        // for one call; the minimum over 5 rounds of each push's phase in the cycle).
+        // Every phase of the 10-push cycle (the window sum has 2 or 3 terms, a suffix step
+        // or none, by phase), printed once (wall time: the thread CPU clock of /proc is
+        // updated at scheduler ticks, too coarse for one call; the minimum over 5 rounds of
+        // each phase).
         let mut best = [f64::INFINITY; 10];
         for k in 0..50 {
             let t0 = std::time::Instant::now();
@@ -217,7 +218,7 @@ fn integration(c: &mut Criterion) {
         }
         let mut sorted = best;
         sorted.sort_by(f64::total_cmp);
-        println!("{name}: per push (wall, best of 5 per phase of the 10-push cycle): median {:.2} ms, slowest {:.2} ms (the suffix pass), fastest {:.2} ms", sorted[5], sorted[9], sorted[0]);
+        println!("{name}: per push (wall, best of 5 per phase of the 10-push cycle): median {:.2} ms, slowest {:.2} ms, fastest {:.2} ms", sorted[5], sorted[9], sorted[0]);
         let mut k = 0usize;
         c.bench_function(name, |b| {
             b.iter_custom(|it| {
@@ -228,6 +229,25 @@ fn integration(c: &mut Criterion) {
             })
         });
     }
+    // The grid following the vehicle: `push_at` re-centres on each scan's radar position
+    // (20 cells = 4 m per revolution) in the same pass as the push. The images are driven
+    // forth and back (0, 1, …, 9, 8, …, 1, 0, …) so that every push moves the grid by one
+    // revolution's travel, as on a long drive.
+    let mut integ = SlidingScanIntegrator::new(1024, 0.2, 10, mid.x_m, mid.y_m).expect("sliding");
+    for img in &drive_images {
+        integ.push(img).expect("push");
+    }
+    let mut k = 9usize;
+    c.bench_function("integrate/sliding_scan_images_push_at_per_revolution_1024,c=0.2", |b| {
+        b.iter_custom(|it| {
+            cpu_iter(it, || {
+                k += 1;
+                let img = &drive_images[if k % 18 < 10 { k % 18 } else { 18 - k % 18 }];
+                let at = img.world_from_radar();
+                integ.push_at(black_box(img), at.x_m, at.y_m).expect("push_at");
+            })
+        })
+    });
     // Re-centring the full window by 20 cells (4 m) east and back (one shift per iteration).
     let mut integ = SlidingScanIntegrator::new(1024, 0.2, 10, mid.x_m, mid.y_m).expect("sliding");
     for img in &drive_images {

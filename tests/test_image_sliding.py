@@ -124,6 +124,45 @@ def test_recentre_by_whole_cells() -> None:
     assert check(integ, scans[5:6], ~stayed) > 0
 
 
+def shifted(mask: np.ndarray, sx: int, sy: int) -> np.ndarray:
+    """The grid moved (sx, sy) cells east/north: new [i][j] = old [i - sy][j + sx], False
+    where it entered."""
+    out = np.zeros_like(mask)
+    i, j = np.mgrid[0:W, 0:W]
+    si, sj = i - sy, j + sx
+    inside = (si >= 0) & (si < W) & (sj >= 0) & (sj < W)
+    out[inside] = mask[si[inside], sj[inside]]
+    return out
+
+
+def test_push_at_follows_the_vehicle() -> None:
+    """The grid re-centred on every scan (``push_at``): after each push, the cells that stayed
+    in the grid since the oldest scan of the window arrived hold the numpy from-scratch mean of
+    the window; the cells that entered since hold what the later scans reached."""
+    scans = make_scans(10)
+    integ = SlidingScanIntegrator(W, CELL, window=3)
+    stayed: list[np.ndarray] = []  # per pushed scan: the cells in the grid ever since
+    moved = 0
+    for k, s in enumerate(scans):
+        x, y, _ = s.world_from_radar
+        before = integ.centre
+        sx, sy = integ.push_at(s, 0.5 * x, 0.5 * y)
+        moved += abs(sx) + abs(sy)
+        assert integ.centre == pytest.approx((before[0] + sx * CELL, before[1] + sy * CELL))
+        assert abs(integ.centre[0] - 0.5 * x) <= CELL / 2 + 1e-9 and abs(integ.centre[1] - 0.5 * y) <= CELL / 2 + 1e-9
+        stayed = [shifted(m, sx, sy) for m in stayed] + [np.ones((W, W), bool)]
+        first = max(0, k - 2)
+        assert check(integ, scans[first : k + 1], stayed[first]) > 0
+        if k >= 3:  # cells that entered after the oldest scan: the scans pushed since they did
+            fresh = stayed[first + 1] & ~stayed[first]
+            if fresh.any():
+                check(integ, scans[first + 1 : k + 1], fresh & stayed[first + 1])
+    assert moved > 10
+    with pytest.raises(ValueError):
+        integ.push_at(scans[0], float("nan"), 0.0)
+    assert integ.pushed == 10
+
+
 def test_bad_input() -> None:
     with pytest.raises(ValueError, match="width"):
         SlidingScanIntegrator(63, CELL)

@@ -250,6 +250,14 @@ impl PySlidingScanIntegrator {
         let inner = &mut self.inner;
         py.detach(|| inner.push(s)).py()
     }
+    /// Re-centres the grid on (x_m, y_m) (nearest whole cell) and pushes the scan, in one
+    /// pass: the grid follows the vehicle at every revolution. Returns the shift (east,
+    /// north) in cells; cells entering the grid start empty. On an error nothing changes.
+    fn push_at(&mut self, py: Python<'_>, scan: &Bound<'_, PyScanImage>, x_m: f64, y_m: f64) -> PyResult<(i64, i64)> {
+        let s = &scan.get().inner;
+        let inner = &mut self.inner;
+        py.detach(|| inner.push_at(s, x_m, y_m)).py()
+    }
     /// The window's mean in dB, float32 (W, W), NaN where empty (a copy).
     fn mean_db(&self, py: Python<'_>) -> PyResult<Py<PyArray2<f32>>> {
         self.image(py, self.inner.mean_db().to_vec())

@@ -1,6 +1,6 @@
 //! The onboard integrator of scan images: per revolution one new [`ScanImage`] enters a
 //! window of the last `window` scans and the oldest leaves; the window's mean in dB is
-//! updated in one pass over the grid.
+//! updated in one pass over the grid, at the same cost for every push.
 //!
 //! # Semantics (those of [`ImageStage::integrate_into`](super::ImageStage::integrate_into))
 //! - A fixed north-up grid of `width`² cells of `cell_m`, centred at `(centre_x_m,
@@ -16,13 +16,17 @@
 //!   `10·log10(S / M)` dB, other cells are empty (NaN). No high-pass.
 //!
 //! # Exactness (no subtraction anywhere in the f32 sums)
-//! - Power: the two-stack window of [`SlidingIntegrator`](crate::integrate::SlidingIntegrator):
-//!   the older scans as suffix sums (slot of age `a` holds `Σ_{k ≥ a} v_k` of the older
-//!   stack), the newer ones as their own contributions plus one running sum; the window sum
-//!   is the oldest suffix plus the running sum. When the older stack runs out, the newer
-//!   scans are turned into suffix sums in one tiled pass (once every `window` pushes). Every
-//!   value is a sum of exactly the window's contributions with ≤ `window` f32 additions:
-//!   the from-scratch sum up to addition order, however long it runs, whatever left.
+//! - Power: the scans are grouped in blocks of `B = ⌈window / 2⌉` consecutive pushes. The
+//!   window `[t − window + 1, t]` is then always (a) a suffix of an older block, (b) at most
+//!   one whole block, (c) the prefix of the current block up to `t`. The prefix is a running
+//!   sum `P`; the last whole block's sum `T` is the prefix it ended with; the suffix sums of a
+//!   block (`S_j = Σ_{k ≥ j}` of its scans, in place of its scans' own planes) are computed
+//!   one per push while the next block fills, exactly one push before the first is needed
+//!   (module tests check every case, windows 1–7 and 10). The window sum is `P + T + S` with
+//!   the terms that take part: a sum of exactly the window's contributions with ≤ `window`
+//!   f32 additions, the from-scratch sum up to addition order, however long it runs,
+//!   whatever left. Unlike a two-stack queue there is no burst: every push does one warp, one
+//!   suffix step and one sum.
 //! - Mask: where all four taps of a cell are valid a scan's mask is exactly 1; those cells
 //!   are counted in an integer count per cell (`u16`, added and removed exactly). The other
 //!   cells of a scan (the data's edges: the disc's rim, empty wedges, the gate) keep their
@@ -30,27 +34,35 @@
 //!   from the integer count plus the fractions of the window's scans, summed from scratch
 //!   in age order.
 //!
-//! # Cost per push
-//! One pass over the grid, row by row: the new scan's warped row (into its slot), the
-//! running sum, the counts (the new scan's full stretches in, the leaving scan's out), and
-//! the mean in dB of the row; then the edge cells. Plus, once every `window` pushes, the
-//! suffix pass over the window's slots. Memory: `window + 1` f32 grids, one u16 grid, two
-//! f32 grids of scratch/output.
+//! # Storage: a torus
+//! The planes are stored with a movable origin: logical cell `(i, j)` lives at
+//! `((i + row0) mod W, (j + col0) mod W)`. Re-centring the grid by whole cells
+//! ([`SlidingScanIntegrator::recentre`]) only moves the origin and empties the cells that
+//! enter the grid (those that left are the same storage); the mean (kept in logical order)
+//! is shifted once. Cells leaving the grid are dropped; the cells entering it start empty
+//! and fill as scans are pushed (their counts say how many scans reached them; after
+//! `window` pushes the whole grid is the from-scratch mean again).
 //!
-//! # Re-centring
-//! Scans keep their cells while the window slides; when the vehicle drives away the grid
-//! is re-centred by whole cells ([`SlidingScanIntegrator::recentre`]): every plane and list
-//! is shifted exactly (no resampling), cells leaving the grid are dropped, and the cells
-//! entering it start empty and fill as scans are pushed (their counts say how many scans
-//! reached them; after `window` pushes the whole grid is the from-scratch mean again).
+//! # Cost per push
+//! One pass over the grid, row by row: the new scan's warped row (into its slot and the
+//! running sum `P`), one suffix step (one plane += another, most pushes), the window sum and
+//! its mean in dB, the counts (the new scan's full stretches in, the leaving scan's out);
+//! then the edge cells. Memory: `2·B` f32 slot planes (`window` or `window + 1`), `P`, `T`,
+//! one u16 grid, the mean.
 
 use super::{AffineMap, ScanImage, warp_row_within};
 use crate::error::{K2piError, Result};
 use crate::pose::Pose2;
 use crate::range::fast_db;
 
-/// Cells per tile of the suffix pass (16 KB per plane: the tile just written stays in L1).
-const FLIP_TILE: usize = 4096;
+/// Which stored planes make up the window sum besides the prefix `P`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct WindowTerms {
+    /// The slot holding the oldest scans' suffix sum, if any.
+    suffix: Option<usize>,
+    /// Whether the last whole block's total `T` takes part.
+    total: bool,
+}
 
 /// The sliding-window integrator of scan images. See the module docs.
 #[derive(Debug, Clone)]
@@ -58,46 +70,66 @@ pub struct SlidingScanIntegrator {
     width: usize,
     cell_m: f64,
     window: usize,
+    /// Scans per block, `⌈window / 2⌉`.
+    block: usize,
     centre_x_m: f64,
     centre_y_m: f64,
-    /// `window` planes of W² (slot `s` at `s·W²`): a scan's warped power, or a suffix sum.
-    slots: Vec<f32>,
-    /// Per slot: the scan's cells whose mask is exactly 1, as flat `a..b` stretches within
-    /// one row, increasing.
+    /// The storage origin: logical cell `(i, j)` is stored at `((i + row0) mod W, (j + col0)
+    /// mod W)` (every plane, count and list index below is a storage index).
+    row0: usize,
+    col0: usize,
+    /// `2·block` planes: scan `t` (pushes since reset) in slot `t mod 2·block`; its warped
+    /// power, or (once the next block fills) its block's suffix sum from it.
+    slots: Vec<Vec<f32>>,
+    /// Per slot: the scan's cells whose mask is exactly 1, as storage `a..b` stretches within
+    /// one storage row, increasing.
     full: Vec<Vec<(u32, u32)>>,
-    /// Per slot: the scan's cells with a fractional mask (flat index increasing, mask).
+    /// Per slot: the scan's cells with a fractional mask (storage index increasing, mask).
     edges: Vec<Vec<(u32, f32)>>,
-    /// Oldest slot, scans in the window, how many of the oldest are suffix sums.
-    head: usize,
-    len: usize,
-    front: usize,
-    /// Σ of the newer stack's contributions (garbage while `back_empty`).
-    back: Vec<f32>,
-    back_empty: bool,
+    /// `P`: Σ of the current block's scans; `T`: Σ of the previous block's.
+    prefix: Vec<f32>,
+    total: Vec<f32>,
+    /// The terms of the last push's window sum.
+    terms: WindowTerms,
     /// Per cell: scans of the window whose mask is exactly 1 there.
     counts: Vec<u16>,
     /// Scratch: the fractional mask sums at the edge cells.
     frac: Vec<f32>,
+    /// The mean in logical (row-major, north-up) order.
     mean_db: Vec<f32>,
     valid: usize,
-    /// Row scratch: the new scan's warped power and mask, the edge cells' fractions (0
-    /// between uses), the cursors into the older scans' edge lists.
+    /// Row scratch: the new scan's warped power and mask (logical order), the edge cells'
+    /// fractions (storage order, 0 between uses), the cursors into the older scans' edge
+    /// lists.
     acc_row: Vec<f32>,
     cnt_row: Vec<f32>,
     frac_row: Vec<f32>,
     cursors: Vec<usize>,
     row_ends: Vec<usize>,
+    /// The slots of the older scans in the window, oldest first.
+    older_slots: Vec<usize>,
     /// The full stretches of the scan leaving in this push.
     leaving_full: Vec<(u32, u32)>,
+    len: usize,
     pushed: usize,
 }
 
 impl SlidingScanIntegrator {
     /// An empty window of `window` scans (1..=1000) on a `width`² grid (even, 4..=8192, the
     /// scan images' width) of `cell_m` cells centred at `(centre_x_m, centre_y_m)`.
-    pub fn new(width: usize, cell_m: f64, window: usize, centre_x_m: f64, centre_y_m: f64) -> Result<Self> {
+    pub fn new(
+        width: usize,
+        cell_m: f64,
+        window: usize,
+        centre_x_m: f64,
+        centre_y_m: f64,
+    ) -> Result<Self> {
         if !(4..=8192).contains(&width) || !width.is_multiple_of(2) {
-            return Err(K2piError::out_of_range("width", width, "an even number in 4..=8192"));
+            return Err(K2piError::out_of_range(
+                "width",
+                width,
+                "an even number in 4..=8192",
+            ));
         }
         if !(cell_m.is_finite() && cell_m > 0.0) {
             return Err(K2piError::out_of_range("cell_m", cell_m, "> 0 and finite"));
@@ -106,23 +138,29 @@ impl SlidingScanIntegrator {
             return Err(K2piError::out_of_range("window", window, "1..=1000 scans"));
         }
         if !(centre_x_m.is_finite() && centre_y_m.is_finite()) {
-            return Err(K2piError::out_of_range("centre", centre_x_m + centre_y_m, "finite (x_m, y_m)"));
+            return Err(K2piError::out_of_range(
+                "centre",
+                centre_x_m + centre_y_m,
+                "finite (x_m, y_m)",
+            ));
         }
         let cells = width * width;
+        let block = window.div_ceil(2);
         Ok(Self {
             width,
             cell_m,
             window,
+            block,
             centre_x_m,
             centre_y_m,
-            slots: vec![0.0; window * cells],
-            full: vec![Vec::new(); window],
-            edges: vec![Vec::new(); window],
-            head: 0,
-            len: 0,
-            front: 0,
-            back: vec![0.0; cells],
-            back_empty: true,
+            row0: 0,
+            col0: 0,
+            slots: vec![vec![0.0; cells]; 2 * block],
+            full: vec![Vec::new(); 2 * block],
+            edges: vec![Vec::new(); 2 * block],
+            prefix: vec![0.0; cells],
+            total: vec![0.0; cells],
+            terms: WindowTerms::default(),
             counts: vec![0; cells],
             frac: vec![0.0; cells],
             mean_db: vec![f32::NAN; cells],
@@ -132,7 +170,9 @@ impl SlidingScanIntegrator {
             frac_row: vec![0.0; width],
             cursors: Vec::with_capacity(window),
             row_ends: Vec::with_capacity(window),
+            older_slots: Vec::with_capacity(window),
             leaving_full: Vec::new(),
+            len: 0,
             pushed: 0,
         })
     }
@@ -185,160 +225,329 @@ impl SlidingScanIntegrator {
 
     /// Forgets every scan (keeps the buffers and the centre).
     pub fn reset(&mut self) {
-        self.head = 0;
         self.len = 0;
-        self.front = 0;
-        self.back_empty = true;
+        self.pushed = 0;
+        self.terms = WindowTerms::default();
         self.counts.fill(0);
         self.mean_db.fill(f32::NAN);
         self.valid = 0;
-        self.pushed = 0;
         self.full.iter_mut().for_each(Vec::clear);
         self.edges.iter_mut().for_each(Vec::clear);
     }
 
-    /// The slot of the scan of age `a` (0 = oldest).
-    fn slot_of_age(&self, a: usize) -> usize {
-        (self.head + a) % self.window
+    /// The slot of scan `t` (pushes since reset).
+    fn slot_of(&self, t: usize) -> usize {
+        t % (2 * self.block)
+    }
+
+    /// For the push of scan `t`: the terms of its window sum, and the suffix step it does
+    /// (`slot d += slot s`, turning the previous block into suffix sums from its end).
+    ///
+    /// With `t = b·B + p`, the window holds `older = min(window − 1 − p, b·B)` scans before
+    /// the current block; they start at scan `t − p − older`, in block `b − 1` (`older ≤
+    /// B`) or `b − 2`. Block `b − 1`'s suffix from position `j` is computed at push
+    /// `p = B − 1 − j` of block `b` (`j = B − 2 … 1`; `j = B − 1` is the scan itself, `j = 0`
+    /// is `T`), and first needed at `p = j + window − 1 − B ≥ B − 1 − j` (as `2B ≥ window`).
+    fn plan(&self, t: usize) -> (WindowTerms, Option<(usize, usize)>) {
+        let bsz = self.block;
+        let (b, p) = (t / bsz, t % bsz);
+        let older = (self.window - 1 - p).min(b * bsz);
+        let terms = WindowTerms {
+            suffix: (older != 0 && older != bsz).then(|| self.slot_of(t - p - older)),
+            total: older >= bsz,
+        };
+        let step = (b >= 1 && p >= 1 && p + 2 <= bsz).then(|| {
+            let first = (b - 1) * bsz + (bsz - 1 - p);
+            (self.slot_of(first), self.slot_of(first + 1))
+        });
+        (terms, step)
     }
 
     /// Adds the newest scan (warped into the grid now); when the window is full the oldest
     /// leaves first. Updates [`Self::mean_db`]. Allocates only while the per-scan lists grow.
     pub fn push(&mut self, scan: &ScanImage) -> Result<()> {
+        self.check_scan(scan)?;
+        self.push_checked(scan);
+        Ok(())
+    }
+
+    /// [`Self::recentre`] on `(x_m, y_m)` and [`Self::push`] in one pass: the grid follows the
+    /// vehicle at every revolution for the price of emptying the cells that enter (the mean
+    /// is rewritten by the push anyway). Returns the shift in cells `(east, north)`. On an
+    /// error nothing has changed.
+    pub fn push_at(&mut self, scan: &ScanImage, x_m: f64, y_m: f64) -> Result<(i64, i64)> {
+        self.check_scan(scan)?;
+        let (sx, sy) = self.shift_to(x_m, y_m)?;
+        if (sx, sy) != (0, 0) {
+            self.shift_cells(sx, sy, false);
+        }
+        self.push_checked(scan);
+        Ok((sx, sy))
+    }
+
+    /// The errors of [`Self::push`]: a scan of another width, a non-finite pose.
+    fn check_scan(&self, scan: &ScanImage) -> Result<()> {
         let w = self.width;
-        let cells = w * w;
-        if scan.width != w || scan.linear.len() != cells {
-            return Err(K2piError::shape("scan", format!("a {w}x{w} scan image (the integrator's width)"), format!("{}x{}", scan.width, scan.width)));
+        if scan.width != w || scan.linear.len() != w * w {
+            return Err(K2piError::shape(
+                "scan",
+                format!("a {w}x{w} scan image (the integrator's width)"),
+                format!("{}x{}", scan.width, scan.width),
+            ));
         }
-        let world_from_image = scan.world_from_image();
-        if let Some(index) = world_from_image.to_array().iter().position(|v| !v.is_finite()) {
-            return Err(K2piError::NonFinite { what: "scan.world_from_image".into(), index });
+        if let Some(index) = scan
+            .world_from_image()
+            .to_array()
+            .iter()
+            .position(|v| !v.is_finite())
+        {
+            return Err(K2piError::NonFinite {
+                what: "scan.world_from_image".into(),
+                index,
+            });
         }
-        let map = AffineMap::new(w, self.cell_m, &self.image_from_world().compose(&world_from_image));
-        // Everything is checked: from here on the push cannot fail.
+        Ok(())
+    }
+
+    /// [`Self::push`] of a checked scan: cannot fail.
+    fn push_checked(&mut self, scan: &ScanImage) {
+        let w = self.width;
+        let map = AffineMap::new(
+            w,
+            self.cell_m,
+            &self.image_from_world().compose(&scan.world_from_image()),
+        );
+        let t = self.pushed;
+        let (terms, step) = self.plan(t);
+        let ring = 2 * self.block;
+        let slot = self.slot_of(t);
+        // The leaving scan's full stretches (its counts come off in the pass); its edges go.
+        self.leaving_full.clear();
         if self.len == self.window {
-            self.pop_oldest();
-        } else {
-            self.leaving_full.clear();
+            let leaving = self.slot_of(t - self.window);
+            std::mem::swap(&mut self.leaving_full, &mut self.full[leaving]);
+            self.edges[leaving].clear();
         }
-        let slot = self.slot_of_age(self.len);
-        let front_slot = (self.front > 0).then_some(self.head);
-        let mut full = std::mem::take(&mut self.full[slot]);
-        let mut edges = std::mem::take(&mut self.edges[slot]);
+        let older = self.len.min(self.window - 1);
+        let first_of_block = t.is_multiple_of(self.block);
+        if first_of_block {
+            std::mem::swap(&mut self.prefix, &mut self.total);
+        }
+        let Self {
+            slots,
+            full: fulls,
+            edges: edge_lists,
+            prefix,
+            total,
+            counts,
+            mean_db,
+            acc_row,
+            cnt_row,
+            frac_row,
+            cursors,
+            row_ends,
+            older_slots,
+            leaving_full,
+            row0,
+            col0,
+            ..
+        } = self;
+        let (row0, col0) = (*row0, *col0);
+        let mut new_plane = std::mem::take(&mut slots[slot]);
+        let mut full = std::mem::take(&mut fulls[slot]);
+        let mut edges = std::mem::take(&mut edge_lists[slot]);
         full.clear();
         edges.clear();
-        let (slot_plane, front_plane) = planes(&mut self.slots, cells, slot, front_slot);
-        let mut leaving = self.leaving_full.iter().peekable();
-        // Per older scan (age order), the cursor into its edge list.
-        let old = self.len;
-        self.cursors.clear();
-        self.cursors.resize(old, 0);
-        self.row_ends.clear();
-        self.row_ends.resize(old, 0);
+        let mut step_plane = step.map(|(d, s)| (d, std::mem::take(&mut slots[d]), s));
+        let mut leaving = leaving_full.iter().peekable();
+        // Per older scan (age order: scans t − older … t − 1), the cursor into its edge list.
+        older_slots.clear();
+        older_slots.extend((0..older).map(|a| (t - older + a) % ring));
+        cursors.clear();
+        cursors.resize(older, 0);
+        row_ends.clear();
+        row_ends.resize(older, 0);
+        let total_plane: Option<&[f32]> = terms.total.then_some(&total[..]);
         let mut valid = 0usize;
-        for i in 0..w {
-            let base = i * w;
-            let (Some(s_row), Some(b_row), Some(c_row), Some(o_row)) = (
-                slot_plane.get_mut(base..base + w),
-                self.back.get_mut(base..base + w),
-                self.counts.get_mut(base..base + w),
-                self.mean_db.get_mut(base..base + w),
+        for r in 0..w {
+            let i = (r + w - row0) % w;
+            let base = r * w;
+            let row = base..base + w;
+            acc_row.fill(0.0);
+            cnt_row.fill(0.0);
+            warp_row_within(
+                &scan.linear,
+                w,
+                Some(scan),
+                None,
+                scan.reach_px,
+                &map,
+                i,
+                acc_row,
+                cnt_row,
+            );
+            // The storage row is the logical row turned by `col0`: two segments, storage
+            // `lo..hi` holding logical `l..`, in storage order (so the lists stay sorted).
+            let segs = [(0, col0, w - col0), (col0, w, 0)];
+            let segs = segs.iter().filter(|&&(lo, hi, _)| lo < hi);
+            let (Some(s_row), Some(p_row), Some(c_row)) = (
+                new_plane.get_mut(row.clone()),
+                prefix.get_mut(row.clone()),
+                counts.get_mut(row.clone()),
             ) else {
                 break;
             };
-            self.acc_row.fill(0.0);
-            self.cnt_row.fill(0.0);
-            warp_row_within(&scan.linear, w, Some(scan), None, scan.reach_px, &map, i, &mut self.acc_row, &mut self.cnt_row);
             let new_edges = edges.len();
-            split_mask_row(&self.cnt_row, base, &mut full, &mut edges, c_row);
+            for &(lo, hi, l) in segs.clone() {
+                let (acc, cnt) = (&acc_row[l..l + hi - lo], &cnt_row[l..l + hi - lo]);
+                s_row[lo..hi].copy_from_slice(acc);
+                if first_of_block {
+                    p_row[lo..hi].copy_from_slice(acc);
+                } else {
+                    p_row[lo..hi]
+                        .iter_mut()
+                        .zip(acc)
+                        .for_each(|(p, &a)| *p += a);
+                }
+                split_mask_row(cnt, base + lo, &mut full, &mut edges, &mut c_row[lo..hi]);
+            }
+            // The suffix step, before the sum (which may read the slot it wrote).
+            if let Some((_, d, s)) = step_plane.as_mut()
+                && let (Some(d_row), Some(s_row)) =
+                    (d.get_mut(row.clone()), slots[*s].get(row.clone()))
+            {
+                d_row.iter_mut().zip(s_row).for_each(|(d, &s)| *d += s);
+            }
+            let suffix_row: Option<&[f32]> = terms.suffix.and_then(|s| match step_plane.as_ref() {
+                Some((d, plane, _)) if *d == s => plane.get(row.clone()),
+                _ => slots[s].get(row.clone()),
+            });
+            let t_row = total_plane.and_then(|tp| tp.get(row.clone()));
             while let Some(&&(a, b)) = leaving.peek() {
                 if a as usize >= base + w {
                     break;
                 }
                 leaving.next();
-                if let Some(seg) = c_row.get_mut((a as usize).saturating_sub(base)..(b as usize).saturating_sub(base)) {
+                if let Some(seg) = c_row
+                    .get_mut((a as usize).saturating_sub(base)..(b as usize).saturating_sub(base))
+                {
                     seg.iter_mut().for_each(|c| *c = c.saturating_sub(1));
                 }
             }
-            let f_row = front_plane.and_then(|f| f.get(base..base + w));
-            valid += fuse_row(&self.acc_row, s_row, b_row, f_row, c_row, o_row, self.back_empty);
+            let p_row: &[f32] = p_row;
+            let c_row: &[u16] = c_row;
+            let Some(out) = mean_db.get_mut(i * w..i * w + w) else {
+                break;
+            };
+            for &(lo, hi, l) in segs {
+                let (t_part, s_part) = (t_row.map(|r| &r[lo..hi]), suffix_row.map(|r| &r[lo..hi]));
+                valid += mean_row(
+                    &p_row[lo..hi],
+                    t_part,
+                    s_part,
+                    &c_row[lo..hi],
+                    &mut out[l..l + hi - lo],
+                );
+            }
             // The row's edge cells: integer count + the window's fractions (age order).
-            let (head, win) = (self.head, self.window);
             let end = base + w;
             // This row's entries of each older scan: cursor..row_end (a few per row).
-            for (a, (cur, to)) in self.cursors.iter().zip(self.row_ends.iter_mut()).enumerate() {
-                let list = &self.edges[(head + a) % win];
-                let n = list.get(*cur..).map_or(0, |l| l.iter().take_while(|&&(c, _)| (c as usize) < end).count());
+            for ((cur, to), &s) in cursors
+                .iter()
+                .zip(row_ends.iter_mut())
+                .zip(older_slots.iter())
+            {
+                let list = &edge_lists[s];
+                let n = list.get(*cur..).map_or(0, |l| {
+                    l.iter().take_while(|&&(c, _)| (c as usize) < end).count()
+                });
                 *to = cur + n;
                 for &(c, m) in list.get(*cur..*to).unwrap_or(&[]) {
-                    if let Some(f) = self.frac_row.get_mut((c as usize).wrapping_sub(base)) {
+                    if let Some(f) = frac_row.get_mut((c as usize).wrapping_sub(base)) {
                         *f += m;
                     }
                 }
             }
             for &(c, m) in edges.get(new_edges..).unwrap_or(&[]) {
-                if let Some(f) = self.frac_row.get_mut((c as usize).wrapping_sub(base)) {
+                if let Some(f) = frac_row.get_mut((c as usize).wrapping_sub(base)) {
                     *f += m;
                 }
             }
             let mut adjust = 0i64;
-            let mut patch = |list: &[(u32, f32)], frac_row: &mut [f32]| {
+            let mut patch = |list: &[(u32, f32)], frac_row: &mut [f32], out: &mut [f32]| {
                 for &(c, _) in list {
                     let j = (c as usize).wrapping_sub(base);
-                    let (Some(f), Some(&n), Some(&bv), Some(o)) = (frac_row.get_mut(j), c_row.get(j), b_row.get(j), o_row.get_mut(j)) else {
+                    let (Some(f), Some(&n), Some(&pv), Some(o)) = (
+                        frac_row.get_mut(j),
+                        c_row.get(j),
+                        p_row.get(j),
+                        out.get_mut((j + w - col0) % w),
+                    ) else {
                         continue;
                     };
                     if f.is_nan() {
                         continue; // already patched (an edge of several scans)
                     }
-                    let v = bv + f_row.and_then(|fr| fr.get(j)).copied().unwrap_or(0.0);
+                    let v = window_sum(
+                        pv,
+                        t_row.and_then(|tr| tr.get(j)).copied(),
+                        suffix_row.and_then(|sr| sr.get(j)).copied(),
+                    );
                     let (db, ok) = mean_cell(v, n as f32 + *f);
                     adjust += ok as i64 - (n > 0) as i64;
                     *o = db;
                     *f = f32::NAN;
                 }
             };
-            for (a, (&cur, &to)) in self.cursors.iter().zip(self.row_ends.iter()).enumerate() {
-                patch(self.edges[(head + a) % win].get(cur..to).unwrap_or(&[]), &mut self.frac_row);
+            for ((&cur, &to), &s) in cursors.iter().zip(row_ends.iter()).zip(older_slots.iter()) {
+                patch(edge_lists[s].get(cur..to).unwrap_or(&[]), frac_row, out);
             }
-            patch(edges.get(new_edges..).unwrap_or(&[]), &mut self.frac_row);
+            patch(edges.get(new_edges..).unwrap_or(&[]), frac_row, out);
             valid = (valid as i64 + adjust).max(0) as usize;
-            for (a, (cur, &to)) in self.cursors.iter_mut().zip(self.row_ends.iter()).enumerate() {
-                for &(c, _) in self.edges[(head + a) % win].get(*cur..to).unwrap_or(&[]) {
-                    if let Some(f) = self.frac_row.get_mut((c as usize).wrapping_sub(base)) {
+            for ((cur, &to), &s) in cursors
+                .iter_mut()
+                .zip(row_ends.iter())
+                .zip(older_slots.iter())
+            {
+                for &(c, _) in edge_lists[s].get(*cur..to).unwrap_or(&[]) {
+                    if let Some(f) = frac_row.get_mut((c as usize).wrapping_sub(base)) {
                         *f = 0.0;
                     }
                 }
                 *cur = to;
             }
             for &(c, _) in edges.get(new_edges..).unwrap_or(&[]) {
-                if let Some(f) = self.frac_row.get_mut((c as usize).wrapping_sub(base)) {
+                if let Some(f) = frac_row.get_mut((c as usize).wrapping_sub(base)) {
                     *f = 0.0;
                 }
             }
         }
-        self.full[slot] = full;
-        self.edges[slot] = edges;
-        self.back_empty = false;
-        self.len += 1;
+        slots[slot] = new_plane;
+        if let Some((d, plane, _)) = step_plane {
+            slots[d] = plane;
+        }
+        fulls[slot] = full;
+        edge_lists[slot] = edges;
+        self.terms = terms;
+        self.len = older + 1;
         self.pushed += 1;
         self.valid = valid;
-        Ok(())
     }
 
     /// `frac` at every edge cell of the window's scans ← the sum of their fractional masks
     /// there, in age order (oldest first), from scratch.
     fn sum_edge_fractions(&mut self) {
-        let (head, win) = (self.head, self.window);
-        for a in 0..self.len {
-            for &(c, _) in &self.edges[(head + a) % win] {
+        let ring = 2 * self.block;
+        let first = self.pushed - self.len;
+        for t in first..self.pushed {
+            for &(c, _) in &self.edges[t % ring] {
                 if let Some(f) = self.frac.get_mut(c as usize) {
                     *f = 0.0;
                 }
             }
         }
-        for a in 0..self.len {
-            for &(c, m) in &self.edges[(head + a) % win] {
+        for t in first..self.pushed {
+            for &(c, m) in &self.edges[t % ring] {
                 if let Some(f) = self.frac.get_mut(c as usize) {
                     *f += m;
                 }
@@ -346,21 +555,47 @@ impl SlidingScanIntegrator {
         }
     }
 
+    /// The storage index of logical cell `k`.
+    fn storage_of(&self, k: usize) -> usize {
+        let w = self.width;
+        ((k / w + self.row0) % w) * w + (k % w + self.col0) % w
+    }
+
+    /// The logical index of storage cell `c`.
+    fn logical_of(&self, c: usize) -> usize {
+        let w = self.width;
+        ((c / w + w - self.row0) % w) * w + (c % w + w - self.col0) % w
+    }
+
     /// The window's mask sum per cell (`Σ m_k`; a cell holds data where it exceeds 0.5) into
-    /// `out` (W²). Allocates nothing.
+    /// `out` (W², logical order). Allocates nothing.
     pub fn mask_sums_into(&mut self, out: &mut [f32]) -> Result<()> {
         if out.len() != self.counts.len() {
-            return Err(K2piError::shape("out", format!("{} cells", self.counts.len()), format!("{}", out.len())));
-        }
-        for (o, &n) in out.iter_mut().zip(&self.counts) {
-            *o = n as f32;
+            return Err(K2piError::shape(
+                "out",
+                format!("{} cells", self.counts.len()),
+                format!("{}", out.len()),
+            ));
         }
         self.sum_edge_fractions();
-        let (head, win) = (self.head, self.window);
-        for a in 0..self.len {
-            for &(c, _) in &self.edges[(head + a) % win] {
+        let w = self.width;
+        for (r, c_row) in self.counts.chunks_exact(w).enumerate() {
+            let i = (r + w - self.row0) % w;
+            if let Some(o_row) = out.get_mut(i * w..i * w + w) {
+                for (j, o) in o_row.iter_mut().enumerate() {
+                    *o = c_row.get((j + self.col0) % w).copied().unwrap_or(0) as f32;
+                }
+            }
+        }
+        let ring = 2 * self.block;
+        for t in self.pushed - self.len..self.pushed {
+            for &(c, _) in &self.edges[t % ring] {
                 let c = c as usize;
-                if let (Some(o), Some(&n), Some(&f)) = (out.get_mut(c), self.counts.get(c), self.frac.get(c)) {
+                if let (Some(o), Some(&n), Some(&f)) = (
+                    out.get_mut(self.logical_of(c)),
+                    self.counts.get(c),
+                    self.frac.get(c),
+                ) {
                     *o = n as f32 + f;
                 }
             }
@@ -368,61 +603,36 @@ impl SlidingScanIntegrator {
         Ok(())
     }
 
-    /// The window's power sum per cell (`Σ v_k`, linear) into `out` (W²).
+    /// The window's power sum per cell (`Σ v_k`, linear) into `out` (W², logical order).
     pub fn power_sums_into(&self, out: &mut [f32]) -> Result<()> {
         let cells = self.counts.len();
         if out.len() != cells {
-            return Err(K2piError::shape("out", format!("{cells} cells"), format!("{}", out.len())));
+            return Err(K2piError::shape(
+                "out",
+                format!("{cells} cells"),
+                format!("{}", out.len()),
+            ));
         }
         if self.len == 0 {
             out.fill(0.0);
             return Ok(());
         }
-        let front = (self.front > 0).then(|| self.slots.get(self.head * cells..(self.head + 1) * cells)).flatten();
-        let back = (!self.back_empty).then_some(&self.back[..]);
+        let total = self.terms.total.then_some(&self.total[..]);
+        let suffix = self
+            .terms
+            .suffix
+            .and_then(|s| self.slots.get(s))
+            .map(|p| &p[..]);
         for (k, o) in out.iter_mut().enumerate() {
-            let f = front.and_then(|f| f.get(k)).copied().unwrap_or(0.0);
-            let b = back.and_then(|b| b.get(k)).copied().unwrap_or(0.0);
-            *o = f + b;
+            let c = self.storage_of(k);
+            let p = self.prefix.get(c).copied().unwrap_or(0.0);
+            *o = window_sum(
+                p,
+                total.and_then(|t| t.get(c)).copied(),
+                suffix.and_then(|s| s.get(c)).copied(),
+            );
         }
         Ok(())
-    }
-
-    /// Removes the oldest scan (its counts in the next pass: `leaving_full`); turns the
-    /// newer stack into suffix sums first if the older one is empty.
-    fn pop_oldest(&mut self) {
-        if self.len == 0 {
-            return;
-        }
-        if self.front == 0 {
-            self.flip();
-            self.front = self.len;
-            self.back_empty = true;
-        }
-        let head = self.head;
-        std::mem::swap(&mut self.leaving_full, &mut self.full[head]);
-        self.full[head].clear();
-        self.edges[head].clear();
-        self.head = (head + 1) % self.window;
-        self.len -= 1;
-        self.front -= 1;
-    }
-
-    /// Slot of age `a` ← its contribution + the suffix of age `a + 1`, newest to oldest, in
-    /// tiles (each tile of the younger slot was just written and is still in cache).
-    fn flip(&mut self) {
-        let cells = self.width * self.width;
-        let (head, win) = (self.head, self.window);
-        for t0 in (0..cells).step_by(FLIP_TILE) {
-            let t1 = (t0 + FLIP_TILE).min(cells);
-            for a in (0..self.len.saturating_sub(1)).rev() {
-                let (dst, src) = ((head + a) % win, (head + a + 1) % win);
-                let (d, s) = planes(&mut self.slots, cells, dst, Some(src));
-                if let (Some(d), Some(s)) = (d.get_mut(t0..t1), s.and_then(|s| s.get(t0..t1))) {
-                    d.iter_mut().zip(s).for_each(|(d, &s)| *d += s);
-                }
-            }
-        }
     }
 
     /// Shifts the grid by whole cells so that its centre is the nearest to `(x_m, y_m)`:
@@ -430,78 +640,178 @@ impl SlidingScanIntegrator {
     /// cells entering it start empty (see the module docs). Returns the shift in cells
     /// `(east, north)`.
     pub fn recentre(&mut self, x_m: f64, y_m: f64) -> Result<(i64, i64)> {
-        if !(x_m.is_finite() && y_m.is_finite()) {
-            return Err(K2piError::out_of_range("recentre (x_m, y_m)", x_m + y_m, "finite"));
+        let (sx, sy) = self.shift_to(x_m, y_m)?;
+        if (sx, sy) != (0, 0) {
+            self.shift_cells(sx, sy, true);
         }
-        let c = self.cell_m;
-        let w = self.width as i64;
-        let sx = ((x_m - self.centre_x_m) / c).round().clamp(-(w as f64), w as f64) as i64;
-        let sy = ((y_m - self.centre_y_m) / c).round().clamp(-(w as f64), w as f64) as i64;
-        if sx == 0 && sy == 0 {
-            return Ok((0, 0));
-        }
-        self.shift_cells(sx, sy);
         Ok((sx, sy))
     }
 
-    /// The grid moved by `(sx, sy)` whole cells east and north (|s| ≤ width).
-    fn shift_cells(&mut self, sx: i64, sy: i64) {
+    /// The whole-cell shift `(east, north)` that brings the centre nearest to `(x_m, y_m)`
+    /// (clamped to ± width: beyond that the grid empties anyway).
+    fn shift_to(&self, x_m: f64, y_m: f64) -> Result<(i64, i64)> {
+        if !(x_m.is_finite() && y_m.is_finite()) {
+            return Err(K2piError::out_of_range(
+                "recentre (x_m, y_m)",
+                x_m + y_m,
+                "finite",
+            ));
+        }
+        let c = self.cell_m;
+        let w = self.width as f64;
+        let sx = ((x_m - self.centre_x_m) / c).round().clamp(-w, w) as i64;
+        let sy = ((y_m - self.centre_y_m) / c).round().clamp(-w, w) as i64;
+        Ok((sx, sy))
+    }
+
+    /// The grid moved by `(sx, sy)` whole cells east and north (|s| ≤ width): new logical
+    /// `[i][j]` = old `[i − sy][j + sx]`, i.e. the storage origin moves by `(−sy, +sx)`; the
+    /// storage of the cells entering the grid (which held cells that left) is emptied. The
+    /// mean (logical order) moves too if `shift_mean` (else the caller rewrites it).
+    fn shift_cells(&mut self, sx: i64, sy: i64, shift_mean: bool) {
         let w = self.width;
-        let cells = w * w;
-        for a in 0..self.len {
-            let s = self.slot_of_age(a);
-            if let Some(p) = self.slots.get_mut(s * cells..(s + 1) * cells) {
-                shift_plane(p, w, sx, sy, 0.0);
+        let wi = w as i64;
+        if sx.abs() >= wi || sy.abs() >= wi {
+            for p in self
+                .slots
+                .iter_mut()
+                .chain([&mut self.prefix, &mut self.total])
+            {
+                p.fill(0.0);
             }
-            let full = &mut self.full[s];
-            let mut keep = 0;
-            for k in 0..full.len() {
-                let (a, b) = full[k];
-                if let Some((na, nb)) = shift_stretch(a as usize, b as usize, w, sx, sy) {
-                    full[keep] = (na as u32, nb as u32);
-                    keep += 1;
-                }
+            self.counts.fill(0);
+            self.full.iter_mut().for_each(Vec::clear);
+            self.edges.iter_mut().for_each(Vec::clear);
+            self.mean_db.fill(f32::NAN);
+            self.valid = 0;
+        } else {
+            self.row0 = (self.row0 as i64 - sy).rem_euclid(wi) as usize;
+            self.col0 = (self.col0 as i64 + sx).rem_euclid(wi) as usize;
+            // The entering logical rows / columns, and their storage ranges (≤ 2 each).
+            let (ra, rn) = if sy >= 0 {
+                (0, sy as usize)
+            } else {
+                ((wi + sy) as usize, (-sy) as usize)
+            };
+            let (ca, cn) = if sx <= 0 {
+                (0, (-sx) as usize)
+            } else {
+                ((wi - sx) as usize, sx as usize)
+            };
+            let rows = wrapped((ra + self.row0) % w, rn, w);
+            let cols = wrapped((ca + self.col0) % w, cn, w);
+            for p in self
+                .slots
+                .iter_mut()
+                .chain([&mut self.prefix, &mut self.total])
+            {
+                clear_cells(p, w, &rows, &cols, 0.0);
             }
-            full.truncate(keep);
-            self.edges[s].retain_mut(|(c, _)| match shift_stretch(*c as usize, *c as usize + 1, w, sx, sy) {
-                Some((n, _)) => {
-                    *c = n as u32;
-                    true
+            clear_cells(&mut self.counts, w, &rows, &cols, 0);
+            let cleared_row = |r: usize| rows.iter().any(|&(a, b)| (a..b).contains(&r));
+            // The cleared columns as ≤ 2 increasing ranges; a stretch minus them is ≤ 3 pieces.
+            let mut gaps = [(w, w); 2];
+            for (g, &c) in gaps.iter_mut().zip(&cols) {
+                *g = c;
+            }
+            gaps.sort_unstable();
+            // Rebuilt in a scratch list (the leaving scan's, unused between pushes).
+            let mut kept = std::mem::take(&mut self.leaving_full);
+            for full in &mut self.full {
+                kept.clear();
+                for &(a, b) in full.iter() {
+                    let (a, b) = (a as usize, b as usize);
+                    let (r, mut lo, hi) = (a / w, a % w, a % w + (b - a));
+                    if cleared_row(r) {
+                        continue;
+                    }
+                    for &(g0, g1) in &gaps {
+                        if lo < hi.min(g0) {
+                            kept.push(((r * w + lo) as u32, (r * w + hi.min(g0)) as u32));
+                        }
+                        lo = lo.max(g1);
+                    }
+                    if lo < hi {
+                        kept.push(((r * w + lo) as u32, (r * w + hi) as u32));
+                    }
                 }
-                None => false,
-            });
+                std::mem::swap(full, &mut kept);
+            }
+            kept.clear();
+            self.leaving_full = kept;
+            for edges in &mut self.edges {
+                edges.retain(|&(c, _)| {
+                    let (r, j) = (c as usize / w, c as usize % w);
+                    !cleared_row(r) && !cols.iter().any(|&(a, b)| (a..b).contains(&j))
+                });
+            }
+            if shift_mean {
+                shift_plane(&mut self.mean_db, w, sx, sy, f32::NAN);
+                self.valid = self.mean_db.iter().filter(|v| !v.is_nan()).count();
+            }
         }
-        if !self.back_empty {
-            shift_plane(&mut self.back, w, sx, sy, 0.0);
-        }
-        shift_plane(&mut self.counts, w, sx, sy, 0);
-        shift_plane(&mut self.mean_db, w, sx, sy, f32::NAN);
-        self.valid = self.mean_db.iter().filter(|v| !v.is_nan()).count();
         self.centre_x_m += sx as f64 * self.cell_m;
         self.centre_y_m += sy as f64 * self.cell_m;
     }
 }
 
-/// The mutable plane `a` and (if given, ≠ a) the plane `b` of the slots.
-fn planes(slots: &mut [f32], cells: usize, a: usize, b: Option<usize>) -> (&mut [f32], Option<&[f32]>) {
-    match b {
-        Some(b) if b != a => {
-            let (lo, hi) = (a.min(b), a.max(b));
-            let (left, right) = slots.split_at_mut(hi * cells);
-            let (pa, pb) = (&mut left[lo * cells..(lo + 1) * cells], &mut right[..cells]);
-            if a < b { (pa, Some(&*pb)) } else { (pb, Some(&*pa)) }
+/// The storage ranges of `n` consecutive indices from storage index `start` on a ring of `w`.
+fn wrapped(start: usize, n: usize, w: usize) -> Vec<(usize, usize)> {
+    match n {
+        0 => Vec::new(),
+        _ if start + n <= w => vec![(start, start + n)],
+        _ => vec![(start, w), (0, start + n - w)],
+    }
+}
+
+/// Sets the cells of the storage `rows` (whole rows) and `cols` (in every row) to `v`.
+fn clear_cells<T: Copy>(
+    p: &mut [T],
+    w: usize,
+    rows: &[(usize, usize)],
+    cols: &[(usize, usize)],
+    v: T,
+) {
+    for &(a, b) in rows {
+        if let Some(seg) = p.get_mut(a * w..b * w) {
+            seg.fill(v);
         }
-        _ => {
-            let pa = slots.get_mut(a * cells..(a + 1) * cells).unwrap_or(&mut []);
-            (pa, None)
+    }
+    if cols.is_empty() {
+        return;
+    }
+    for row in p.chunks_exact_mut(w) {
+        for &(a, b) in cols {
+            if let Some(seg) = row.get_mut(a..b) {
+                seg.fill(v);
+            }
         }
     }
 }
 
-/// One warped row's mask (`cnt`, W cells of row `base / W`): the runs of cells with mask
-/// exactly 1 go to `full` and add 1 to `counts` (the row's counts); the other non-zero
+/// The window sum of a cell: the prefix, plus the block total and the suffix that take part.
+#[inline(always)]
+fn window_sum(p: f32, t: Option<f32>, s: Option<f32>) -> f32 {
+    let mut v = p;
+    if let Some(t) = t {
+        v += t;
+    }
+    if let Some(s) = s {
+        v += s;
+    }
+    v
+}
+
+/// One warped row's mask (`cnt`, W cells of storage row `base / W`): the runs of cells with
+/// mask exactly 1 go to `full` and add 1 to `counts` (the row's counts); the other non-zero
 /// cells to `edges`. Blocks of 16 that are all 0 or all 1 are decided at once.
-fn split_mask_row(cnt: &[f32], base: usize, full: &mut Vec<(u32, u32)>, edges: &mut Vec<(u32, f32)>, counts: &mut [u16]) {
+fn split_mask_row(
+    cnt: &[f32],
+    base: usize,
+    full: &mut Vec<(u32, u32)>,
+    edges: &mut Vec<(u32, f32)>,
+    counts: &mut [u16],
+) {
     let w = cnt.len();
     let mut open: Option<usize> = None;
     let mut close = |open: &mut Option<usize>, end: usize, full: &mut Vec<(u32, u32)>| {
@@ -541,22 +851,6 @@ fn split_mask_row(cnt: &[f32], base: usize, full: &mut Vec<(u32, u32)>, edges: &
     close(&mut open, w, full);
 }
 
-/// One row of the pass: the new scan's warped power `acc` into its slot `s` and the running
-/// sum `b` (`b = acc` when the newer stack was empty), and the mean `o` from `f + b` (`f` the
-/// older stack's suffix, if any) and the counts `c`; returns the cells holding data.
-fn fuse_row(acc: &[f32], s: &mut [f32], b: &mut [f32], f: Option<&[f32]>, c: &[u16], o: &mut [f32], back_empty: bool) -> usize {
-    if back_empty {
-        b.copy_from_slice(acc);
-    } else {
-        b.iter_mut().zip(acc).for_each(|(b, &a)| *b += a);
-    }
-    s.copy_from_slice(acc);
-    match f {
-        Some(f) => mean_row_front(f, b, c, o),
-        None => mean_row(b, c, o),
-    }
-}
-
 /// `(dB, holds data)` of a cell with power sum `v` and mask sum `m`, as `integrate_into`.
 #[inline(always)]
 fn mean_cell(v: f32, m: f32) -> (f32, bool) {
@@ -567,11 +861,30 @@ fn mean_cell(v: f32, m: f32) -> (f32, bool) {
     (if ok { db } else { f32::NAN }, ok)
 }
 
-/// The mean row from the running sum and the counts (no suffix: the older stack is empty);
-/// returns the cells holding data (edge cells are patched afterwards).
-fn mean_row(b: &[f32], c: &[u16], o: &mut [f32]) -> usize {
+/// The mean row `o` from the window sum `p (+ t) (+ s)` and the counts `c` (edge cells are
+/// patched afterwards); returns the cells holding data.
+fn mean_row(p: &[f32], t: Option<&[f32]>, s: Option<&[f32]>, c: &[u16], o: &mut [f32]) -> usize {
+    match (t, s) {
+        (None, None) => mean_row_of::<false, false>(p, p, p, c, o),
+        (Some(t), None) => mean_row_of::<true, false>(p, t, p, c, o),
+        (None, Some(s)) => mean_row_of::<false, true>(p, p, s, c, o),
+        (Some(t), Some(s)) => mean_row_of::<true, true>(p, t, s, c, o),
+    }
+}
+
+/// [`mean_row`] for one combination of terms (`T`, `S`: whether `t`, `s` are added), so that
+/// each is one vectorised loop.
+#[inline(always)]
+fn mean_row_of<const T: bool, const S: bool>(
+    p: &[f32],
+    t: &[f32],
+    s: &[f32],
+    c: &[u16],
+    o: &mut [f32],
+) -> usize {
     let mut n_ok = 0u32;
-    for ((o, &v), &n) in o.iter_mut().zip(b).zip(c) {
+    for ((((o, &pv), &tv), &sv), &n) in o.iter_mut().zip(p).zip(t).zip(s).zip(c) {
+        let v = window_sum(pv, T.then_some(tv), S.then_some(sv));
         let (db, ok) = mean_cell(v, n as f32);
         n_ok += ok as u32;
         *o = db;
@@ -579,31 +892,7 @@ fn mean_row(b: &[f32], c: &[u16], o: &mut [f32]) -> usize {
     n_ok as usize
 }
 
-/// [`mean_row`] with the older stack's suffix `f` added to the running sum.
-fn mean_row_front(f: &[f32], b: &[f32], c: &[u16], o: &mut [f32]) -> usize {
-    let mut n_ok = 0u32;
-    for (((o, &fv), &bv), &n) in o.iter_mut().zip(f).zip(b).zip(c) {
-        let (db, ok) = mean_cell(fv + bv, n as f32);
-        n_ok += ok as u32;
-        *o = db;
-    }
-    n_ok as usize
-}
-
-/// The flat stretch `a..b` (one row of a W-wide grid) after the grid moved by `(sx, sy)`
-/// cells east/north (content moves west/south: new `[i][j]` = old `[i − sy][j + sx]`), or
-/// `None` if it left the grid.
-fn shift_stretch(a: usize, b: usize, w: usize, sx: i64, sy: i64) -> Option<(usize, usize)> {
-    let (row, ca, cb) = ((a / w) as i64, (a % w) as i64, (a % w + (b - a)) as i64);
-    let (nr, na, nb) = (row + sy, (ca - sx).max(0), (cb - sx).min(w as i64));
-    if nr < 0 || nr >= w as i64 || na >= nb {
-        return None;
-    }
-    let base = nr as usize * w;
-    Some((base + na as usize, base + nb as usize))
-}
-
-/// Shifts a W² plane as [`shift_stretch`], filling the cells that enter with `fill`.
+/// Shifts a W² plane (new `[i][j]` = old `[i − sy][j + sx]`), filling the cells that enter with `fill`.
 fn shift_plane<T: Copy>(p: &mut [T], w: usize, sx: i64, sy: i64, fill: T) {
     let wi = w as i64;
     if sx.abs() >= wi || sy.abs() >= wi {
@@ -648,16 +937,27 @@ mod tests {
     fn scan_sequence(count: usize, bright: usize) -> (ImageStage, Vec<ScanImage>) {
         let (w, cell) = (72usize, 0.5);
         let (stage, r) = stage_for_tests(w, cell);
-        let mut stage = ImageStage::new(&r[..60], ImageStageConfig { north_up: true, ..*stage.config() }).unwrap();
+        let mut stage = ImageStage::new(
+            &r[..60],
+            ImageStageConfig {
+                north_up: true,
+                ..*stage.config()
+            },
+        )
+        .unwrap();
         let n = 360;
         let mut rng = Rng::new(77);
         let mut scans = Vec::new();
         for k in 0..count {
             let wedge = (37 * k) % 300;
-            let keep: Vec<usize> = (0..n).filter(|a| !(k % 3 == 0 && (wedge..wedge + 15).contains(a))).collect();
+            let keep: Vec<usize> = (0..n)
+                .filter(|a| !(k % 3 == 0 && (wedge..wedge + 15).contains(a)))
+                .collect();
             let az: Vec<f64> = keep.iter().map(|&a| a as f64 * TAU / n as f64).collect();
             let level = if k == bright { 120.0 } else { 0.0 };
-            let power: Vec<f32> = (0..keep.len() * 60).map(|_| (level + 5.0 + 20.0 * rng.uniform()) as f32).collect();
+            let power: Vec<f32> = (0..keep.len() * 60)
+                .map(|_| (level + 5.0 + 20.0 * rng.uniform()) as f32)
+                .collect();
             let s = k as f64 * 0.45;
             let mut pose = Pose2::new(5.0 * s.cos(), 3.0 * s.sin(), 0.3 + 0.004 * k as f64);
             if k % 11 == 7 {
@@ -666,13 +966,31 @@ mod tests {
             if k % 13 == 9 {
                 pose.y_m += 400.0; // wholly outside
             }
-            let rows: Vec<Pose2> = (0..n).map(|a| Pose2::new(pose.x_m + 2.0 * (a as f64 / n as f64 - 0.5), pose.y_m, pose.yaw_rad + 0.005 * a as f64 / n as f64)).collect();
+            let rows: Vec<Pose2> = (0..n)
+                .map(|a| {
+                    Pose2::new(
+                        pose.x_m + 2.0 * (a as f64 / n as f64 - 0.5),
+                        pose.y_m,
+                        pose.yaw_rad + 0.005 * a as f64 / n as f64,
+                    )
+                })
+                .collect();
             let mut img = ScanImage::new(w);
-            stage.scan_image_into(&az, &power, pose, &rows, &mut img).unwrap();
+            stage
+                .scan_image_into(&az, &power, pose, &rows, &mut img)
+                .unwrap();
             let img = match k % 5 {
-                1 => img.moved(img.world_from_radar().compose(&Pose2::new(0.2, -0.1, 0.003))),
-                3 => img.moved(img.world_from_radar().compose(&Pose2::new(-0.1, 0.0, -0.01))),
-                _ if k % 17 == 4 => img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, 0.5))),
+                1 => img.moved(
+                    img.world_from_radar()
+                        .compose(&Pose2::new(0.2, -0.1, 0.003)),
+                ),
+                3 => img.moved(
+                    img.world_from_radar()
+                        .compose(&Pose2::new(-0.1, 0.0, -0.01)),
+                ),
+                _ if k % 17 == 4 => {
+                    img.moved(img.world_from_radar().compose(&Pose2::new(0.0, 0.0, 0.5)))
+                }
                 _ => img,
             };
             scans.push(img);
@@ -683,7 +1001,13 @@ mod tests {
     /// Compares the window with the from-scratch integration of `set` (oldest first) in the
     /// integrator's frame: `integrate_into` (f32, same kernel) and the naive f64 sums, on the
     /// cells `select` picks. Returns (valid cells checked, worst dB error against the naive).
-    fn check(integ: &mut SlidingScanIntegrator, stage: &mut ImageStage, set: &[&ScanImage], select: &dyn Fn(usize) -> bool, tag: &str) -> (usize, f64) {
+    fn check(
+        integ: &mut SlidingScanIntegrator,
+        stage: &mut ImageStage,
+        set: &[&ScanImage],
+        select: &dyn Fn(usize) -> bool,
+        tag: &str,
+    ) -> (usize, f64) {
         let w = integ.width();
         let frame = integ.image_from_world();
         let mut want = vec![0.0f32; w * w];
@@ -695,14 +1019,25 @@ mod tests {
         let got = integ.mean_db();
         let (mut valid, mut worst) = (0usize, 0.0f64);
         for k in (0..w * w).filter(|&k| select(k)) {
-            match check_cell_against_naive(tag, k, ps[k] as f64, ms[k] as f64, got[k], ns[k], nc[k]) {
+            match check_cell_against_naive(tag, k, ps[k] as f64, ms[k] as f64, got[k], ns[k], nc[k])
+            {
                 NaiveCell::Threshold => {}
                 NaiveCell::Valid(err) => {
                     valid += 1;
                     worst = worst.max(err);
-                    assert!((got[k] - want[k]).abs() < 1e-4, "{tag} cell {k}: {} vs {} dB (integrate_into)", got[k], want[k]);
+                    assert!(
+                        (got[k] - want[k]).abs() < 1e-4,
+                        "{tag} cell {k}: {} vs {} dB (integrate_into)",
+                        got[k],
+                        want[k]
+                    );
                 }
-                NaiveCell::Empty => assert!(want[k].is_nan(), "{tag} cell {k}: integrate_into gives {} where the naive mask sum is {}", want[k], nc[k]),
+                NaiveCell::Empty => assert!(
+                    want[k].is_nan(),
+                    "{tag} cell {k}: integrate_into gives {} where the naive mask sum is {}",
+                    want[k],
+                    nc[k]
+                ),
             }
         }
         (valid, worst)
@@ -719,16 +1054,28 @@ mod tests {
         let window = 4;
         let (mut stage, scans) = scan_sequence(45, 5);
         let w = stage.config().width;
-        let mut integ = SlidingScanIntegrator::new(w, stage.config().cell_m, window, 0.0, 0.0).unwrap();
+        let mut integ =
+            SlidingScanIntegrator::new(w, stage.config().cell_m, window, 0.0, 0.0).unwrap();
         let mut worst = 0.0f64;
         for (k, s) in scans.iter().enumerate() {
             integ.push(s).unwrap();
             let lo = (k + 1).saturating_sub(window);
             let set: Vec<&ScanImage> = scans[lo..=k].iter().collect();
             assert_eq!(integ.scans(), set.len());
-            let (valid, wd) = check(&mut integ, &mut stage, &set, &|_| true, &format!("push {k}"));
+            let (valid, wd) = check(
+                &mut integ,
+                &mut stage,
+                &set,
+                &|_| true,
+                &format!("push {k}"),
+            );
             assert!(valid > w * w / 10, "push {k}: only {valid} valid cells");
-            assert!((integ.valid_fraction() * (w * w) as f64 - integ.mean_db().iter().filter(|v| !v.is_nan()).count() as f64).abs() < 0.5);
+            assert!(
+                (integ.valid_fraction() * (w * w) as f64
+                    - integ.mean_db().iter().filter(|v| !v.is_nan()).count() as f64)
+                    .abs()
+                    < 0.5
+            );
             worst = worst.max(wd);
         }
         assert_eq!(integ.pushed(), 45);
@@ -737,7 +1084,43 @@ mod tests {
         integ.reset();
         assert!(integ.mean_db().iter().all(|v| v.is_nan()) && integ.scans() == 0);
         integ.push(&scans[0]).unwrap();
-        check(&mut integ, &mut stage, &[&scans[0]], &|_| true, "after reset");
+        check(
+            &mut integ,
+            &mut stage,
+            &[&scans[0]],
+            &|_| true,
+            "after reset",
+        );
+    }
+
+    /// Every window length, odd and even (blocks of 1, 2, 3, 4 and 5 scans: every way the
+    /// window splits into suffix, total and prefix, and every suffix step): after each of 26
+    /// pushes the mean equals the from-scratch integration of the last `window` scans.
+    #[test]
+    fn every_window_length_is_exact() {
+        let (mut stage, scans) = scan_sequence(26, 99);
+        let w = stage.config().width;
+        for window in [2, 3, 5, 6, 7, 9, 10] {
+            let mut integ =
+                SlidingScanIntegrator::new(w, stage.config().cell_m, window, 0.3, -0.2).unwrap();
+            for (k, s) in scans.iter().enumerate() {
+                integ.push(s).unwrap();
+                let set: Vec<&ScanImage> =
+                    scans[(k + 1).saturating_sub(window)..=k].iter().collect();
+                assert_eq!(integ.scans(), set.len());
+                let (valid, _) = check(
+                    &mut integ,
+                    &mut stage,
+                    &set,
+                    &|_| true,
+                    &format!("window {window}, push {k}"),
+                );
+                assert!(
+                    valid > w * w / 10,
+                    "window {window}, push {k}: only {valid} valid cells"
+                );
+            }
+        }
     }
 
     /// A window of one scan is that scan's warp.
@@ -747,7 +1130,13 @@ mod tests {
         let mut integ = SlidingScanIntegrator::new(72, 0.5, 1, 1.0, -2.0).unwrap();
         for (k, s) in scans.iter().enumerate() {
             integ.push(s).unwrap();
-            check(&mut integ, &mut stage, &[s], &|_| true, &format!("push {k}"));
+            check(
+                &mut integ,
+                &mut stage,
+                &[s],
+                &|_| true,
+                &format!("push {k}"),
+            );
         }
     }
 
@@ -755,41 +1144,155 @@ mod tests {
     /// hold the from-scratch mean of the window on the new grid and the cells that entered
     /// are empty; while the window refills, the entered cells hold the mean of the scans
     /// pushed since; after `window` pushes the whole grid is from-scratch again.
+    /// Windows of 5, 4 and 3 (the shifts land at different block positions), three shifts
+    /// in a row so that the storage origin wraps.
     #[test]
     fn recentre_shifts_exactly() {
+        for window in [5usize, 4, 3] {
+            let (mut stage, scans) = scan_sequence(20, 99);
+            let w = 72usize;
+            let mut integ = SlidingScanIntegrator::new(w, 0.5, window, 0.0, 0.0).unwrap();
+            for s in &scans[..8] {
+                integ.push(s).unwrap();
+            }
+            for (target, shift) in [
+                ((3.2, -1.7), (6i64, -3i64)),
+                ((-4.0, 2.3), (-8, 5)),
+                ((-20.2, -30.0), (-40, -60)),
+            ] {
+                let (cx, cy) = integ.centre_m();
+                let got = integ.recentre(cx + target.0, cy + target.1).unwrap();
+                assert_eq!(got, shift);
+                let (ncx, ncy) = integ.centre_m();
+                assert!(
+                    (ncx - cx - shift.0 as f64 * 0.5).abs() < 1e-12
+                        && (ncy - cy - shift.1 as f64 * 0.5).abs() < 1e-12
+                );
+                let stayed = move |k: usize| {
+                    let (i, j) = ((k / w) as i64 - shift.1, (k % w) as i64 + shift.0);
+                    i >= 0 && j >= 0 && i < w as i64 && j < w as i64
+                };
+                let pushed_before = integ.pushed();
+                let last = |n: usize| -> Vec<&ScanImage> {
+                    scans[n.saturating_sub(window)..n].iter().collect()
+                };
+                check(
+                    &mut integ,
+                    &mut stage,
+                    &last(pushed_before),
+                    &stayed,
+                    "just shifted",
+                );
+                assert!(
+                    (0..w * w)
+                        .filter(|&k| !stayed(k))
+                        .all(|k| integ.mean_db()[k].is_nan())
+                );
+                for n in pushed_before + 1..=pushed_before + 4 {
+                    integ.push(&scans[n - 1]).unwrap();
+                    check(
+                        &mut integ,
+                        &mut stage,
+                        &last(n),
+                        &stayed,
+                        &format!("shifted, push {n}"),
+                    );
+                    let since: Vec<&ScanImage> = scans
+                        [pushed_before.max(n.saturating_sub(window))..n]
+                        .iter()
+                        .collect();
+                    check(
+                        &mut integ,
+                        &mut stage,
+                        &since,
+                        &|k| !stayed(k),
+                        &format!("window {window}, shift {shift:?}, entered cells, push {n}"),
+                    );
+                }
+            }
+            assert_eq!(
+                integ
+                    .recentre(integ.centre_m().0 + 0.1, integ.centre_m().1)
+                    .unwrap(),
+                (0, 0)
+            );
+            // A shift beyond the grid empties it; the scans pushed after it are the whole window.
+            integ.recentre(1e6, 0.0).unwrap();
+            assert!(integ.mean_db().iter().all(|v| v.is_nan()));
+            integ.recentre(0.0, 0.0).unwrap();
+            for n in 1..=window + 1 {
+                integ.push(&scans[n - 1]).unwrap();
+                let set: Vec<&ScanImage> = scans[n.saturating_sub(window)..n].iter().collect();
+                check(
+                    &mut integ,
+                    &mut stage,
+                    &set,
+                    &|_| true,
+                    &format!("after emptying, push {n}"),
+                );
+            }
+            assert!(integ.recentre(f64::NAN, 0.0).is_err());
+        }
+    }
+
+    /// `push_at` (the grid follows every scan) is bit for bit `recentre` then `push`, and the
+    /// window stays the from-scratch mean on the cells every scan of it could reach.
+    #[test]
+    fn push_at_is_recentre_then_push() {
         let window = 5;
         let (mut stage, scans) = scan_sequence(16, 99);
         let w = 72usize;
-        let mut integ = SlidingScanIntegrator::new(w, 0.5, window, 0.0, 0.0).unwrap();
-        for s in &scans[..8] {
-            integ.push(s).unwrap();
+        let mut a = SlidingScanIntegrator::new(w, 0.5, window, 0.0, 0.0).unwrap();
+        let mut b = a.clone();
+        let (mut pa, mut pb, mut ma, mut mb) = (
+            vec![0.0f32; w * w],
+            vec![0.0f32; w * w],
+            vec![0.0f32; w * w],
+            vec![0.0f32; w * w],
+        );
+        let mut moved = 0i64;
+        for (k, s) in scans.iter().enumerate() {
+            let c = s.world_from_radar();
+            let (x, y) = (c.x_m * 0.6, c.y_m * 0.6);
+            let shift = a.recentre(x, y).unwrap();
+            a.push(s).unwrap();
+            assert_eq!(b.push_at(s, x, y).unwrap(), shift);
+            moved += shift.0.abs() + shift.1.abs();
+            assert_eq!(a.centre_m(), b.centre_m());
+            assert!(
+                a.mean_db()
+                    .iter()
+                    .zip(b.mean_db())
+                    .all(|(u, v)| u.to_bits() == v.to_bits()),
+                "push {k}"
+            );
+            assert_eq!(a.valid_fraction(), b.valid_fraction());
+            a.power_sums_into(&mut pa).unwrap();
+            b.power_sums_into(&mut pb).unwrap();
+            a.mask_sums_into(&mut ma).unwrap();
+            b.mask_sums_into(&mut mb).unwrap();
+            assert!(pa == pb && ma == mb, "push {k}: sums differ");
         }
-        for (target, shift) in [((3.2, -1.7), (6i64, -3i64)), ((-4.0, 2.3), (-8, 5))] {
-            let (cx, cy) = integ.centre_m();
-            let got = integ.recentre(cx + target.0, cy + target.1).unwrap();
-            assert_eq!(got, shift);
-            let (ncx, ncy) = integ.centre_m();
-            assert!((ncx - cx - shift.0 as f64 * 0.5).abs() < 1e-12 && (ncy - cy - shift.1 as f64 * 0.5).abs() < 1e-12);
-            let stayed = move |k: usize| {
-                let (i, j) = ((k / w) as i64 - shift.1, (k % w) as i64 + shift.0);
-                i >= 0 && j >= 0 && i < w as i64 && j < w as i64
-            };
-            let pushed_before = integ.pushed();
-            let last = |n: usize| -> Vec<&ScanImage> { scans[n.saturating_sub(window)..n].iter().collect() };
-            check(&mut integ, &mut stage, &last(pushed_before), &stayed, "just shifted");
-            assert!((0..w * w).filter(|&k| !stayed(k)).all(|k| integ.mean_db()[k].is_nan()));
-            for n in pushed_before + 1..=pushed_before + 4 {
-                integ.push(&scans[n - 1]).unwrap();
-                check(&mut integ, &mut stage, &last(n), &stayed, &format!("shifted, push {n}"));
-                let since: Vec<&ScanImage> = scans[pushed_before..n].iter().collect();
-                check(&mut integ, &mut stage, &since, &|k| !stayed(k), &format!("entered cells, push {n}"));
-            }
+        assert!(moved > 20, "the grid hardly moved ({moved} cells)");
+        // After `window` pushes without a move the grid is the from-scratch mean again.
+        let (cx, cy) = b.centre_m();
+        for k in 0..window {
+            b.push_at(&scans[k], cx, cy).unwrap();
         }
-        assert_eq!(integ.recentre(integ.centre_m().0 + 0.1, integ.centre_m().1).unwrap(), (0, 0));
-        // A shift beyond the grid empties it.
-        integ.recentre(1e6, 0.0).unwrap();
-        assert!(integ.mean_db().iter().all(|v| v.is_nan()));
-        assert!(integ.recentre(f64::NAN, 0.0).is_err());
+        let set: Vec<&ScanImage> = scans[..window].iter().collect();
+        check(&mut b, &mut stage, &set, &|_| true, "settled");
+        // Errors change nothing.
+        let before = b.mean_db().to_vec();
+        assert!(b.push_at(&ScanImage::new(16), 1.0, 1.0).is_err());
+        assert!(b.push_at(&scans[0], f64::NAN, 1.0).is_err());
+        assert_eq!(b.centre_m(), (cx, cy));
+        assert_eq!(b.pushed(), 16 + window);
+        assert!(
+            b.mean_db()
+                .iter()
+                .zip(&before)
+                .all(|(u, v)| u.to_bits() == v.to_bits())
+        );
     }
 
     /// Bad input is an error naming it, and leaves the window as it was.
@@ -805,10 +1308,19 @@ mod tests {
         let before = integ.mean_db().to_vec();
         let e = integ.push(&ScanImage::new(16)).unwrap_err().to_string();
         assert!(e.contains("scan"), "{e}");
-        let e = integ.push(&scans[0].moved(Pose2::new(f64::INFINITY, 0.0, 0.0))).unwrap_err().to_string();
+        let e = integ
+            .push(&scans[0].moved(Pose2::new(f64::INFINITY, 0.0, 0.0)))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("world_from_image"), "{e}");
         assert_eq!(integ.scans(), 1);
-        assert!(integ.mean_db().iter().zip(&before).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert!(
+            integ
+                .mean_db()
+                .iter()
+                .zip(&before)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
         assert!(integ.mask_sums_into(&mut [0.0; 3]).is_err());
         assert!(integ.power_sums_into(&mut [0.0; 3]).is_err());
     }
