@@ -19,7 +19,7 @@ run() { echo >&3; echo "\$ $*   # $(uptime | sed 's/.*load/load/')" >&3; "$@"; }
 git log --oneline -1
 run cargo bench -q -p k2pi-core --bench slam_step -- --warm-up-time 1 --measurement-time 3 2>&1 | grep -E "^slam_step|time:"
 run cargo bench -q -p k2pi-core --bench imaging -- --warm-up-time 1 --measurement-time 3 --sample-size 10 \
-    'integrate/(10|sliding_scan)|image_stage/(scan_image|integrate_3_scans_highpass/)|polar2cart/(W=|oxford)' 2>&1 | grep -E "^[a-z_0-9]+/|time:"
+    'integrate/(10|sliding_scan|sliding_recentre)|image_stage/(scan_image|integrate_3_scans_highpass/)|polar2cart/(W=|oxford)' 2>&1 | grep -E "^[a-z_0-9]+/|time:"
 run cargo bench -q -p k2pi-core --bench slam -- --warm-up-time 1 --measurement-time 3 --sample-size 10 \
     'ekf_step/k=300|phasecorr/W=1024|rotsearch_fourier_mellin/W=1024' 2>&1 | grep -E "^slam/|time:"
 for i in 1 2; do run "$PY" benches/peers/phasecorr.py --sizes 1024 --clock cpu 2>&1 | tail -8; done
