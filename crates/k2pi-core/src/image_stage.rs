@@ -55,8 +55,9 @@
 //!   valid cells (`blur(image·valid) / blur(valid)`, σ in cells = σ_m / cell, kernel
 //!   truncated at 4σ, mirror-reflected border as scipy's `mode="reflect"`). Up to σ = 8 cells
 //!   the blur is the exact separable FIR; above, it is computed on a k×k box-decimated grid
-//!   (k the largest divisor of W with k ≤ σ/4) with the σ reduced by the variance the box and
-//!   the bilinear upsampling add — within ≈1 % of the exact blur's range (tested).
+//!   (k the largest divisor of W with k ≤ σ/2.5: 8 at the pipeline's σ = 20 cells) with the
+//!   σ reduced by the variance the box and the bilinear upsampling add — within 0.1 dB
+//!   (≈0.5 % of a 20 dB background range) of the exact blur (tested).
 //! - Then (high-pass or normalisation on) `max(value, floor_db)` on the valid cells.
 
 use crate::error::{K2piError, Result, check_finite_f64};
@@ -1474,6 +1475,13 @@ struct Blur {
 /// Above this σ (cells) the blur runs on a decimated grid.
 const EXACT_SIGMA_MAX: f64 = 8.0;
 
+/// The decimated blur's factor `k` is the largest divisor of the width with
+/// `k ≤ σ / SIGMA_PER_FACTOR`: the coarse σ is then ≥ ≈2.3 coarse cells. Against the exact
+/// normalised Gaussian, worst 0.06–0.09 dB, rms 0.01–0.02 dB at σ = 16–30 cells on a
+/// speckled 20 dB background (σ/4, the factor before, gave 0.02–0.03 dB worst: k = 8 instead of
+/// 4 at the pipeline's σ = 20 cells makes the coarse FIR 8× cheaper); tested.
+const SIGMA_PER_FACTOR: f64 = 2.5;
+
 impl Blur {
     fn new(width: usize, sigma_cells: f64) -> Result<Self> {
         if !(sigma_cells.is_finite() && sigma_cells > 0.0) {
@@ -1481,7 +1489,7 @@ impl Blur {
         }
         let mut k = 1;
         if sigma_cells > EXACT_SIGMA_MAX {
-            let kmax = (sigma_cells / 4.0).floor() as usize;
+            let kmax = (sigma_cells / SIGMA_PER_FACTOR).floor() as usize;
             k = (1..=kmax.max(1)).rev().find(|d| width % d == 0).unwrap_or(1);
         }
         // Variance the box (k²−1)/12 and the bilinear upsampling k²/6 add (fine cells²).
@@ -1948,6 +1956,76 @@ mod tests {
         out
     }
 
+    /// [`naive_blur`] as two 1-D passes (the same Gaussian, f64; fast enough for 512²).
+    fn separable_blur(img: &[f32], w: usize, sigma: f64) -> Vec<f64> {
+        let r = (4.0 * sigma + 0.5) as isize;
+        let g: Vec<f64> = (-r..=r).map(|x| (-0.5 * (x * x) as f64 / (sigma * sigma)).exp()).collect();
+        let s: f64 = g.iter().sum();
+        let mut tmp = vec![0.0; w * w];
+        for i in 0..w {
+            for j in 0..w {
+                let a: f64 = (-r..=r).zip(&g).map(|(d, gi)| gi * img[reflect(i as isize + d, w) * w + j] as f64).sum();
+                tmp[i * w + j] = a / s;
+            }
+        }
+        let mut out = vec![0.0; w * w];
+        for i in 0..w {
+            for j in 0..w {
+                let a: f64 = (-r..=r).zip(&g).map(|(d, gj)| gj * tmp[i * w + reflect(j as isize + d, w)]).sum();
+                out[i * w + j] = a / s;
+            }
+        }
+        out
+    }
+
+    /// The decimated high-pass at the pipeline's ratio (σ = 20 cells, 4 m at 0.2 m; k = 8) and
+    /// around it, on a radar-like disc (empty centre and corners) of speckle (5 dB) with sparse
+    /// 30 dB targets over a 20 dB background swing, against the exact normalised Gaussian
+    /// (f64, separable, mirror border, 4σ): worst error ≤ 0.1 dB, rms ≤ 0.025 dB (seen: σ 20:
+    /// 0.058 / 0.0125, σ 16 (k = 4): 0.034 / 0.008, σ 30 (k = 8): 0.033 / 0.007).
+    #[test]
+    fn highpass_decimated_at_the_pipeline_ratio_against_exact() {
+        let w = 512;
+        let mut rng = Rng::new(9);
+        let c = (w as f64 - 1.0) / 2.0;
+        let img: Vec<f32> = (0..w * w)
+            .map(|k| {
+                let (i, j) = ((k / w) as f64, (k % w) as f64);
+                let rr = (i - c).hypot(j - c);
+                if rr > 0.48 * w as f64 || rr < 20.0 {
+                    f32::NAN
+                } else {
+                    let target = if rng.uniform() < 0.01 { 30.0 } else { 0.0 };
+                    (20.0 + 10.0 * ((i - 30.0).hypot(j - 20.0) / 45.0).cos() + 5.0 * rng.normal() + target) as f32
+                }
+            })
+            .collect();
+        let filled: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { *v }).collect();
+        let wts: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { 1.0 }).collect();
+        for (sigma, k_want) in [(20.0, 8), (16.0, 4), (30.0, 8)] {
+            let (bf, bw) = (separable_blur(&filled, w, sigma), separable_blur(&wts, w, sigma));
+            let mut blur = Blur::new(w, sigma).unwrap();
+            assert_eq!(blur.k, k_want, "σ {sigma}");
+            let mut got = img.clone();
+            let (mut fa, mut fb) = (vec![0.0; w * w], vec![0.0; w * w]);
+            blur.highpass(&mut got, &mut fa, &mut fb, -1e9, false, None);
+            let (mut worst, mut sum2, mut n) = (0.0f64, 0.0f64, 0.0f64);
+            for k in 0..w * w {
+                if img[k].is_nan() {
+                    assert!(got[k].is_nan());
+                    continue;
+                }
+                let e = (got[k] as f64 - (img[k] as f64 - bf[k] / bw[k].max(1e-6))).abs();
+                worst = worst.max(e);
+                sum2 += e * e;
+                n += 1.0;
+            }
+            let rms = (sum2 / n).sqrt();
+            eprintln!("σ {sigma} k {}: worst {worst:.4} dB, rms {rms:.4} dB", blur.k);
+            assert!(worst <= 0.1 && rms <= 0.025, "σ {sigma}: worst {worst} dB, rms {rms} dB");
+        }
+    }
+
     #[test]
     fn highpass_exact_and_decimated_against_naive() {
         let w = 64;
@@ -1966,7 +2044,7 @@ mod tests {
             .collect();
         let filled: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { *v }).collect();
         let wts: Vec<f32> = img.iter().map(|v| if v.is_nan() { 0.0 } else { 1.0 }).collect();
-        for (sigma, tol_db) in [(2.5, 1e-4), (6.0, 1e-4), (9.0, 0.05), (12.0, 0.05)] {
+        for (sigma, tol_db) in [(2.5, 1e-4), (6.0, 1e-4), (9.0, 0.1), (12.0, 0.1)] {
             let (bf, bw) = (naive_blur(&filled, w, sigma), naive_blur(&wts, w, sigma));
             let mut blur = Blur::new(w, sigma).unwrap();
             assert_eq!(blur.k > 1, sigma > EXACT_SIGMA_MAX);
@@ -1982,7 +2060,8 @@ mod tests {
                 let want = img[k] as f64 - bf[k] / bw[k].max(1e-6);
                 worst = worst.max((got[k] as f64 - want).abs());
             }
-            // The blurred background spans ≈20 dB: 0.05 dB is 0.25 % of it (seen: 0.027).
+            // The blurred background spans ≈20 dB: 0.1 dB is 0.5 % of it (seen: 0.027 at σ 9,
+            // k = 2; 0.064 at σ 12, k = 4 on this 16² coarse grid).
             assert!(worst <= tol_db, "σ={sigma}: worst error {worst} dB");
             let mut floored = img.clone();
             blur.highpass(&mut floored, &mut fa, &mut fb, 0.0, false, None);
