@@ -842,8 +842,7 @@ impl Correlator {
         let mut best_v = f32::NEG_INFINITY;
         let mut best = (0usize, 0usize);
         let mut finite = true;
-        self.plan.inverse_rows(&self.work_spec, &self.rows, |r, row| {
-            surface[r * w..(r + 1) * w].copy_from_slice(row);
+        self.plan.inverse_rows_into(&self.work_spec, &self.rows, surface, |r, row| {
             if whole {
                 // `slice_max` is never NaN: −∞ means the row holds no number.
                 let m = slice_max(row);

@@ -222,7 +222,22 @@ impl Fft2Plan {
     /// (any order, each `< height`): `spec` must already be inverse-transformed along the
     /// columns ([`Self::inverse_columns`]); `sink(r, row)` receives image row `r`
     /// (`width` values, unnormalised). `spec` is not modified.
-    pub fn inverse_rows<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], mut sink: F) -> Result<()> {
+    pub fn inverse_rows<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], sink: F) -> Result<()> {
+        self.inverse_rows_impl(spec, rows, None, sink)
+    }
+
+    /// [`Self::inverse_rows`] writing each row straight into its place in `image` (H·W,
+    /// row-major; the other rows are left as they are), then calling `after(r, row)` with
+    /// the written row: the same values bit for bit, without the copy out of a row buffer.
+    pub fn inverse_rows_into<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], image: &mut [f32], after: F) -> Result<()> {
+        let (h, w) = (self.height, self.width);
+        if image.len() != h * w {
+            return Err(K2piError::shape("ifft2 image", (h * w).to_string(), image.len().to_string()));
+        }
+        self.inverse_rows_impl(spec, rows, Some(image), after)
+    }
+
+    fn inverse_rows_impl<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], mut image: Option<&mut [f32]>, mut sink: F) -> Result<()> {
         self.check_spec("ifft2 spectrum", spec)?;
         let h = self.height;
         if let Some(&bad) = rows.iter().find(|&&r| r >= h) {
@@ -242,20 +257,20 @@ impl Fft2Plan {
                 continue;
             }
             if ng == group.len() {
-                self.inverse_pairs(spec, &group[..ng], &mut sink);
+                self.inverse_pairs(spec, &group[..ng], image.as_deref_mut(), &mut sink);
                 ng = 0;
             }
             group[ng] = (base, !odd, odd);
             ng += 1;
         }
         if ng > 0 {
-            self.inverse_pairs(spec, &group[..ng], &mut sink);
+            self.inverse_pairs(spec, &group[..ng], image.as_deref_mut(), &mut sink);
         }
         Ok(())
     }
 
     /// The row inverse of the pairs `(base, want_even, want_odd)` (at most `ROW_BLOCK / 2`).
-    fn inverse_pairs<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], group: &[(usize, bool, bool)], sink: &mut F) {
+    fn inverse_pairs<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], group: &[(usize, bool, bool)], image: Option<&mut [f32]>, sink: &mut F) {
         let (h, w, wc, bs) = (self.height, self.width, self.wc, self.bs);
         let np = group.len();
         let b0 = group[0].0;
@@ -284,9 +299,33 @@ impl Fft2Plan {
                 }
             }
         }
+        let mut image = image;
         for (p, g) in group.iter().enumerate() {
             let z = &mut self.block[p * bs..p * bs + w];
             self.row_inv.process_with_scratch(z, &mut self.row_scratch);
+            let odd = g.2 && g.0 + 1 < h;
+            if let Some(img) = image.as_deref_mut() {
+                // Straight into the image rows (both in one pass when both are wanted).
+                let (even_row, odd_row) = img[g.0 * w..].split_at_mut(w);
+                match (g.1, odd) {
+                    (true, true) => {
+                        for ((a, b), v) in even_row.iter_mut().zip(odd_row[..w].iter_mut()).zip(z.iter()) {
+                            *a = v.re;
+                            *b = v.im;
+                        }
+                    }
+                    (true, false) => even_row.iter_mut().zip(z.iter()).for_each(|(a, v)| *a = v.re),
+                    (false, true) => odd_row[..w].iter_mut().zip(z.iter()).for_each(|(b, v)| *b = v.im),
+                    (false, false) => {}
+                }
+                if g.1 {
+                    sink(g.0, &img[g.0 * w..(g.0 + 1) * w]);
+                }
+                if odd {
+                    sink(g.0 + 1, &img[(g.0 + 1) * w..(g.0 + 2) * w]);
+                }
+                continue;
+            }
             for ((a, b), v) in self.row_buf.iter_mut().zip(self.row_buf2.iter_mut()).zip(z.iter()) {
                 *a = v.re;
                 *b = v.im;
@@ -294,7 +333,7 @@ impl Fft2Plan {
             if g.1 {
                 sink(g.0, &self.row_buf);
             }
-            if g.2 && g.0 + 1 < h {
+            if odd {
                 sink(g.0 + 1, &self.row_buf2);
             }
         }
@@ -472,6 +511,20 @@ mod tests {
             })
             .unwrap();
             assert_eq!(seen, 5, "each requested row once");
+            // Straight into an image: the same rows bit for bit, the others untouched.
+            let mut img = vec![-7.0f32; h * w];
+            let mut seen = 0;
+            plan.inverse_rows_into(&cols, &subset, &mut img, |r, row| {
+                seen += 1;
+                assert!(row.iter().zip(&full[r * w..(r + 1) * w]).all(|(a, b)| a.to_bits() == b.to_bits()), "{h}×{w} row {r}");
+            })
+            .unwrap();
+            assert_eq!(seen, 5);
+            for r in 0..h {
+                let asked = subset.contains(&r);
+                let row = &img[r * w..(r + 1) * w];
+                assert!(row.iter().zip(&full[r * w..(r + 1) * w]).all(|(a, b)| if asked { a.to_bits() == b.to_bits() } else { *a == -7.0 }), "{h}×{w} row {r}");
+            }
         }
     }
 
