@@ -264,7 +264,7 @@ impl Fft2Plan {
             ng += 1;
         }
         if ng > 0 {
-            self.inverse_pairs(spec, &group[..ng], image.as_deref_mut(), &mut sink);
+            self.inverse_pairs(spec, &group[..ng], image, &mut sink);
         }
         Ok(())
     }
