@@ -28,7 +28,7 @@
 //!   whatever left. Unlike a two-stack queue there is no burst: every push does one warp, one
 //!   suffix step and one sum.
 //! - Mask: where all four taps of a cell are valid a scan's mask is exactly 1; those cells
-//!   are counted in an integer count per cell (`u16`, added and removed exactly). The other
+//!   are counted in an integer count per cell (`u8`: a window holds ≤ 255 scans; added and removed exactly). The other
 //!   cells of a scan (the data's edges: the disc's rim, empty wedges, the gate) keep their
 //!   fractional mask in a short per-scan list; after the pass those cells are recomputed
 //!   from the integer count plus the fractions of the window's scans, summed from scratch
@@ -48,7 +48,7 @@
 //! running sum `P`), one suffix step (one plane += another, most pushes), the window sum and
 //! its mean in dB, the counts (the new scan's full stretches in, the leaving scan's out);
 //! then the edge cells. Memory: `2·B` f32 slot planes (`window` or `window + 1`), `P`, `T`,
-//! one u16 grid, the mean.
+//! one u8 grid, the mean.
 
 use super::{AffineMap, ScanImage, warp_row_within};
 use crate::error::{K2piError, Result};
@@ -92,7 +92,7 @@ pub struct SlidingScanIntegrator {
     /// The terms of the last push's window sum.
     terms: WindowTerms,
     /// Per cell: scans of the window whose mask is exactly 1 there.
-    counts: Vec<u16>,
+    counts: Vec<u8>,
     /// Scratch: the fractional mask sums at the edge cells.
     frac: Vec<f32>,
     /// The mean in logical (row-major, north-up) order.
@@ -115,7 +115,7 @@ pub struct SlidingScanIntegrator {
 }
 
 impl SlidingScanIntegrator {
-    /// An empty window of `window` scans (1..=1000) on a `width`² grid (even, 4..=8192, the
+    /// An empty window of `window` scans (1..=255: 255 planes of 1024² are already 1 GB) on a `width`² grid (even, 4..=8192, the
     /// scan images' width) of `cell_m` cells centred at `(centre_x_m, centre_y_m)`.
     pub fn new(
         width: usize,
@@ -134,8 +134,8 @@ impl SlidingScanIntegrator {
         if !(cell_m.is_finite() && cell_m > 0.0) {
             return Err(K2piError::out_of_range("cell_m", cell_m, "> 0 and finite"));
         }
-        if window == 0 || window > 1000 {
-            return Err(K2piError::out_of_range("window", window, "1..=1000 scans"));
+        if window == 0 || window > usize::from(u8::MAX) {
+            return Err(K2piError::out_of_range("window", window, "1..=255 scans"));
         }
         if !(centre_x_m.is_finite() && centre_y_m.is_finite()) {
             return Err(K2piError::out_of_range(
@@ -435,7 +435,7 @@ impl SlidingScanIntegrator {
                 }
             }
             let p_row: &[f32] = p_row;
-            let c_row: &[u16] = c_row;
+            let c_row: &[u8] = c_row;
             let Some(out) = mean_db.get_mut(i * w..i * w + w) else {
                 break;
             };
@@ -810,7 +810,7 @@ fn split_mask_row(
     base: usize,
     full: &mut Vec<(u32, u32)>,
     edges: &mut Vec<(u32, f32)>,
-    counts: &mut [u16],
+    counts: &mut [u8],
 ) {
     let w = cnt.len();
     let mut open: Option<usize> = None;
@@ -863,7 +863,7 @@ fn mean_cell(v: f32, m: f32) -> (f32, bool) {
 
 /// The mean row `o` from the window sum `p (+ t) (+ s)` and the counts `c` (edge cells are
 /// patched afterwards); returns the cells holding data.
-fn mean_row(p: &[f32], t: Option<&[f32]>, s: Option<&[f32]>, c: &[u16], o: &mut [f32]) -> usize {
+fn mean_row(p: &[f32], t: Option<&[f32]>, s: Option<&[f32]>, c: &[u8], o: &mut [f32]) -> usize {
     match (t, s) {
         (None, None) => mean_row_of::<false, false>(p, p, p, c, o),
         (Some(t), None) => mean_row_of::<true, false>(p, t, p, c, o),
@@ -879,7 +879,7 @@ fn mean_row_of<const T: bool, const S: bool>(
     p: &[f32],
     t: &[f32],
     s: &[f32],
-    c: &[u16],
+    c: &[u8],
     o: &mut [f32],
 ) -> usize {
     let mut n_ok = 0u32;
@@ -1301,6 +1301,8 @@ mod tests {
         assert!(SlidingScanIntegrator::new(7, 0.5, 3, 0.0, 0.0).is_err());
         assert!(SlidingScanIntegrator::new(8, 0.0, 3, 0.0, 0.0).is_err());
         assert!(SlidingScanIntegrator::new(8, 0.5, 0, 0.0, 0.0).is_err());
+        assert!(SlidingScanIntegrator::new(8, 0.5, 256, 0.0, 0.0).is_err());
+        assert!(SlidingScanIntegrator::new(8, 0.5, 255, 0.0, 0.0).is_ok());
         assert!(SlidingScanIntegrator::new(8, 0.5, 3, f64::NAN, 0.0).is_err());
         let (_, scans) = scan_sequence(1, 99);
         let mut integ = SlidingScanIntegrator::new(72, 0.5, 3, 0.0, 0.0).unwrap();
