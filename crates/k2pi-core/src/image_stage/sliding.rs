@@ -21,8 +21,8 @@
 //!   one whole block, (c) the prefix of the current block up to `t`. The prefix is a running
 //!   sum `P`; the last whole block's sum `T` is the prefix it ended with; the suffix sums of a
 //!   block (`S_j = Σ_{k ≥ j}` of its scans, in place of its scans' own planes) are computed
-//!   one per push while the next block fills, exactly one push before the first is needed
-//!   (module tests check every case, windows 1–7 and 10). The window sum is `P + T + S` with
+//!   one per push while the next block fills, the last of them at the latest one push before it is first needed
+//!   (module tests check every case: windows 1–7, 9 and 10). The window sum is `P + T + S` with
 //!   the terms that take part: a sum of exactly the window's contributions with ≤ `window`
 //!   f32 additions, the from-scratch sum up to addition order, however long it runs,
 //!   whatever left. Unlike a two-stack queue there is no burst: every push does one warp, one
