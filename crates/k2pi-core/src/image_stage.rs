@@ -678,12 +678,9 @@ impl ImageStage {
                 // lanes wide: a usize count and f32::max's NaN rules made it 2.
                 let mut n_ok = 0u32;
                 for ((o, &a), &c) in o.iter_mut().zip(a_in).zip(c_in) {
-                    let ok = c > 0.5;
+                    let (db, ok) = mean_cell_db(a, c);
                     n_ok += ok as u32;
-                    let a1 = if a > 1e-30 { a } else { 1e-30 };
-                    let c1 = if c > 1e-6 { c } else { 1e-6 };
-                    let db = fast_db(a1 / c1);
-                    *o = if ok { db } else { f32::NAN };
+                    *o = db;
                 }
                 valid += n_ok as usize;
                 o_row[..lo].fill(f32::NAN);
@@ -937,6 +934,18 @@ fn add_full_counts(events: &mut [u64], cnt: &mut [f32], w: usize) {
         depth += d;
         col = c;
     }
+}
+
+/// The integrated mean of one cell, `(dB, holds data)`: `10·log10(v / m)` (fast log, `v`
+/// floored at 1e-30 and `m` at 1e-6) where the mask sum `m` exceeds 0.5, else NaN. One
+/// definition for `integrate_into` and the sliding window, so that the two cannot drift.
+#[inline(always)]
+pub(crate) fn mean_cell_db(v: f32, m: f32) -> (f32, bool) {
+    let ok = m > 0.5;
+    let a1 = if v > 1e-30 { v } else { 1e-30 };
+    let c1 = if m > 1e-6 { m } else { 1e-6 };
+    let db = fast_db(a1 / c1);
+    (if ok { db } else { f32::NAN }, ok)
 }
 
 /// [`warp_row`] where `scan` (if given; its image is `src`) bounds the columns of each

@@ -50,10 +50,9 @@
 //! then the edge cells. Memory: `2·B` f32 slot planes (`window` or `window + 1`), `P`, `T`,
 //! one u8 grid, the mean.
 
-use super::{AffineMap, ScanImage, warp_row_within};
+use super::{AffineMap, ScanImage, mean_cell_db, warp_row_within};
 use crate::error::{K2piError, Result};
 use crate::pose::Pose2;
-use crate::range::fast_db;
 
 /// Which stored planes make up the window sum besides the prefix `P`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -493,7 +492,7 @@ impl SlidingScanIntegrator {
                         t_row.and_then(|tr| tr.get(j)).copied(),
                         suffix_row.and_then(|sr| sr.get(j)).copied(),
                     );
-                    let (db, ok) = mean_cell(v, n as f32 + *f);
+                    let (db, ok) = mean_cell_db(v, n as f32 + *f);
                     adjust += ok as i64 - (n > 0) as i64;
                     *o = db;
                     *f = f32::NAN;
@@ -851,16 +850,6 @@ fn split_mask_row(
     close(&mut open, w, full);
 }
 
-/// `(dB, holds data)` of a cell with power sum `v` and mask sum `m`, as `integrate_into`.
-#[inline(always)]
-fn mean_cell(v: f32, m: f32) -> (f32, bool) {
-    let ok = m > 0.5;
-    let a1 = if v > 1e-30 { v } else { 1e-30 };
-    let c1 = if m > 1e-6 { m } else { 1e-6 };
-    let db = fast_db(a1 / c1);
-    (if ok { db } else { f32::NAN }, ok)
-}
-
 /// The mean row `o` from the window sum `p (+ t) (+ s)` and the counts `c` (edge cells are
 /// patched afterwards); returns the cells holding data.
 fn mean_row(p: &[f32], t: Option<&[f32]>, s: Option<&[f32]>, c: &[u8], o: &mut [f32]) -> usize {
@@ -885,7 +874,7 @@ fn mean_row_of<const T: bool, const S: bool>(
     let mut n_ok = 0u32;
     for ((((o, &pv), &tv), &sv), &n) in o.iter_mut().zip(p).zip(t).zip(s).zip(c) {
         let v = window_sum(pv, T.then_some(tv), S.then_some(sv));
-        let (db, ok) = mean_cell(v, n as f32);
+        let (db, ok) = mean_cell_db(v, n as f32);
         n_ok += ok as u32;
         *o = db;
     }
