@@ -4,7 +4,8 @@
 #     bash scripts/measure.sh [PYTHON] [RECORDING.mcap]
 # PYTHON defaults to `python`; RECORDING (for `k2pi process`) defaults to the one `k2pi demo
 # --seed 1 --record` writes into measure-out/demo/run.mcap, made on first use.
-# Criterion benches: thread CPU time (slam, slam_step) or wall (imaging), 10 samples each (the
+# Criterion benches: thread CPU time (the sliding window also prints a per-phase wall-time
+# line), 10 samples each (the
 # /proc thread clock advances in 4 ms ticks: short samples would read zero). Peer scripts:
 # thread CPU time, the peers in the same run.
 set -euo pipefail
