@@ -6,13 +6,14 @@
 //! [`dead_reckoning`] → [`integrate`] (speckle reduction) → [`correlate`] /
 //! [`fourier_mellin`] (scan matching) → [`ekf`] (trajectory-oriented EKF, paper eq. 5) →
 //! [`mosaic`] (the global map).
-//! Shared: [`config`], [`pose`], [`error`], [`physics`], [`rng`].
+//! Shared: [`config`], [`pose`], [`error`], [`physics`], [`rng`], [`simd`] (runtime CPU dispatch).
 
 pub mod config;
 pub mod error;
 pub mod physics;
 pub mod pose;
 pub mod rng;
+pub mod simd;
 
 pub mod detect;
 pub mod range;
