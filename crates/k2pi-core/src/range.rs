@@ -331,34 +331,7 @@ impl RangeProcessor {
             }
             crate::error::check_finite_f64("stationary_radial_velocity_mps", v)?;
         }
-        let g = self.bins();
-        let hz_per_mps = self.config.doppler_hz_per_mps();
-        for a in 0..azimuths {
-            let f_d = stationary_radial_velocity_mps.map_or(0.0, |v| v[a] * hz_per_mps);
-            let row = &mut out[a * g..(a + 1) * g];
-            // Up ramp: f_up = f_R + f_D → shift by −f_D; down ramp by +f_D, the conjugate
-            // phasor: one table per azimuth serves both.
-            if f_d != 0.0 {
-                fill_phasor(-f_d / self.config.sample_rate_hz, &mut scratch.phasor[..n]);
-            }
-            for ramp in 0..2 {
-                let x = beats.slice((2 * a + ramp) * n, n);
-                let shift = if f_d == 0.0 { Shift::None } else { Shift::Phasor { conjugate: ramp == 1 } };
-                let (in_cbuf, scale) = self.transform(x, shift, false, scratch)?;
-                let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
-                let spec = &spec[self.gate_lo..self.gate_hi];
-                if ramp == 0 {
-                    power_into(spec, 0.5 * scale, row);
-                } else {
-                    for (o, c) in row.iter_mut().zip(spec) {
-                        *o += (c.re * c.re + c.im * c.im) * (0.5 * scale);
-                    }
-                }
-            }
-            check_power_finite(row).map_err(|_| locate_non_finite(&beats, 2 * a * n, 2 * n))?;
-            to_db_in_place(row);
-        }
-        Ok(())
+        crate::simd::dispatch(Revolution { p: self, beats, azimuths, stationary_radial_velocity_mps, out, scratch })
     }
 
     /// Per-ramp spectra (any radar, e.g. a sawtooth): `beats` is `(ramps, N)`, `out` is
@@ -367,18 +340,7 @@ impl RangeProcessor {
         let n = self.n;
         self.check_len("beats", &beats, ramps, n, &format!("(ramps, {n})"))?;
         self.check_out(out, ramps)?;
-        let g = self.bins();
-        for r in 0..ramps {
-            let x = beats.slice(r * n, n);
-            let (in_cbuf, scale) = self.transform(x, Shift::None, false, scratch)?;
-            let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
-            let row = &mut out[r * g..(r + 1) * g];
-            let ok = power_db_into(&spec[self.gate_lo..self.gate_hi], scale, row);
-            if !ok {
-                return Err(locate_non_finite(&beats, r * n, n));
-            }
-        }
-        Ok(())
+        crate::simd::dispatch(Ramps { p: self, beats, ramps, out, scratch })
     }
 
     fn check_out(&self, out: &[f32], rows: usize) -> Result<()> {
@@ -413,6 +375,7 @@ impl RangeProcessor {
     /// `s.phasor` (or its conjugate) when `shift` says so: a frequency shift (real input then
     /// takes the complex FFT). Returns which buffer holds the spectrum and the calibration
     /// factor. With `keep_samples` the windowed samples are left in `s.ywin`.
+    #[inline(always)]
     fn transform(&self, x: Beats<'_>, shift: Shift, keep_samples: bool, s: &mut RangeScratch) -> Result<(bool, f32)> {
         let n = self.n;
         let remove = self.options.dc_removal == DcRemoval::Mean;
@@ -488,11 +451,90 @@ enum Shift {
     Phasor { conjugate: bool },
 }
 
+/// The per-azimuth loop of [`RangeProcessor::process`] (inputs already checked), run at the
+/// best SIMD level ([`crate::simd`]).
+struct Revolution<'a, 'b> {
+    p: &'a RangeProcessor,
+    beats: Beats<'b>,
+    azimuths: usize,
+    stationary_radial_velocity_mps: Option<&'b [f64]>,
+    out: &'b mut [f32],
+    scratch: &'b mut RangeScratch,
+}
+
+impl crate::simd::Kernel for Revolution<'_, '_> {
+    type Output = Result<()>;
+
+    #[inline(always)]
+    fn run(self) -> Result<()> {
+        let Revolution { p, beats, azimuths, stationary_radial_velocity_mps, out, scratch } = self;
+        let (n, g) = (p.n, p.bins());
+        let hz_per_mps = p.config.doppler_hz_per_mps();
+        for a in 0..azimuths {
+            let f_d = stationary_radial_velocity_mps.map_or(0.0, |v| v[a] * hz_per_mps);
+            let row = &mut out[a * g..(a + 1) * g];
+            // Up ramp: f_up = f_R + f_D → shift by −f_D; down ramp by +f_D, the conjugate
+            // phasor: one table per azimuth serves both.
+            if f_d != 0.0 {
+                fill_phasor(-f_d / p.config.sample_rate_hz, &mut scratch.phasor[..n]);
+            }
+            for ramp in 0..2 {
+                let x = beats.slice((2 * a + ramp) * n, n);
+                let shift = if f_d == 0.0 { Shift::None } else { Shift::Phasor { conjugate: ramp == 1 } };
+                let (in_cbuf, scale) = p.transform(x, shift, false, scratch)?;
+                let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
+                let spec = &spec[p.gate_lo..p.gate_hi];
+                if ramp == 0 {
+                    power_into(spec, 0.5 * scale, row);
+                } else {
+                    for (o, c) in row.iter_mut().zip(spec) {
+                        *o += (c.re * c.re + c.im * c.im) * (0.5 * scale);
+                    }
+                }
+            }
+            check_power_finite(row).map_err(|_| locate_non_finite(&beats, 2 * a * n, 2 * n))?;
+            to_db_in_place(row);
+        }
+        Ok(())
+    }
+}
+
+/// The per-ramp loop of [`RangeProcessor::process_ramps`] (inputs already checked).
+struct Ramps<'a, 'b> {
+    p: &'a RangeProcessor,
+    beats: Beats<'b>,
+    ramps: usize,
+    out: &'b mut [f32],
+    scratch: &'b mut RangeScratch,
+}
+
+impl crate::simd::Kernel for Ramps<'_, '_> {
+    type Output = Result<()>;
+
+    #[inline(always)]
+    fn run(self) -> Result<()> {
+        let Ramps { p, beats, ramps, out, scratch } = self;
+        let (n, g) = (p.n, p.bins());
+        for r in 0..ramps {
+            let x = beats.slice(r * n, n);
+            let (in_cbuf, scale) = p.transform(x, Shift::None, false, scratch)?;
+            let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
+            let row = &mut out[r * g..(r + 1) * g];
+            let ok = power_db_into(&spec[p.gate_lo..p.gate_hi], scale, row);
+            if !ok {
+                return Err(locate_non_finite(&beats, r * n, n));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// `out[n] = e^{2πi·cycles_per_sample·n}`. Blocks of [`PHASOR_BLOCK`] samples are the block's
 /// first phasor times a fixed table of the block's steps, so the products are independent
 /// (they pipeline and vectorise; a running product `ph *= step` is one long dependency
 /// chain) and the chain is `n / PHASOR_BLOCK` long. In f64, then rounded to f32: the phase
 /// error after 4096 samples is ≈ 1e-14 rad.
+#[inline(always)]
 fn fill_phasor(cycles_per_sample: f64, out: &mut [Complex32]) {
     let step = Complex::<f64>::from_polar(1.0, std::f64::consts::TAU * cycles_per_sample);
     let mut table = [Complex::<f64>::new(1.0, 0.0); PHASOR_BLOCK];
@@ -513,12 +555,14 @@ fn fill_phasor(cycles_per_sample: f64, out: &mut [Complex32]) {
 /// Samples per block of [`fill_phasor`].
 const PHASOR_BLOCK: usize = 16;
 
+#[inline(always)]
 fn window_real(x: impl Iterator<Item = f32>, mean: f32, w: &[f32], dst: &mut [f32]) {
     for ((d, v), &wk) in dst.iter_mut().zip(x).zip(w) {
         *d = (v - mean) * wk;
     }
 }
 
+#[inline(always)]
 fn sum_i16(v: &[i16]) -> i64 {
     let mut acc = [0i32; 16];
     let mut chunks = v.chunks_exact(16);
@@ -537,6 +581,7 @@ fn sum_i16(v: &[i16]) -> i64 {
     total + chunks.remainder().iter().map(|&q| q as i64).sum::<i64>()
 }
 
+#[inline(always)]
 fn sum_f32(v: &[f32]) -> f32 {
     let mut acc = [0f32; 16];
     let mut chunks = v.chunks_exact(16);
@@ -566,11 +611,13 @@ fn locate_non_finite(beats: &Beats<'_>, start: usize, len: usize) -> K2piError {
 }
 
 /// Err(()) if any value is not finite.
+#[inline(always)]
 fn check_power_finite(x: &[f32]) -> std::result::Result<(), ()> {
     if x.iter().fold(true, |ok, v| ok & v.is_finite()) { Ok(()) } else { Err(()) }
 }
 
 /// Calibrated power in dB straight from the spectrum (fused); false if any power is not finite.
+#[inline(always)]
 fn power_db_into(spec: &[Complex32], scale: f32, out: &mut [f32]) -> bool {
     let mut ok = true;
     for (o, c) in out.iter_mut().zip(spec) {
@@ -581,6 +628,7 @@ fn power_db_into(spec: &[Complex32], scale: f32, out: &mut [f32]) -> bool {
     ok
 }
 
+#[inline(always)]
 fn power_into(spec: &[Complex32], scale: f32, out: &mut [f32]) {
     for (o, c) in out.iter_mut().zip(spec) {
         *o = (c.re * c.re + c.im * c.im) * scale;
@@ -588,6 +636,7 @@ fn power_into(spec: &[Complex32], scale: f32, out: &mut [f32]) {
 }
 
 /// `10·log10(p + POWER_FLOOR)` in place, with [`fast_db`].
+#[inline(always)]
 pub fn to_db_in_place(x: &mut [f32]) {
     for v in x.iter_mut() {
         *v = fast_db(*v + POWER_FLOOR);
@@ -769,6 +818,52 @@ mod tests {
         let mut one = vec![0f32; p.bins()];
         p.process_ramps(Beats::F32(&x[..n]), 1, &mut one, &mut s).unwrap();
         assert!((peak(&one) - (r_m + f_d / cfg.beat_hz_per_m())).abs() < p.bin_m());
+    }
+
+    #[test]
+    fn every_simd_level_gives_the_same_bits() {
+        use crate::simd::{SimdLevel, with_max_level};
+        let cfg = RadarConfig::k2pi();
+        let p = RangeProcessor::new(&cfg, RangeOptions::default()).unwrap();
+        let (n, azimuths) = (p.samples(), 24);
+        let mut rng = Rng::new(77);
+        let fs = cfg.sample_rate_hz;
+        // Three targets and receiver noise, the two ramps of each azimuth; ego-Doppler varies.
+        let f32s: Vec<f32> = (0..azimuths * 2 * n)
+            .map(|i| {
+                let t = (i % n) as f64 / fs;
+                let tone = |r: f64, a: f64| a * (std::f64::consts::TAU * r * cfg.beat_hz_per_m() * t).cos();
+                (tone(12.3, 900.0) + tone(47.0, 300.0) + tone(88.8, 60.0) + 20.0 * rng.normal()) as f32
+            })
+            .collect();
+        let i16s: Vec<i16> = f32s.iter().map(|&v| v.round() as i16).collect();
+        let v: Vec<f64> = (0..azimuths).map(|a| -4.0 * (a as f64 * 0.26).cos()).collect();
+        let run = |level: SimdLevel| {
+            with_max_level(level, || {
+                let mut s = p.make_scratch();
+                let mut outs = Vec::new();
+                for (beats, vel) in [(Beats::I16(&i16s), Some(&v[..])), (Beats::F32(&f32s), Some(&v[..])), (Beats::F32(&f32s), None)] {
+                    let mut out = vec![0f32; azimuths * p.bins()];
+                    p.process(beats, azimuths, vel, &mut out, &mut s).unwrap();
+                    outs.push(out);
+                }
+                let mut out = vec![0f32; 2 * azimuths * p.bins()];
+                p.process_ramps(Beats::F32(&f32s), 2 * azimuths, &mut out, &mut s).unwrap();
+                outs.push(out);
+                let mut bad = f32s.clone();
+                bad[5 * n + 17] = f32::NAN;
+                let mut out = vec![0f32; azimuths * p.bins()];
+                let err = p.process(Beats::F32(&bad), azimuths, None, &mut out, &mut s).unwrap_err();
+                (outs, err)
+            })
+        };
+        let (reference, ref_err) = run(SimdLevel::Baseline);
+        assert!(matches!(ref_err, K2piError::NonFinite { index, .. } if index == 5 * n + 17));
+        let (got, err) = run(SimdLevel::detected());
+        assert_eq!(err, ref_err);
+        for (g, r) in got.iter().zip(&reference) {
+            assert!(g.iter().zip(r).all(|(a, b)| a.to_bits() == b.to_bits()), "level {} differs", SimdLevel::detected());
+        }
     }
 
     #[test]

@@ -18,10 +18,29 @@
 //!
 //! The tests run kernels at [`SimdLevel::Baseline`] and at the detected level and compare bits.
 //!
-//! # Only what is inlined gets the wide code
-//! The features apply to the closure given to [`dispatch`] and to what is inlined into it. A
-//! kernel called from inside must be `#[inline(always)]` (or small enough to be inlined);
-//! otherwise it is compiled once, for baseline, and runs correctly but no faster.
+//! # Writing a kernel: a struct with an `#[inline(always)]` `run`
+//! The wide instructions apply only to code inlined into the `#[target_feature]` function
+//! that [`dispatch`] calls. A closure does not do: its body is a function of its own, called
+//! from each level's version, and LLVM does not inline a large body called from three places
+//! (measured: the closure stayed a baseline function and nothing sped up). So a kernel is a
+//! struct holding its arguments, with [`Kernel::run`] marked `#[inline(always)]`; the helper
+//! functions `run` calls must be `#[inline(always)]` too (small iterator closures inside are
+//! inlined anyway). Check with `objdump -d` for `ymm`/`zmm` registers, or by timing.
+//!
+//! ```
+//! use k2pi_core::simd::{dispatch, Kernel};
+//! struct Scale<'a> { x: &'a mut [f32], k: f32 }
+//! impl Kernel for Scale<'_> {
+//!     type Output = ();
+//!     #[inline(always)]
+//!     fn run(self) {
+//!         for v in self.x.iter_mut() { *v *= self.k; }
+//!     }
+//! }
+//! let mut x = vec![1.0f32; 100];
+//! dispatch(Scale { x: &mut x, k: 2.0 });
+//! assert_eq!(x[99], 2.0);
+//! ```
 //!
 //! # Choosing the level
 //! [`SimdLevel::detected`] is what the CPU supports. The environment variable
@@ -132,30 +151,63 @@ pub fn with_max_level<R>(level: SimdLevel, f: impl FnOnce() -> R) -> R {
     f()
 }
 
-/// Runs `f` compiled for [`current_level`]. Mark the kernels `f` calls `#[inline(always)]`
-/// so that they are compiled into each version (see the module docs).
+/// A hot loop to run at the best level: a struct with its arguments. Mark `run`
+/// `#[inline(always)]` (see the module docs: without it the loop stays baseline code).
+pub trait Kernel {
+    /// What the loop returns.
+    type Output;
+    /// The loop itself.
+    fn run(self) -> Self::Output;
+}
+
+/// Adapts a [`Kernel`] to pulp's entry point; every link of the chain is `inline(always)`.
+struct Run<K>(K);
+
+impl<K: Kernel> pulp::NullaryFnOnce for Run<K> {
+    type Output = K::Output;
+
+    #[inline(always)]
+    fn call(self) -> K::Output {
+        self.0.run()
+    }
+}
+
+/// Runs `kernel` compiled for [`current_level`].
 #[inline(always)]
-pub fn dispatch<R>(f: impl FnOnce() -> R) -> R {
+pub fn dispatch<K: Kernel>(kernel: K) -> K::Output {
     match current_level() {
-        SimdLevel::Baseline => f(),
+        SimdLevel::Baseline => kernel.run(),
         #[cfg(target_arch = "x86_64")]
         SimdLevel::X86V3 => match pulp::x86::V3::try_new() {
-            Some(simd) => simd.vectorize(f),
-            None => f(),
+            Some(simd) => simd.vectorize(Run(kernel)),
+            None => kernel.run(),
         },
         #[cfg(target_arch = "x86_64")]
         SimdLevel::X86V4 => match pulp::x86::V4::try_new() {
-            Some(simd) => simd.vectorize(f),
-            None => f(),
+            Some(simd) => simd.vectorize(Run(kernel)),
+            None => kernel.run(),
         },
         #[cfg(not(target_arch = "x86_64"))]
-        _ => f(),
+        _ => kernel.run(),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    struct Products<'a> {
+        a: &'a [f32],
+        b: &'a [f32],
+    }
+
+    impl Kernel for Products<'_> {
+        type Output = Vec<f32>;
+        #[inline(always)]
+        fn run(self) -> Vec<f32> {
+            kernel(self.a, self.b)
+        }
+    }
 
     #[inline(always)]
     fn kernel(a: &[f32], b: &[f32]) -> Vec<f32> {
@@ -176,9 +228,9 @@ mod tests {
     fn every_level_gives_the_same_bits() {
         let a: Vec<f32> = (0..1003).map(|i| ((i * 37 % 101) as f32).sin().abs() * 3.0).collect();
         let b: Vec<f32> = (0..1003).map(|i| ((i * 11 % 97) as f32).cos().abs() + 0.5).collect();
-        let reference = with_max_level(SimdLevel::Baseline, || dispatch(|| kernel(&a, &b)));
+        let reference = with_max_level(SimdLevel::Baseline, || dispatch(Products { a: &a, b: &b }));
         for level in SimdLevel::ALL {
-            let got = with_max_level(level, || dispatch(|| kernel(&a, &b)));
+            let got = with_max_level(level, || dispatch(Products { a: &a, b: &b }));
             let same = got.iter().zip(&reference).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same, "level {level} differs from baseline");
         }
