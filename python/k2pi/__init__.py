@@ -27,10 +27,21 @@ from k2pi._core import (
     Window,
     __version__,
     rotate_image,
+    simd_detected,
+    simd_level,
     window_info,
 )
 from k2pi.imaging import PolarScan, integrate_scans, scan_from_revolution
 from k2pi.recording import Recording, RecordingWriter
+
+from k2pi._core import simd_env_error as _simd_env_error
+
+# K2PI_SIMD caps the instruction set of the core's kernels (baseline, v3, v4); a value that
+# is none of these is ignored, and saying so here keeps a typo from going unnoticed.
+if (_simd_warning := _simd_env_error()) is not None:
+    import warnings as _warnings
+
+    _warnings.warn(_simd_warning, RuntimeWarning, stacklevel=2)
 
 __all__ = [
     "__version__",
@@ -61,4 +72,6 @@ __all__ = [
     "RangeProcessor",
     "Window",
     "window_info",
+    "simd_level",
+    "simd_detected",
 ]

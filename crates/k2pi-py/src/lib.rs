@@ -13,9 +13,32 @@ mod range;
 mod image_stage;
 mod mosaic;
 
+/// The SIMD level the core's dispatched kernels run at on this thread: "baseline", "v3"
+/// (AVX2+FMA) or "v4" (AVX-512); the detected level capped by `K2PI_SIMD`. Results are the
+/// same bits on every level.
+#[pyfunction]
+fn simd_level() -> &'static str {
+    k2pi_core::simd::current_level().name()
+}
+
+/// The best SIMD level this CPU supports.
+#[pyfunction]
+fn simd_detected() -> &'static str {
+    k2pi_core::simd::SimdLevel::detected().name()
+}
+
+/// Why `K2PI_SIMD` was ignored (a value that is not baseline, v3 or v4), or None.
+#[pyfunction]
+fn simd_env_error() -> Option<&'static str> {
+    k2pi_core::simd::process_cap_error()
+}
+
 #[pymodule(name = "_core")]
 fn k2pi_core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(simd_level, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_detected, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_env_error, m)?)?;
     config::register(m)?;
     sim::register(m)?;
     imaging::register(m)?;

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from k2pi._core import simd_level
 from k2pi.errors import InvalidInputError
 from k2pi.evaluation import nees_bounds
 
@@ -392,6 +393,7 @@ def write_outputs(
         "speed_x_real_time": round(run_s / wall_s, 2) if wall_s and wall_s > 0 else None,
         "timings_s": timings,
         "timings_ms_per_revolution": per_rev,
+        "simd_level": simd_level(),
         "counts": dict(sorted(slam.counts.items())),
         "skipped": _skipped_summary(slam, arrays),
         "events": slam.events[:500],
