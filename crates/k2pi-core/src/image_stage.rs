@@ -206,6 +206,7 @@ impl ScanImage {
 
     /// [`ScanImage::index_valid_runs`], where `known` may say for some rows what their runs
     /// are ([`KnownRuns`]); the other rows are scanned.
+    #[inline(always)]
     fn index_valid_runs_known(&mut self, known: Option<KnownRuns<'_>>) {
         let w = self.width;
         self.valid_runs.clear();
@@ -517,7 +518,23 @@ impl ImageStage {
     /// measured azimuths; `world_from_radar_mid` is the reference pose and
     /// `world_from_radar_rows` (`azimuths` poses) the pose at each row's time
     /// ([`row_times`]). Allocates nothing when `out` already has this width.
+    ///
+    /// Runs compiled for the widest instruction set the CPU has ([`crate::simd::dispatch`]:
+    /// the same bits on every level, tested).
     pub fn scan_image_into(
+        &mut self,
+        azimuth_rad: &[f64],
+        power: &[f32],
+        world_from_radar_mid: Pose2,
+        world_from_radar_rows: &[Pose2],
+        out: &mut ScanImage,
+    ) -> Result<()> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.scan_image_at_level(azimuth_rad, power, world_from_radar_mid, world_from_radar_rows, out)))
+    }
+
+    /// [`ImageStage::scan_image_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn scan_image_at_level(
         &mut self,
         azimuth_rad: &[f64],
         power: &[f32],
@@ -657,7 +674,16 @@ impl ImageStage {
     /// The integrated image (dB, NaN = empty; see the module docs) of `scans` in the image
     /// frame `image_from_world` into `out` (W², row-major). Returns the valid-cell fraction.
     /// Allocates nothing.
+    ///
+    /// Runs compiled for the widest instruction set the CPU has ([`crate::simd::dispatch`]:
+    /// the same bits on every level, tested).
     pub fn integrate_into(&mut self, scans: &[&ScanImage], image_from_world: Pose2, out: &mut [f32]) -> Result<f64> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.integrate_at_level(scans, image_from_world, out)))
+    }
+
+    /// [`ImageStage::integrate_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn integrate_at_level(&mut self, scans: &[&ScanImage], image_from_world: Pose2, out: &mut [f32]) -> Result<f64> {
         let w = self.cfg.width;
         if out.len() != w * w {
             return Err(K2piError::shape("out", format!("({w}, {w})"), format!("{} values", out.len())));
@@ -666,7 +692,7 @@ impl ImageStage {
         // The high-pass's decimation runs on each band's dB rows while they are in cache.
         let mut blur = self.blur.take();
         let band_rows = blur.as_ref().map_or(BAND_ROWS, Blur::band_rows);
-        let summed = self.sum_bands(scans, image_from_world, band_rows, |i0, acc, cnt, ext| {
+        let summed = self.sum_bands(scans, image_from_world, band_rows, #[inline(always)] |i0, acc, cnt, ext| {
             let Some(o_band) = out.get_mut(i0 * w..i0 * w + acc.len()) else { return };
             // Only the columns some scan reached (`ext`, per row) can hold data: the rest
             // are empty without the arithmetic.
@@ -719,6 +745,7 @@ impl ImageStage {
     /// `per_band`'s last argument is, per band row, the output columns `lo..hi` outside
     /// which no scan added anything (sum and mask sum 0 there); the same extents end up in
     /// `self.extents` for the whole image.
+    #[inline(always)]
     fn sum_bands(&mut self, scans: &[&ScanImage], image_from_world: Pose2, band_rows: usize, mut per_band: impl FnMut(usize, &[f32], &[f32], &[(u32, u32)])) -> Result<()> {
         let w = self.cfg.width;
         if scans.is_empty() {
@@ -914,6 +941,7 @@ impl FullCounts<'_> {
 
 /// Adds the counted stretches of [`FullCounts`] into the band's mask sums `cnt` (rows of
 /// `w`): sorted, each row's events give the number of stretches covering each column.
+#[inline(always)]
 fn add_full_counts(events: &mut [u64], cnt: &mut [f32], w: usize) {
     events.sort_unstable();
     let (mut row, mut col, mut depth) = (u64::MAX, 0usize, 0i64);
@@ -955,6 +983,7 @@ pub(crate) fn mean_cell_db(v: f32, m: f32) -> (f32, bool) {
 /// sum without the mask arithmetic. Used on the small-rotation path; on the
 /// per-cell path the output columns whose source point is farther than `reach_px` cells
 /// (+2) from the source image's centre are skipped likewise (the data disc of the plan).
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn warp_row_within(
     src: &[f32],
@@ -1092,6 +1121,7 @@ fn warp_row_within(
 /// The output columns `ja..jb` of row `i` (for `a00 > 0`) whose bilinear taps can touch a
 /// source cell inside `spans` (per source row, the columns `lo..hi` that may hold data):
 /// the hull of the spans of the source rows this output row crosses, widened by one cell.
+#[inline(always)]
 fn data_columns(spans: &[(u32, u32)], w: usize, m: &AffineMap, i: usize) -> (usize, usize) {
     let (x0, y0) = m.at(i, 0);
     let (_, y1) = m.at(i, w - 1);
@@ -1116,6 +1146,7 @@ fn data_columns(spans: &[(u32, u32)], w: usize, m: &AffineMap, i: usize) -> (usi
 /// The output columns of row `i` outside which [`warp_row_within`] (with `scan` as its
 /// source, as in `ImageStage::sum_bands`) adds nothing: [`data_columns`] on the
 /// small-rotation path, [`disc_columns`] on the per-cell path.
+#[inline(always)]
 fn touched_columns(scan: &ScanImage, w: usize, m: &AffineMap, i: usize) -> (usize, usize) {
     if m.a00 >= SMALL_ROTATION_COS { data_columns(&scan.spans, w, m, i) } else { disc_columns(w, scan.reach_px, m, i) }
 }
@@ -1123,6 +1154,7 @@ fn touched_columns(scan: &ScanImage, w: usize, m: &AffineMap, i: usize) -> (usiz
 /// The output columns `ja..jb` of row `i` whose source point lies within `reach_px + 2`
 /// cells of the source image's centre (all columns for an infinite reach). The map is a
 /// rotation: along the row the source point moves by a unit vector, so this is a chord.
+#[inline(always)]
 fn disc_columns(w: usize, reach_px: f64, m: &AffineMap, i: usize) -> (usize, usize) {
     if !reach_px.is_finite() {
         return (0, w);
@@ -1168,6 +1200,7 @@ fn ramp(len: usize) -> &'static [f32] {
 /// same bilinear values as the per-cell gather, as packed arithmetic. A run ends where
 /// `floor(y)` steps (every ≈ 1/|sin φ| cells) or `floor(x) − j` steps (every
 /// ≈ 1/(1 − cos φ) cells); a pure translation is one run per row.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn warp_runs(
     src: &[f32],
@@ -1219,7 +1252,7 @@ fn warp_runs(
             // 1: value only) and the rest (value and mask).
             Some(sc) => {
                 let (ra, rb) = (sc.runs_of_row(y0 as usize), sc.runs_of_row(y0 as usize + 1));
-                for_each_stretch(ra, rb, x0, len, |t0, t1, all_valid| {
+                for_each_stretch(ra, rb, x0, len, #[inline(always)] |t0, t1, all_valid| {
                     if let (Some(a), Some(c)) = (acc.get_mut(t0..t1), cnt.get_mut(t0..t1)) {
                         if !all_valid {
                             run.add_masked(t0, a, c);
@@ -1242,6 +1275,7 @@ fn warp_runs(
 /// are columns `x0 + t` and `x0 + t + 1` of two source rows with valid runs `ra` and `rb`:
 /// `full` when all four taps of every cell of the stretch are valid. The taps of cell `t`
 /// are in a run `lo..hi` of a row iff `lo − x0 ≤ t < hi − 1 − x0`.
+#[inline(always)]
 fn for_each_stretch(ra: &[(u32, u32)], rb: &[(u32, u32)], x0: i64, len: usize, mut f: impl FnMut(usize, usize, bool)) {
     let span = |r: &(u32, u32)| ((r.0 as i64 - x0).max(0), (r.1 as i64 - 1 - x0).min(len as i64));
     let (mut p, mut q) = (0usize, 0usize);
@@ -1431,6 +1465,7 @@ fn fast_atan2_f32(y: f32, x: f32) -> f32 {
 
 /// Subtracts from each column (range ring) of the (n, bins) grid its median over the finite
 /// rows (numpy's `nanmedian`: the mean of the two middle values for an even count).
+#[inline(always)]
 fn subtract_ring_median(comp: &mut [f32], n: usize, bins: usize, column: &mut Vec<f32>) {
     for g in 0..bins {
         column.clear();
@@ -1561,6 +1596,7 @@ impl Blur {
     /// count multiples of k) into the coarse images, while they are in cache; then
     /// [`Blur::highpass`] with `decimated = true` skips its own pass over the image.
     /// `ext`: per band row, the columns `lo..hi` outside which the row is empty (NaN).
+    #[inline(always)]
     fn decimate_band(&mut self, i0: usize, band: &[f32], ext: &[(u32, u32)]) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
@@ -1582,6 +1618,7 @@ impl Blur {
     /// valid cells. `fa`, `fb`: W² scratch. `decimated`: the coarse images already hold the
     /// decimation of `img` ([`Blur::decimate_band`] over every row).
     /// `extents` (if given): per row, the columns `lo..hi` outside which `img` is empty.
+    #[inline(always)]
     fn highpass(&mut self, img: &mut [f32], fa: &mut [f32], fb: &mut [f32], floor: f32, decimated: bool, extents: Option<&[(u32, u32)]>) {
         let (w, k) = (self.width, self.k);
         if k == 1 {
@@ -1647,6 +1684,7 @@ impl Blur {
 /// into the (w/k, w/k) `sum` and `count`. The k fine rows of a block row are first summed
 /// into the row buffers `rs`, `rc` (w each; contiguous adds, vectorised), then each row
 /// buffer is summed in blocks of k (a k-th of the cells).
+#[inline(always)]
 fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
     let wc = w / k;
     for (ci, (s_row, c_row)) in sum.chunks_exact_mut(wc).zip(count.chunks_exact_mut(wc)).enumerate().take(wc) {
@@ -1658,6 +1696,7 @@ fn decimate_valid(img: &[f32], w: usize, k: usize, sum: &mut [f32], count: &mut 
 /// One coarse row of [`decimate_valid`] from its `k` fine rows `rows` (k·w values), whose
 /// cells outside the columns `ext` (`lo..hi`) are empty: they would add +0 to sums that
 /// start at +0 (never −0), so they are skipped.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn decimate_row(rows: &[f32], w: usize, k: usize, ext: (usize, usize), s_row: &mut [f32], c_row: &mut [f32], rs: &mut [f32], rc: &mut [f32]) {
     let wc = w / k;
@@ -1700,6 +1739,7 @@ const FIR_BLOCK: usize = 16;
 /// registers over all taps (two loads per tap instead of a load and a store of the sums
 /// too); the same operations in the same order per cell as one pass per tap, so the same
 /// values bit for bit (tested against [`fir2_reference`]).
+#[inline(always)]
 fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32]) {
     let r = taps.len() / 2;
     let c0 = taps.get(r).copied().unwrap_or(1.0);

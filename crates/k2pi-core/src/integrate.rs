@@ -64,6 +64,12 @@ impl SpatialIntegrator {
     /// Adds one scan: `power` row-major (azimuths, bins) as `plan` expects; `plan` must be
     /// built on this integrator's grid. Allocates only when the polar size changes.
     pub fn add(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.add_at_level(plan, power, scale)))
+    }
+
+    /// [`SpatialIntegrator::add`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn add_at_level(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
         if plan.grid() != &self.grid {
             return Err(K2piError::invalid(
                 "plan",
@@ -100,6 +106,12 @@ impl SpatialIntegrator {
 
     /// Mean linear power per cell into `out` (NaN where no scan reached). Allocates nothing.
     pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_linear_into_at_level(out)))
+    }
+
+    /// [`SpatialIntegrator::mean_linear_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn mean_linear_into_at_level(&self, out: &mut [f32]) -> Result<()> {
         if out.len() != self.sum.len() {
             return Err(K2piError::shape("out", format!("{} cells", self.sum.len()), format!("{}", out.len())));
         }
@@ -111,7 +123,13 @@ impl SpatialIntegrator {
 
     /// Mean power per cell in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
-        self.mean_linear_into(out)?;
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_db_into_at_level(out)))
+    }
+
+    /// [`SpatialIntegrator::mean_db_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn mean_db_into_at_level(&self, out: &mut [f32]) -> Result<()> {
+        self.mean_linear_into_at_level(out)?;
         db_of_mean_in_place(out, &self.counts);
         Ok(())
     }
@@ -206,6 +224,12 @@ impl SlidingIntegrator {
     /// built on this grid); when the window is full the oldest scan leaves first.
     /// Allocates only while the window first fills (one grid per slot).
     pub fn push(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.push_at_level(plan, power, scale)))
+    }
+
+    /// [`SlidingIntegrator::push`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn push_at_level(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
         if plan.grid() != &self.grid {
             return Err(K2piError::invalid("plan", "was built for a different grid than the integrator's"));
         }
@@ -254,6 +278,7 @@ impl SlidingIntegrator {
     }
 
     /// Removes the oldest scan; turns the newer stack into suffix sums first if needed.
+    #[inline(always)]
     fn pop_oldest(&mut self) {
         if self.len == 0 {
             return;
@@ -294,6 +319,12 @@ impl SlidingIntegrator {
     /// Mean linear power of the window per cell into `out` (NaN where no scan of the
     /// window reached). Allocates nothing.
     pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_linear_into_at_level(out)))
+    }
+
+    /// [`SlidingIntegrator::mean_linear_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn mean_linear_into_at_level(&self, out: &mut [f32]) -> Result<()> {
         if out.len() != self.back_sum.len() {
             return Err(K2piError::shape("out", format!("{} cells", self.back_sum.len()), format!("{}", out.len())));
         }
@@ -315,7 +346,13 @@ impl SlidingIntegrator {
 
     /// Mean power of the window in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
-        self.mean_linear_into(out)?;
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_db_into_at_level(out)))
+    }
+
+    /// [`SlidingIntegrator::mean_db_into`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn mean_db_into_at_level(&self, out: &mut [f32]) -> Result<()> {
+        self.mean_linear_into_at_level(out)?;
         db_of_mean_in_place(out, &self.counts);
         Ok(())
     }
@@ -355,6 +392,7 @@ fn pow2_poly(t: f32) -> f32 {
 /// `dst[i] = exp(src[i] · k)` (dst.len() == src.len()). Polynomial 2^t (t = src·k·log2 e,
 /// |t| ≤ 125, see [`pow2_poly`]) so the loop vectorises; blocks with any |t| > 125 or NaN
 /// use `f32::exp` exactly.
+#[inline(always)]
 pub(crate) fn exp_scaled_into(dst: &mut [f32], src: &[f32], k: f32) {
     let k2 = k * std::f32::consts::LOG2_E;
     for (d, s) in dst.chunks_mut(BLOCK).zip(src.chunks(BLOCK)) {
@@ -441,6 +479,7 @@ pub(crate) fn db_to_linear4(v: [f32; 4]) -> ([f32; 4], u32) {
 
 /// [`db_to_linear_valid`] in place (the same blocks of 64, so the same values on the same
 /// slice).
+#[inline(always)]
 pub(crate) fn db_to_linear_in_place(xs: &mut [f32]) -> usize {
     let mut valid = 0usize;
     for d in xs.chunks_mut(BLOCK) {
@@ -467,6 +506,7 @@ pub(crate) fn db_to_linear_in_place(xs: &mut [f32]) -> usize {
 /// A mean linear power image (NaN where `counts` is 0) to dB in place, cells with no scan
 /// kept NaN: the dB conversion's max() turns NaN into its other operand, so emptiness is
 /// restored from the counts. Shared by both integrators.
+#[inline(always)]
 fn db_of_mean_in_place(out: &mut [f32], counts: &[u32]) {
     db_of_linear_in_place(out);
     for (o, &c) in out.iter_mut().zip(counts) {
@@ -479,6 +519,7 @@ fn db_of_mean_in_place(out: &mut [f32], counts: &[u32]) {
 /// `x ← 10·log10(max(x, 1e-30))` in place. Polynomial ln on the mantissa (atanh series in
 /// z = (m−1)/(m+1), |z| ≤ 0.2, truncation < 4e-9) for normal finite inputs so the loop
 /// vectorises; blocks holding anything else (∞, NaN) use `f32::log10` exactly.
+#[inline(always)]
 fn db_of_linear_in_place(xs: &mut [f32]) {
     const DB_PER_LN: f32 = 10.0 * std::f32::consts::LOG10_E;
     for blk in xs.chunks_mut(BLOCK) {

@@ -28,6 +28,23 @@ use crate::pose::Pose2;
 use crate::scan::{AzimuthLayout, RangeAxis};
 use std::f64::consts::TAU;
 
+/// A closure as a [`crate::simd::Kernel`], for the imaging modules' dispatched entry points.
+/// The closure must be marked `#[inline(always)]` at its definition
+/// (`dispatch(InlineKernel(#[inline(always)] || ...))`): then its body, and the
+/// `#[inline(always)]` functions it calls, are compiled into each level's version (checked
+/// with `nm`: no closure symbol is left; and by timing). Without the mark the body stays one
+/// baseline function called from every level, as `simd.rs` warns.
+pub(crate) struct InlineKernel<F>(pub(crate) F);
+
+impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
+    type Output = R;
+
+    #[inline(always)]
+    fn run(self) -> R {
+        (self.0)()
+    }
+}
+
 /// Which frame the image axes follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ImageFrame {
@@ -890,6 +907,12 @@ impl CartesianPlan {
     /// Resamples `power` (row-major (azimuths, bins)) into `out` (row-major (height, width)).
     /// Allocates nothing.
     pub fn apply(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
+        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_at_level(power, out)))
+    }
+
+    /// [`CartesianPlan::apply`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn apply_at_level(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
         self.check(power, out.len(), "out")?;
         match &self.table {
             Table::General { lut, runs } => {
@@ -930,6 +953,12 @@ impl CartesianPlan {
     /// instead of 64 (a group holding |dB| > 376 uses libm's exp), so only values next to such
     /// a sample can differ from the two-pass result, by ≤ 5e-6 relative. Allocates nothing.
     pub fn apply_db_to_linear(&self, power_db: &[f32], out: &mut [f32]) -> Result<usize> {
+        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_db_to_linear_at_level(power_db, out)))
+    }
+
+    /// [`CartesianPlan::apply_db_to_linear`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn apply_db_to_linear_at_level(&self, power_db: &[f32], out: &mut [f32]) -> Result<usize> {
         self.check(power_db, out.len(), "out")?;
         match &self.table {
             Table::General { lut, runs } => {
@@ -964,6 +993,12 @@ impl CartesianPlan {
     /// `height` flags): then the row's cells holding data are exactly the plan's. Known from
     /// the symmetric table's pass; the general table says `false` for every row.
     pub(crate) fn apply_db_to_linear_rows(&self, power_db: &[f32], out: &mut [f32], full_rows: &mut [bool]) -> Result<usize> {
+        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_db_to_linear_rows_at_level(power_db, out, full_rows)))
+    }
+
+    /// [`CartesianPlan::apply_db_to_linear_rows`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn apply_db_to_linear_rows_at_level(&self, power_db: &[f32], out: &mut [f32], full_rows: &mut [bool]) -> Result<usize> {
         if full_rows.len() != self.grid.height {
             return Err(K2piError::shape("full_rows", format!("{} flags", self.grid.height), format!("{}", full_rows.len())));
         }
@@ -973,13 +1008,19 @@ impl CartesianPlan {
                 self.check(power_db, out.len(), "out")?;
                 Ok(self.quadrant_pass::<LINEAR>(q, power_db, out, Some(full_rows)))
             }
-            Table::General { .. } => self.apply_db_to_linear(power_db, out),
+            Table::General { .. } => self.apply_db_to_linear_at_level(power_db, out),
         }
     }
 
     /// Resamples `power` and adds it into `sum`, counting each cell that received data in
     /// `counts` (the spatial integrator's inner loop). Allocates nothing.
     pub fn accumulate(&self, power: &[f32], sum: &mut [f32], counts: &mut [u32]) -> Result<()> {
+        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.accumulate_at_level(power, sum, counts)))
+    }
+
+    /// [`CartesianPlan::accumulate`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn accumulate_at_level(&self, power: &[f32], sum: &mut [f32], counts: &mut [u32]) -> Result<()> {
         self.check(power, sum.len(), "sum")?;
         if counts.len() != sum.len() {
             return Err(K2piError::shape("counts", format!("{} values", sum.len()), format!("{}", counts.len())));
@@ -1022,6 +1063,7 @@ impl CartesianPlan {
     ///
     /// `full_rows` ([`LINEAR`] only): set `true` for the image rows whose plan cells all
     /// received data.
+    #[inline(always)]
     fn quadrant_pass<const MODE: u8>(&self, q: &Quadrant, power: &[f32], out: &mut [f32], mut full_rows: Option<&mut [bool]>) -> usize {
         let (w, h) = (self.grid.width, self.grid.height);
         let (hw, hh) = (w / 2, h / 2);

@@ -308,8 +308,16 @@ impl SlidingScanIntegrator {
         Ok(())
     }
 
-    /// [`Self::push`] of a checked scan: cannot fail.
+    /// [`Self::push`] of a checked scan: cannot fail. The pass runs compiled for the widest
+    /// instruction set the CPU has ([`crate::simd::dispatch`]; the same bits on every level,
+    /// tested).
     fn push_checked(&mut self, scan: &ScanImage) {
+        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.push_pass(scan)));
+    }
+
+    /// [`Self::push_checked`], inlined into each level's version of the dispatch.
+    #[inline(always)]
+    fn push_pass(&mut self, scan: &ScanImage) {
         let w = self.width;
         let map = AffineMap::new(
             w,
@@ -804,6 +812,7 @@ fn window_sum(p: f32, t: Option<f32>, s: Option<f32>) -> f32 {
 /// One warped row's mask (`cnt`, W cells of storage row `base / W`): the runs of cells with
 /// mask exactly 1 go to `full` and add 1 to `counts` (the row's counts); the other non-zero
 /// cells to `edges`. Blocks of 16 that are all 0 or all 1 are decided at once.
+#[inline(always)]
 fn split_mask_row(
     cnt: &[f32],
     base: usize,
@@ -852,6 +861,7 @@ fn split_mask_row(
 
 /// The mean row `o` from the window sum `p (+ t) (+ s)` and the counts `c` (edge cells are
 /// patched afterwards); returns the cells holding data.
+#[inline(always)]
 fn mean_row(p: &[f32], t: Option<&[f32]>, s: Option<&[f32]>, c: &[u8], o: &mut [f32]) -> usize {
     match (t, s) {
         (None, None) => mean_row_of::<false, false>(p, p, p, c, o),
