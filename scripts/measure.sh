@@ -18,6 +18,8 @@ REC="${2:-$OUT/demo/run.mcap}"
 exec 3>&1  # the command lines go to the terminal even where a command's output is filtered
 run() { echo >&3; echo "\$ $*   # $(uptime | sed 's/.*load/load/')" >&3; "$@"; }
 git log --oneline -1
+# The SIMD level the kernels run at (crates/k2pi-core/src/simd.rs; K2PI_SIMD caps it).
+"$PY" -c "import k2pi; print('simd level', k2pi.simd_level(), 'of', k2pi.simd_detected())"
 run cargo bench -q -p k2pi-core --bench slam_step -- --warm-up-time 1 --measurement-time 3 2>&1 | grep -E "^slam_step|time:"
 run cargo bench -q -p k2pi-core --bench imaging -- --warm-up-time 1 --measurement-time 3 --sample-size 10 \
     'integrate/(10|sliding_scan|sliding_recentre)|image_stage/(scan_image|integrate_3_scans_highpass/)|polar2cart/(W=|oxford)' 2>&1 | grep -E "^[a-z_0-9]+/|time:"

@@ -199,6 +199,7 @@ fn signed_bin(k: usize, n: usize) -> f64 {
 }
 
 /// `dst[c] = (src[c] − mean)·wr·wcol[c]`, 0 where `src` is NaN; returns `Σ dst²`.
+#[inline(always)]
 fn fill_row(src: &[f32], wr: f32, wcol: &[f32], mean: f32, dst: &mut [f32]) -> f64 {
     const L: usize = 8;
     let mut acc = [0.0f32; L];
@@ -227,6 +228,7 @@ fn fill_row(src: &[f32], wr: f32, wcol: &[f32], mean: f32, dst: &mut [f32]) -> f
 
 /// [`fill_row`] in place (`row[c] = (row[c] − mean)·wr·wcol[c]`, 0 where NaN); returns
 /// (`Σ row²`, number of non-NaN cells).
+#[inline(always)]
 fn prepare_row_in_place(row: &mut [f32], wr: f32, wcol: &[f32], mean: f32) -> (f64, usize) {
     const L: usize = 8;
     let mut acc = [0.0f32; L];
@@ -259,6 +261,7 @@ fn prepare_row_in_place(row: &mut [f32], wr: f32, wcol: &[f32], mean: f32) -> (f
 }
 
 /// Reads one value per 64-byte cache line of `v`, in order (brings it into cache).
+#[inline(always)]
 fn touch(v: &[f32]) -> f32 {
     let mut acc = 0.0f32;
     for x in v.iter().step_by(16) {
@@ -268,6 +271,7 @@ fn touch(v: &[f32]) -> f32 {
 }
 
 /// Maximum of a slice (−∞ for an empty one; NaN values are skipped).
+#[inline(always)]
 fn slice_max(v: &[f32]) -> f32 {
     const L: usize = 8;
     let mut mx = [f32::NEG_INFINITY; L];
@@ -334,6 +338,7 @@ fn lanes_add_mul2(acc: &mut [f32; TAYLOR_LANES], o: &[f32], a: &[f32]) {
 /// once, it packed across the six sums with scalar loads, the largest cost of a 1024² phase
 /// correlation). Same operations on the same lanes in the same order as the one-pass
 /// definition ([`taylor_lanes_scalar`], tested bit for bit).
+#[inline(always)]
 fn taylor_lanes(xr: &[f32], xi: &[f32], pr: &[f32], pi: &[f32], om: &[f32]) -> [[f32; TAYLOR_LANES]; 6] {
     let n = xr.len().min(xi.len()).min(pr.len()).min(pi.len()).min(om.len()) / TAYLOR_LANES * TAYLOR_LANES;
     let mut acc = [[0.0f32; TAYLOR_LANES]; 6];
@@ -367,6 +372,7 @@ fn taylor_lanes(xr: &[f32], xi: &[f32], pr: &[f32], pi: &[f32], om: &[f32]) -> [
 /// Σ Im(conj g₂·β)]` (`g₁ = g[0] + i·g[1]`, `g₂ = g[2] + i·g[3]`, `p = q[0] + i·q[1]`,
 /// `o = q[2]`) over the whole chunks of `TAYLOR_LANES`; blocked as [`taylor_lanes`]
 /// (definition: [`rotation_lanes_scalar`], tested bit for bit).
+#[inline(always)]
 fn rotation_lanes(b: &[Complex32], g: [&[f32]; 4], q: [&[f32]; 3]) -> [[f32; TAYLOR_LANES]; 6] {
     let [g1r, g1i, g2r, g2i] = g;
     let [pr, pi, om] = q;
@@ -548,16 +554,23 @@ impl Correlator {
         if image.len() != h * w {
             return Err(K2piError::shape(what, format!("{h}×{w} = {} values", h * w), image.len().to_string()));
         }
-        let (mean, valid) = valid_mean(image, what)?;
-        let mut energy = 0.0f64;
-        plan.forward_rows(
-            |r, row| {
-                let wr = win_rows.get(r).copied().unwrap_or(0.0);
-                energy += fill_row(&image[r * w..(r + 1) * w], wr, win_cols, mean, row);
+        // The valid mean, the window and the row FFTs' split and scatter at the CPU's level.
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || {
+                let (mean, valid) = valid_mean_kernel(image, what)?;
+                let mut energy = 0.0f64;
+                plan.forward_rows(
+                    #[inline(always)]
+                    |r, row| {
+                        let wr = win_rows.get(r).copied().unwrap_or(0.0);
+                        energy += fill_row(&image[r * w..(r + 1) * w], wr, win_cols, mean, row);
+                    },
+                    spec,
+                )?;
+                Ok((energy, valid))
             },
-            spec,
-        )?;
-        Ok((energy, valid))
+        )
     }
 
     /// Stores `image` as the reference and caches its spectrum.
@@ -672,28 +685,37 @@ impl Correlator {
         let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
         let slant = sc.0.abs() * cx + 2.0;
         let mut touched = 0usize;
-        self.plan.forward_rows(
-            |r, row| {
-                if r % ROW_BLOCK == 0 {
-                    // A rotated row reads short pieces of many source rows, which the hardware
-                    // prefetcher does not follow; reading the block's source rows in order
-                    // first (one value per cache line) brings them into cache at streaming speed.
-                    let ys = [r as f64, (r + ROW_BLOCK) as f64].map(|y| cy + sc.1 * (y - cy));
-                    let lo = (ys[0].min(ys[1]) - slant).floor().clamp(0.0, h as f64) as usize;
-                    let hi = (ys[0].max(ys[1]) + slant).ceil().clamp(0.0, h as f64) as usize;
-                    let lo = if sc.1 > 0.0 { lo.max(touched) } else { lo };
-                    if hi > lo {
-                        std::hint::black_box(touch(&image[lo * w..hi * w]));
-                        touched = hi;
-                    }
-                }
-                rotate_row(image, h, w, sc, r, row, scratch);
-                let wr = win_rows.get(r).copied().unwrap_or(0.0);
-                let (e, n) = prepare_row_in_place(row, wr, win_cols, mean);
-                energy += e;
-                valid += n;
+        let plan = &mut self.plan;
+        let cur_spec = &mut self.cur_spec;
+        // The derotation, window and row FFTs' split and scatter at the CPU's level.
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || {
+                plan.forward_rows(
+                    #[inline(always)]
+                    |r, row| {
+                        if r % ROW_BLOCK == 0 {
+                            // A rotated row reads short pieces of many source rows, which the hardware
+                            // prefetcher does not follow; reading the block's source rows in order
+                            // first (one value per cache line) brings them into cache at streaming speed.
+                            let ys = [r as f64, (r + ROW_BLOCK) as f64].map(|y| cy + sc.1 * (y - cy));
+                            let lo = (ys[0].min(ys[1]) - slant).floor().clamp(0.0, h as f64) as usize;
+                            let hi = (ys[0].max(ys[1]) + slant).ceil().clamp(0.0, h as f64) as usize;
+                            let lo = if sc.1 > 0.0 { lo.max(touched) } else { lo };
+                            if hi > lo {
+                                std::hint::black_box(touch(&image[lo * w..hi * w]));
+                                touched = hi;
+                            }
+                        }
+                        rotate_row(image, h, w, sc, r, row, scratch);
+                        let wr = win_rows.get(r).copied().unwrap_or(0.0);
+                        let (e, n) = prepare_row_in_place(row, wr, win_cols, mean);
+                        energy += e;
+                        valid += n;
+                    },
+                    cur_spec,
+                )
             },
-            &mut self.cur_spec,
         )?;
         if valid == 0 {
             return Err(K2piError::Empty { what: "current (every cell is empty/NaN after the rotation)".into() });
@@ -708,6 +730,14 @@ impl Correlator {
     /// Column FFT of the current spectrum, cross-power spectrum and inverse column FFT, one
     /// column at a time; also the surface's sum and sum of squares (Parseval).
     fn correlate_columns(&mut self) -> Result<()> {
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || self.correlate_columns_kernel(),
+        )
+    }
+
+    #[inline(always)]
+    fn correlate_columns_kernel(&mut self) -> Result<()> {
         let phase = self.cfg.mode == CorrelationMode::Phase;
         let (h, w) = (self.plan.height(), self.plan.width());
         let wc = self.plan.spectrum_width();
@@ -795,6 +825,15 @@ impl Correlator {
     /// argmax (row, column) and the searched box (rows, columns as (start, length), wrapped).
     #[allow(clippy::type_complexity)]
     fn invert_rows(&mut self, region: SearchRegion) -> Result<(usize, usize, ((usize, usize), (usize, usize)))> {
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || self.invert_rows_kernel(region),
+        )
+    }
+
+    #[allow(clippy::type_complexity)]
+    #[inline(always)]
+    fn invert_rows_kernel(&mut self, region: SearchRegion) -> Result<(usize, usize, ((usize, usize), (usize, usize)))> {
         let (h, w) = (self.plan.height(), self.plan.width());
         let e = self.cfg.sidelobe_exclusion_px.min(h / 4).min(w / 4) + 1;
         // Searched box: rows/columns as (start, length) modulo the size.
@@ -1018,6 +1057,7 @@ impl Correlator {
     /// `D f = (y − c_y)·∂f/∂x − (x − c_x)·∂f/∂y` is the derivative of `f` rotated by `δ` about
     /// the centre (`f_δ(q) = f(c + R(−δ)(q − c))`) at `δ = 0`; the partial derivatives are
     /// spectral (`iω`; the Nyquist bins, whose derivative is not real, are dropped).
+    #[inline(always)]
     fn angular_derivative(plan: &mut Fft2Plan, spec: &[Complex32], out: &mut [Complex32]) -> Result<()> {
         let (h, w) = (plan.height(), plan.width());
         let wc = plan.spectrum_width();
@@ -1059,6 +1099,14 @@ impl Correlator {
     /// at `δ = 0`: the cross-correlations of `D A` and `D² A` with `B`. The spectra of `D A`
     /// and `D² A` are computed once per reference (six FFTs) on the first call.
     pub(crate) fn rotation_terms(&mut self, dy: f64, dx: f64) -> Result<(f64, f64, f64, f64)> {
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || self.rotation_terms_kernel(dy, dx),
+        )
+    }
+
+    #[inline(always)]
+    fn rotation_terms_kernel(&mut self, dy: f64, dx: f64) -> Result<(f64, f64, f64, f64)> {
         if !self.has_reference || self.cur_valid == 0 {
             return Err(K2piError::invalid("rotation_terms", "needs a reference and a matched current image"));
         }
@@ -1146,6 +1194,14 @@ impl Correlator {
 
     /// `c(t)`, its gradient (∂/∂dy, ∂/∂dx) and its second derivatives (yy, xx, yx).
     fn spectral_taylor(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64, f64, f64) {
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || self.spectral_taylor_kernel(dy, dx),
+        )
+    }
+
+    #[inline(always)]
+    fn spectral_taylor_kernel(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64, f64, f64) {
         let (h, w) = (self.plan.height(), self.plan.width());
         let wc = w / 2 + 1;
         let ty = std::f64::consts::TAU / h as f64;
@@ -1266,14 +1322,19 @@ pub fn rotate_bilinear_with(
     // source rows (one cache line and one page each); a tile's source footprint stays in L1.
     const TILE_R: usize = 16;
     const TILE_C: usize = 64;
-    for r0 in (0..height).step_by(TILE_R) {
-        for c0 in (0..width).step_by(TILE_C) {
-            let c1 = (c0 + TILE_C).min(width);
-            for r in r0..(r0 + TILE_R).min(height) {
-                geom.row_segment(src, r, c0, &mut dst[r * width + c0..r * width + c1]);
+    crate::fft2::dispatch_inline(
+        #[inline(always)]
+        || {
+            for r0 in (0..height).step_by(TILE_R) {
+                for c0 in (0..width).step_by(TILE_C) {
+                    let c1 = (c0 + TILE_C).min(width);
+                    for r in r0..(r0 + TILE_R).min(height) {
+                        geom.row_segment(src, r, c0, &mut dst[r * width + c0..r * width + c1]);
+                    }
+                }
             }
-        }
-    }
+        },
+    );
     Ok(())
 }
 
@@ -1301,6 +1362,7 @@ struct RotateTaps {
 const TAP_LANES: usize = 8;
 
 impl RotateTaps {
+    #[inline(always)]
     fn new(height: usize, width: usize, (s, c): (f64, f64)) -> Self {
         RotateTaps {
             cx: (width as f64 - 1.0) / 2.0,
@@ -1361,7 +1423,7 @@ impl RotateTaps {
     /// lane is gathered alone. Every lane does the same arithmetic as the scalar [`Self::tap`]
     /// and bilinear formula, so the values are those bit for bit (NaN where the source point
     /// is outside the image).
-    #[inline]
+    #[inline(always)]
     fn row_segment(&self, src: &[f32], r: usize, c0: usize, out: &mut [f32]) {
         const L: usize = TAP_LANES;
         const B: usize = COORD_BLOCK;
@@ -1486,6 +1548,7 @@ const COORD_BLOCK: usize = 64;
 /// Row `r` of [`rotate_bilinear_with`]'s output (`theta_rad` as there; same arithmetic, so the
 /// same values), written into `out` (`width` values); returns whether the f32 path applied
 /// (false: the image is too large for it and nothing was written).
+#[inline(always)]
 fn rotate_row(src: &[f32], height: usize, width: usize, sin_cos: (f64, f64), r: usize, out: &mut [f32], scratch: &mut RotateScratch) -> bool {
     let _ = scratch;
     if height * width >= 1 << 23 || height.max(width) >= 1 << 20 || height < 2 || width < 2 || out.len() < width || src.len() != height * width {
@@ -1697,6 +1760,15 @@ struct ThetaFit {
 /// Averages `src` (H×W) over `f × f` blocks into `dst` ((H/f)×(W/f)); a block with an empty
 /// (NaN) cell is empty.
 pub(crate) fn block_average(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
+    crate::fft2::dispatch_inline(
+        #[inline(always)]
+        || block_average_kernel(src, height, width, f, dst),
+    )
+}
+
+/// [`block_average`] without the dispatch (for callers already inside one).
+#[inline(always)]
+fn block_average_kernel(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
     let (hs, ws) = (height / f, width / f);
     let norm = 1.0 / (f * f) as f32;
     for (rs, out_row) in dst.chunks_exact_mut(ws).enumerate().take(hs) {
@@ -2044,6 +2116,15 @@ impl RotationSearch {
 /// cell; an infinity is an error naming its index, and an image with no valid cell is
 /// `Empty`. Shared by the correlator and the Fourier–Mellin estimator.
 pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
+    crate::fft2::dispatch_inline(
+        #[inline(always)]
+        || valid_mean_kernel(image, what),
+    )
+}
+
+/// [`valid_mean`] without the dispatch (for callers already inside one).
+#[inline(always)]
+fn valid_mean_kernel(image: &[f32], what: &str) -> Result<(f32, usize)> {
     let mut acc = MeanAcc::default();
     for block in image.chunks(MEAN_BLOCK) {
         acc.add(block);
@@ -2069,6 +2150,7 @@ impl MeanAcc {
     /// 8, in order), then the NaN and ±∞ counts from the bit patterns in a second pass over the
     /// block (in L1; integer counts vectorise in any order, and one f32 accumulator per pass
     /// is what the compiler vectorises across the lanes).
+    #[inline(always)]
     fn add(&mut self, block: &[f32]) {
         const L: usize = 8;
         let mut s = [0.0f32; L];
@@ -2117,10 +2199,18 @@ impl MeanAcc {
 /// two calls: the mean's blocks are added in the same order while the block rows are in
 /// cache) when `f · width` is a multiple of the mean's block, else the two calls.
 pub(crate) fn block_average_and_mean(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32], what: &str) -> Result<(f32, usize)> {
+    crate::fft2::dispatch_inline(
+        #[inline(always)]
+        || block_average_and_mean_kernel(src, height, width, f, dst, what),
+    )
+}
+
+#[inline(always)]
+fn block_average_and_mean_kernel(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32], what: &str) -> Result<(f32, usize)> {
     let group = f * width;
     if !group.is_multiple_of(MEAN_BLOCK) || f == 0 || !height.is_multiple_of(f) || src.len() != height * width {
-        let m = valid_mean(src, what)?;
-        block_average(src, height, width, f, dst);
+        let m = valid_mean_kernel(src, what)?;
+        block_average_kernel(src, height, width, f, dst);
         return Ok(m);
     }
     let ws = width / f;
@@ -2130,7 +2220,7 @@ pub(crate) fn block_average_and_mean(src: &[f32], height: usize, width: usize, f
             acc.add(block);
         }
         if let Some(out) = dst.get_mut(rs * ws..(rs + 1) * ws) {
-            block_average(rows, f, width, f, out);
+            block_average_kernel(rows, f, width, f, out);
         }
     }
     acc.finish(src, what)

@@ -30,6 +30,26 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::pose::{Pose2, wrap_angle};
 
+/// [`crate::simd::dispatch`] of a closure: `f` runs compiled for the CPU's level. Mark the
+/// closure itself `#[inline(always)]` (an attribute on the closure expression) so that its
+/// body is compiled into each level's `#[target_feature]` function instead of staying one
+/// baseline function that each level calls (as `crate::fft2`'s).
+#[inline(always)]
+fn dispatch_inline<R>(f: impl FnOnce() -> R) -> R {
+    crate::simd::dispatch(InlineKernel(f))
+}
+
+/// A closure as a [`crate::simd::Kernel`].
+struct InlineKernel<F>(F);
+
+impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
+    type Output = R;
+    #[inline(always)]
+    fn run(self) -> R {
+        (self.0)()
+    }
+}
+
 /// What happened to one measurement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateOutcome {
@@ -221,10 +241,20 @@ impl TrajectoryEkf {
         let n = self.dim();
         // Rows/cols 0 and 1 gain f·(row/col 2): in the lower triangle the cross blocks are
         // columns 0, 1 and 2 below row 3 (contiguous); then the 3×3 block exactly.
-        for j in 3..n {
-            let p2 = self.p[(j, 2)];
-            self.p[(j, 0)] += f02 * p2;
-            self.p[(j, 1)] += f12 * p2;
+        {
+            // Columns 0, 1 and 2 of the column-major buffer, rows 3.. (at the CPU's level).
+            let (c01, rest) = self.p.as_mut_slice().split_at_mut(2 * n);
+            let (c0, c1) = c01.split_at_mut(n);
+            let c2 = &rest[..n];
+            dispatch_inline(
+                #[inline(always)]
+                || {
+                    for ((a, b), &p2) in c0[3..].iter_mut().zip(c1[3..].iter_mut()).zip(&c2[3..]) {
+                        *a += f02 * p2;
+                        *b += f12 * p2;
+                    }
+                },
+            );
         }
         let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
         let pcc = Matrix3::from_fn(|r, k| self.sym(r, k));
@@ -353,10 +383,20 @@ impl TrajectoryEkf {
         check_finite_f64("measurement", &[z.x_m, z.y_m, z.yaw_rad])?;
         let rm = mat3(&r);
         check_cov3("measurement covariance", &rm)?;
-        let n = self.dim();
-        let o = 3 + 3 * j;
         let (zh, hc, hj) = self.h(j);
         let nu = Vector3::new(z.x_m - zh[0], z.y_m - zh[1], wrap_angle(z.yaw_rad - zh[2]));
+        // The O(n) and O(n²) passes at the CPU's level (the same values on every level).
+        dispatch_inline(
+            #[inline(always)]
+            || self.update_relative_kernel(j, nu, (hc, hj), rm),
+        )
+    }
+
+    /// [`Self::update_relative`] from the innovation `nu` and the Jacobians `(H_c, H_j)` on.
+    #[inline(always)]
+    fn update_relative_kernel(&mut self, j: usize, nu: Vector3<f64>, (hc, hj): (Matrix3<f64>, Matrix3<f64>), rm: Matrix3<f64>) -> Result<UpdateOutcome> {
+        let n = self.dim();
+        let o = 3 + 3 * j;
         // PHᵀ (n×3) = P[:, c]·Hcᵀ + P[:, j]·Hjᵀ, built column by column. The vehicle's
         // columns 0..3 are stored whole below row 2 (rows 0..3 from the 3×3 block); the
         // frame's columns o..o+3 are stored from row o down, and above it as rows o..o+3
@@ -388,14 +428,15 @@ impl TrajectoryEkf {
             let pc1 = self.p.column(1);
             let pc2 = self.p.column(2);
             // (Rows 0..3 of these three columns are redone from `vc` below.)
-            let (a0, a1, a2) = (pc0.as_slice(), pc1.as_slice(), pc2.as_slice());
-            let (b0, b1, b2) = (&self.cols[0][..], &self.cols[1][..], &self.cols[2][..]);
+            let (a0, a1, a2) = (&pc0.as_slice()[..n], &pc1.as_slice()[..n], &pc2.as_slice()[..n]);
+            let (b0, b1, b2) = (&self.cols[0][..n], &self.cols[1][..n], &self.cols[2][..n]);
             for m in 0..3 {
                 let (h0, h1, h2) = (hc[(m, 0)], hc[(m, 1)], hc[(m, 2)]);
                 let (g0, g1, g2) = (hj[(m, 0)], hj[(m, 1)], hj[(m, 2)]);
-                let out = &mut self.pht[m];
-                for i in 0..n {
-                    out[i] = a0[i] * h0 + a1[i] * h1 + a2[i] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
+                let out = &mut self.pht[m][..n];
+                // (Every slice is `n` long: no bounds checks in the loop, which vectorises.)
+                for (i, v) in out.iter_mut().enumerate() {
+                    *v = a0[i] * h0 + a1[i] * h1 + a2[i] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
                 }
                 for (i, v) in vc.iter().enumerate() {
                     out[i] = v[0] * h0 + v[1] * h1 + v[2] * h2 + b0[i] * g0 + b1[i] * g1 + b2[i] * g2;
@@ -424,17 +465,21 @@ impl TrajectoryEkf {
         let (l00, l10, l11, l20, l21, l22) = (l[(0, 0)], l[(1, 0)], l[(1, 1)], l[(2, 0)], l[(2, 1)], l[(2, 2)]);
         let (i00, i11, i22) = (1.0 / l00, 1.0 / l11, 1.0 / l22);
         // x += PHᵀ S⁻¹ ν
+        let (k0, k1, k2) = (sinv_nu[0], sinv_nu[1], sinv_nu[2]);
+        let [p0, p1, p2] = &mut self.pht;
+        let (p0, p1, p2) = (&mut p0[..n], &mut p1[..n], &mut p2[..n]);
+        let x = &mut self.x.as_mut_slice()[..n];
         for i in 0..n {
-            let a = self.pht[0][i];
-            let b = self.pht[1][i];
-            let cc = self.pht[2][i];
-            self.x[i] += a * sinv_nu[0] + b * sinv_nu[1] + cc * sinv_nu[2];
+            let a = p0[i];
+            let b = p1[i];
+            let cc = p2[i];
+            x[i] += a * k0 + b * k1 + cc * k2;
             let w0 = a * i00;
             let w1 = (b - l10 * w0) * i11;
             let w2 = (cc - l20 * w0 - l21 * w1) * i22;
-            self.pht[0][i] = w0;
-            self.pht[1][i] = w1;
-            self.pht[2][i] = w2;
+            p0[i] = w0;
+            p1[i] = w1;
+            p2[i] = w2;
         }
         for i in (2..n).step_by(3) {
             self.x[i] = wrap_angle(self.x[i]);
@@ -477,12 +522,18 @@ impl TrajectoryEkf {
         for i in (2..n).step_by(3) {
             self.x[i] = wrap_angle(self.x[i]);
         }
-        for col in 0..n {
-            let wc = w[col];
-            for (row, &wr) in w.iter().enumerate().skip(col) {
-                self.p[(row, col)] -= wr * wc;
-            }
-        }
+        let p = self.p.as_mut_slice();
+        dispatch_inline(
+            #[inline(always)]
+            || {
+                for (col, pc) in p.chunks_exact_mut(n).enumerate() {
+                    let wc = w[col];
+                    for (v, &wr) in pc[col..].iter_mut().zip(&w[col..]) {
+                        *v -= wr * wc;
+                    }
+                }
+            },
+        );
         Ok(outcome)
     }
 
@@ -496,6 +547,7 @@ impl TrajectoryEkf {
 /// given as its 3 columns. Four columns of `P` at a time, so that each row's `(w0, w1, w2)` is
 /// loaded once for four columns (one column at a time was bound by those loads). Every cell
 /// gets `p − (w0ᵢ·w0ⱼ + w1ᵢ·w1ⱼ + w2ᵢ·w2ⱼ)`, in this order.
+#[inline(always)]
 fn downdate_rank3_lower(p: &mut [f64], n: usize, w: [&[f64]; 3]) {
     let [w0, w1, w2] = w;
     let cell = |i: usize, j: usize| w0[i] * w0[j] + w1[i] * w1[j] + w2[i] * w2[j];

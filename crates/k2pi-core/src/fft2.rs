@@ -28,6 +28,27 @@ use rustfft::{Fft, FftPlanner};
 
 use crate::error::{K2piError, Result};
 
+/// [`crate::simd::dispatch`] of a closure: `f` runs compiled for the CPU's level. Mark the
+/// closure itself `#[inline(always)]` (an attribute on the closure expression) so that its
+/// body is compiled into each level's `#[target_feature]` function instead of staying one
+/// baseline function that each level calls (checked with objdump: the closures' loops are in
+/// pulp's `V4::vectorize::imp` functions, on `zmm` registers).
+#[inline(always)]
+pub(crate) fn dispatch_inline<R>(f: impl FnOnce() -> R) -> R {
+    crate::simd::dispatch(InlineKernel(f))
+}
+
+/// A closure as a [`crate::simd::Kernel`].
+struct InlineKernel<F>(F);
+
+impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
+    type Output = R;
+    #[inline(always)]
+    fn run(self) -> R {
+        (self.0)()
+    }
+}
+
 /// Rows transformed together before their spectra are scattered into columns.
 pub const ROW_BLOCK: usize = 64;
 
@@ -134,7 +155,11 @@ impl Fft2Plan {
         if image.len() != h * w {
             return Err(K2piError::shape("fft2 image", (h * w).to_string(), image.len().to_string()));
         }
-        self.forward_rows(|r, row| row.copy_from_slice(&image[r * w..(r + 1) * w]), spec)?;
+        // The split-and-scatter at the CPU's level (bit-identical on every level).
+        dispatch_inline(
+            #[inline(always)]
+            || self.forward_rows(|r, row| row.copy_from_slice(&image[r * w..(r + 1) * w]), spec),
+        )?;
         self.forward_columns(spec)
     }
 
@@ -142,6 +167,10 @@ impl Fft2Plan {
     /// values) into `row`; the rows' half spectra land in `spec` (transposed layout), not
     /// yet transformed along the columns (see [`Self::forward_columns`] /
     /// [`Self::forward_column`]).
+    ///
+    /// `#[inline(always)]`: the split-and-scatter loop (and `fill`) are compiled into the
+    /// caller, so a caller inside [`crate::simd::dispatch`] gets them at its level.
+    #[inline(always)]
     pub fn forward_rows<F: FnMut(usize, &mut [f32])>(&mut self, mut fill: F, spec: &mut [Complex32]) -> Result<()> {
         self.check_spec("fft2 spectrum", spec)?;
         let (h, w, bs) = (self.height, self.width, self.bs);
@@ -222,6 +251,7 @@ impl Fft2Plan {
     /// (any order, each `< height`): `spec` must already be inverse-transformed along the
     /// columns ([`Self::inverse_columns`]); `sink(r, row)` receives image row `r`
     /// (`width` values, unnormalised). `spec` is not modified.
+    #[inline(always)]
     pub fn inverse_rows<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], sink: F) -> Result<()> {
         self.inverse_rows_impl(spec, rows, None, sink)
     }
@@ -229,6 +259,7 @@ impl Fft2Plan {
     /// [`Self::inverse_rows`] writing each row straight into its place in `image` (H·W,
     /// row-major; the other rows are left as they are), then calling `after(r, row)` with
     /// the written row: the same values bit for bit, without the copy out of a row buffer.
+    #[inline(always)]
     pub fn inverse_rows_into<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], image: &mut [f32], after: F) -> Result<()> {
         let (h, w) = (self.height, self.width);
         if image.len() != h * w {
@@ -237,6 +268,7 @@ impl Fft2Plan {
         self.inverse_rows_impl(spec, rows, Some(image), after)
     }
 
+    #[inline(always)]
     fn inverse_rows_impl<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], rows: &[usize], mut image: Option<&mut [f32]>, mut sink: F) -> Result<()> {
         self.check_spec("ifft2 spectrum", spec)?;
         let h = self.height;
@@ -270,6 +302,7 @@ impl Fft2Plan {
     }
 
     /// The row inverse of the pairs `(base, want_even, want_odd)` (at most `ROW_BLOCK / 2`).
+    #[inline(always)]
     fn inverse_pairs<F: FnMut(usize, &[f32])>(&mut self, spec: &[Complex32], group: &[(usize, bool, bool)], image: Option<&mut [f32]>, sink: &mut F) {
         let (h, w, wc, bs) = (self.height, self.width, self.wc, self.bs);
         let np = group.len();
@@ -364,6 +397,15 @@ impl Fft2Plan {
         if image.len() != h * w {
             return Err(K2piError::shape("ifft2 image", (h * w).to_string(), image.len().to_string()));
         }
+        dispatch_inline(
+            #[inline(always)]
+            || self.inverse_all_rows_kernel(spec, image, norm),
+        )
+    }
+
+    #[inline(always)]
+    fn inverse_all_rows_kernel(&mut self, spec: &[Complex32], image: &mut [f32], norm: f32) -> Result<()> {
+        let (h, w) = (self.height, self.width);
         let mut r0 = 0;
         let mut rows = [0usize; ROW_BLOCK];
         while r0 < h {

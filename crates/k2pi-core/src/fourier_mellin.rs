@@ -58,6 +58,7 @@ impl FourierMellinConfig {
 
 /// `ln(y)` for finite `y ≥ 1`, to ≈ 2·10⁻⁵ (exponent bits + the atanh series of the
 /// mantissa); branch-free, so a loop over it vectorises.
+#[inline(always)]
 fn ln_ge1(y: f32) -> f32 {
     let bits = y.to_bits();
     let e = ((bits >> 23) & 0xff) as i32 - 127;
@@ -199,30 +200,36 @@ impl FourierMellin {
             mean_full
         };
         let src: &[f32] = if f > 1 { &self.small } else { image };
-        let hann = &self.hann;
-        self.plan.forward_rows(
-            |r, row| {
-                let wr = hann[r];
-                for ((o, &v), &wc) in row.iter_mut().zip(&src[r * ns..(r + 1) * ns]).zip(hann) {
-                    let x = (v - mean) * (wr * wc);
-                    *o = if v.is_nan() { 0.0 } else { x };
+        let (hann, plan, spec) = (&self.hann, &mut self.plan, &mut self.spec);
+        let (bins, mag, taps, lp_buf) = (&self.bins, &mut self.mag, &self.taps, &mut self.lp_buf);
+        // The window, the row FFTs' split and scatter, the magnitudes and the log-polar taps at
+        // the CPU's level (the same values on every level).
+        crate::fft2::dispatch_inline(
+            #[inline(always)]
+            || {
+                plan.forward_rows(
+                    #[inline(always)]
+                    |r, row| {
+                        let wr = hann[r];
+                        for ((o, &v), &wc) in row.iter_mut().zip(&src[r * ns..(r + 1) * ns]).zip(hann) {
+                            let x = (v - mean) * (wr * wc);
+                            *o = if v.is_nan() { 0.0 } else { x };
+                        }
+                    },
+                    spec,
+                )?;
+                plan.forward_columns(spec)?;
+                for &b in bins {
+                    let s = spec[b as usize];
+                    let m = (s.re * s.re + s.im * s.im).sqrt();
+                    mag[b as usize] = if m.is_finite() { ln_ge1(1.0 + m) } else { f32::INFINITY };
                 }
+                for (o, (idx, wt)) in lp_buf.iter_mut().zip(taps) {
+                    *o = mag[idx[0] as usize] * wt[0] + mag[idx[1] as usize] * wt[1] + mag[idx[2] as usize] * wt[2] + mag[idx[3] as usize] * wt[3];
+                }
+                Ok(())
             },
-            &mut self.spec,
-        )?;
-        self.plan.forward_columns(&mut self.spec)?;
-        for &b in &self.bins {
-            let s = self.spec[b as usize];
-            let m = (s.re * s.re + s.im * s.im).sqrt();
-            self.mag[b as usize] = if m.is_finite() { ln_ge1(1.0 + m) } else { f32::INFINITY };
-        }
-        for (o, (idx, wt)) in self.lp_buf.iter_mut().zip(&self.taps) {
-            *o = self.mag[idx[0] as usize] * wt[0]
-                + self.mag[idx[1] as usize] * wt[1]
-                + self.mag[idx[2] as usize] * wt[2]
-                + self.mag[idx[3] as usize] * wt[3];
-        }
-        Ok(())
+        )
     }
 
     /// Stores the reference: its log-polar spectrum and its translation spectrum are cached.
