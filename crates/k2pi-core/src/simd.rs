@@ -18,14 +18,20 @@
 //!
 //! The tests run kernels at [`SimdLevel::Baseline`] and at the detected level and compare bits.
 //!
-//! # Writing a kernel: a struct with an `#[inline(always)]` `run`
+//! # Writing a kernel: everything `#[inline(always)]`
 //! The wide instructions apply only to code inlined into the `#[target_feature]` function
-//! that [`dispatch`] calls. A closure does not do: its body is a function of its own, called
-//! from each level's version, and LLVM does not inline a large body called from three places
-//! (measured: the closure stayed a baseline function and nothing sped up). So a kernel is a
-//! struct holding its arguments, with [`Kernel::run`] marked `#[inline(always)]`; the helper
-//! functions `run` calls must be `#[inline(always)]` too (small iterator closures inside are
-//! inlined anyway). Check with `objdump -d` for `ymm`/`zmm` registers, or by timing.
+//! that [`dispatch`] calls. A plain closure does not do: its body is a function of its own,
+//! called from each level's version, and LLVM does not inline a large body called from three
+//! places (measured: objdump showed pulp's function tail-calling the closure, and nothing sped
+//! up). Two forms are inlined for certain:
+//! - a struct holding the arguments, with [`Kernel::run`] marked `#[inline(always)]`;
+//! - [`dispatch_inline`] of a closure that carries `#[inline(always)]` itself (the attribute
+//!   is accepted on a closure passed as an argument).
+//!
+//! The helper functions the kernel calls must be `#[inline(always)]` too (small iterator
+//! closures inside are inlined anyway). Check with `objdump -d` for `ymm`/`zmm` registers in
+//! `pulp::x86::v4::V4::vectorize::imp` (not a bare `jmp`), or by timing `K2PI_SIMD=baseline`
+//! against the default.
 //!
 //! ```
 //! use k2pi_core::simd::{dispatch, Kernel};
@@ -40,6 +46,12 @@
 //! let mut x = vec![1.0f32; 100];
 //! dispatch(Scale { x: &mut x, k: 2.0 });
 //! assert_eq!(x[99], 2.0);
+//! // The same loop as an inline closure:
+//! k2pi_core::simd::dispatch_inline(
+//!     #[inline(always)]
+//!     || x.iter_mut().for_each(|v| *v *= 2.0),
+//! );
+//! assert_eq!(x[99], 4.0);
 //! ```
 //!
 //! # Choosing the level
@@ -172,6 +184,26 @@ impl<K: Kernel> pulp::NullaryFnOnce for Run<K> {
     }
 }
 
+/// A closure as a [`Kernel`] (see [`dispatch_inline`]).
+#[derive(Debug)]
+pub struct InlineKernel<F>(pub F);
+
+impl<R, F: FnOnce() -> R> Kernel for InlineKernel<F> {
+    type Output = R;
+
+    #[inline(always)]
+    fn run(self) -> R {
+        (self.0)()
+    }
+}
+
+/// Runs the closure `f` compiled for [`current_level`]. Give the closure `#[inline(always)]`
+/// (`dispatch_inline(#[inline(always)] || ...)`): without it the body stays baseline code.
+#[inline(always)]
+pub fn dispatch_inline<R>(f: impl FnOnce() -> R) -> R {
+    dispatch(InlineKernel(f))
+}
+
 /// Runs `kernel` compiled for [`current_level`].
 #[inline(always)]
 pub fn dispatch<K: Kernel>(kernel: K) -> K::Output {
@@ -233,6 +265,9 @@ mod tests {
             let got = with_max_level(level, || dispatch(Products { a: &a, b: &b }));
             let same = got.iter().zip(&reference).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same, "level {level} differs from baseline");
+            let got = with_max_level(level, || dispatch_inline(#[inline(always)] || kernel(&a, &b)));
+            let same = got.iter().zip(&reference).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same, "level {level} differs from baseline (inline closure)");
         }
     }
 
