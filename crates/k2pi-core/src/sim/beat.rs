@@ -151,13 +151,14 @@ impl BeatSynth {
 
     /// Complex gain of the front-end filter at beat frequency `f_hz` (negative
     /// frequencies give the conjugate): (|H|, ∠H).
+    #[inline(always)]
     pub fn frontend_gain(&self, f_hz: f64) -> (f64, f64) {
         let (hr, hi) = self.frontend_response(f_hz);
         ((hr * hr + hi * hi).sqrt(), hi.atan2(hr))
     }
 
     /// Complex gain H(f) = (re, im) of the front-end filter at beat frequency `f_hz`.
-    #[inline]
+    #[inline(always)]
     pub fn frontend_response(&self, f_hz: f64) -> (f64, f64) {
         if self.hp_order == 0 {
             return (1.0, 0.0);
@@ -192,6 +193,15 @@ impl BeatSynth {
     /// Synthesises the two ramps of one azimuth into `out` (2·n int16: up then down);
     /// returns the number of clipped samples.
     pub fn synthesize(&mut self, echoes: &[Echo], rng: &mut Rng, out: &mut [i16]) -> usize {
+        // Compiled for the CPU's widest instruction set (crate::simd); the same bits on every level.
+        crate::simd::dispatch_inline(
+            #[inline(always)]
+            || self.synthesize_at_level(echoes, rng, out),
+        )
+    }
+
+    #[inline(always)]
+    fn synthesize_at_level(&mut self, echoes: &[Echo], rng: &mut Rng, out: &mut [i16]) -> usize {
         let n = self.n;
         self.acc.copy_from_slice(&self.leakage);
         let fs = self.fs_hz;
@@ -267,7 +277,7 @@ impl BeatSynth {
 
 /// Two independent standard normal deviates (Marsaglia's polar method: no
 /// trigonometric call, unlike Box–Muller).
-#[inline]
+#[inline(always)]
 fn polar_normals(rng: &mut Rng) -> (f64, f64) {
     loop {
         let u = 2.0 * rng.uniform() - 1.0;
@@ -281,13 +291,13 @@ fn polar_normals(rng: &mut Rng) -> (f64, f64) {
 }
 
 /// x modulo 2π (in [0, 2π) up to rounding), cheaper than `rem_euclid`.
-#[inline]
+#[inline(always)]
 fn reduce(x: f64) -> f64 {
     x - (x * (1.0 / TAU)).floor() * TAU
 }
 
 /// Lane phasors p_l = e^{jωl}, l = 0..8 (f32), and e^{j8ω} (f64), by recurrence in f64.
-#[inline]
+#[inline(always)]
 fn lanes(w: f64) -> ([f32; 8], [f32; 8], f64, f64) {
     let (s1, c1) = w.sin_cos();
     let mut pr = [0f32; 8];
@@ -306,6 +316,7 @@ fn lanes(w: f64) -> ([f32; 8], [f32; 8], f64, f64) {
 /// Two tones at once (the up and the down ramp of one echo): [`add_tone`] for each,
 /// with the two block-phasor recurrences interleaved (independent chains) into
 /// `blocks`, then the lane loops free of any dependency.
+#[inline(always)]
 pub fn add_tone_pair(
     acc: [&mut [f32]; 2],
     amp: [f64; 2],
@@ -349,7 +360,7 @@ pub fn add_tone_pair(
 }
 
 /// acc[8b + l] += Re(Z_b·p_l) with Z_b = (blocks[2b], blocks[2b+1]).
-#[inline]
+#[inline(always)]
 fn lane_loop(acc: &mut [f32], blocks: &[f32], pr: &[f32; 8], pi: &[f32; 8]) {
     let (full, rest) = acc.as_chunks_mut::<8>();
     let (zs, _) = blocks.as_chunks::<2>();
@@ -432,6 +443,38 @@ mod tests {
                 assert!((a[i] as f64 - wa).abs() < 2e-3 && (b[i] as f64 - wb).abs() < 1e-4, "n={n} i={i}");
             }
         }
+    }
+
+    #[test]
+    fn every_simd_level_gives_the_same_beats() {
+        use crate::simd::{SimdLevel, with_max_level};
+        let cfg = RadarConfig::k2pi();
+        let fe = FrontendSpec { highpass_order: 2, highpass_corner_m: 80.0, leakage_range_m: 0.3 };
+        let mut rng = Rng::new(9);
+        let echoes: Vec<Echo> = (0..300)
+            .map(|_| Echo {
+                amp_lsb: rng.uniform_range(0.5, 400.0),
+                range_m: rng.uniform_range(1.0, 110.0),
+                radial_velocity_mps: rng.uniform_range(-5.0, 5.0),
+                phase_rad: rng.uniform() * TAU,
+            })
+            .collect();
+        // Both paths: direct sums (few echoes) and Gaussian gridding (many), with noise and clipping.
+        let run = |level: SimdLevel| {
+            with_max_level(level, || {
+                let mut s = BeatSynth::new(&cfg, &fe, 0.4).unwrap();
+                let mut noise = Rng::new(1);
+                let n = s.samples_per_ramp();
+                let mut out = Vec::new();
+                for k in [0usize, 3, DIRECT_MAX_ECHOES, 300] {
+                    let mut beats = vec![0i16; 2 * n];
+                    let clipped = s.synthesize(&echoes[..k], &mut noise, &mut beats);
+                    out.push((beats, clipped));
+                }
+                out
+            })
+        };
+        assert_eq!(run(SimdLevel::detected()), run(SimdLevel::Baseline), "level {}", SimdLevel::detected());
     }
 
     #[test]

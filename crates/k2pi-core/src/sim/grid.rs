@@ -97,7 +97,7 @@ impl Gridder {
     }
 
     /// Adds the tone Re(z·e^{jω·n}) with z = (re, im).
-    #[inline]
+    #[inline(always)]
     pub fn add_complex(&mut self, re: f64, im: f64, omega: f64) {
         let x = omega - (omega * (1.0 / TAU)).floor() * TAU; // [0, 2π)
         // Centre the time axis: z·e^{jω·N/2}.
@@ -127,6 +127,7 @@ impl Gridder {
     }
 
     /// Adds Re of the gridded tones to `acc` (length N).
+    #[inline(always)]
     pub fn finish_into(&mut self, acc: &mut [f32]) {
         self.fft.process_with_scratch(&mut self.grid, &mut self.scratch);
         let half = self.n / 2;
