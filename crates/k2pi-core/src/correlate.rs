@@ -198,66 +198,58 @@ fn signed_bin(k: usize, n: usize) -> f64 {
     if k <= n / 2 { k as f64 } else { k as f64 - n as f64 }
 }
 
-/// `dst[c] = (src[c] − mean)·wr·wcol[c]`, 0 where `src` is NaN; returns `Σ dst²`.
+/// `dst[c] = (src[c] − mean)·wr·wcol[c]`, 0 where `src` is NaN; returns `Σ dst²`: the
+/// squares of the whole chunks of 8 summed in 8 f32 lanes (lane l: the values ≡ l mod 8, in
+/// order), the lanes in f64, then the remainder's squares in f64, in order.
+///
+/// Two passes over the row (it is in L1): the element-wise values, then the lane sum of their
+/// squares with one accumulator ([`lane_sum_squares`]); fused in one loop the compiler kept
+/// the lanes scalar.
 #[inline(always)]
 fn fill_row(src: &[f32], wr: f32, wcol: &[f32], mean: f32, dst: &mut [f32]) -> f64 {
-    const L: usize = 8;
-    let mut acc = [0.0f32; L];
     let n = dst.len().min(src.len()).min(wcol.len());
     let (src, wcol, dst) = (&src[..n], &wcol[..n], &mut dst[..n]);
-    let mut dch = dst.chunks_exact_mut(L);
-    let mut sch = src.chunks_exact(L);
-    let mut wch = wcol.chunks_exact(L);
-    for ((d, s), w) in (&mut dch).zip(&mut sch).zip(&mut wch) {
-        for l in 0..L {
-            let v = s[l];
-            let o = (v - mean) * (wr * w[l]);
-            let o = if v.is_nan() { 0.0 } else { o };
-            d[l] = o;
-            acc[l] += o * o;
-        }
+    for ((d, &v), &w) in dst.iter_mut().zip(src).zip(wcol) {
+        let o = (v - mean) * (wr * w);
+        *d = if v.is_nan() { 0.0 } else { o };
     }
-    let mut e: f64 = acc.iter().map(|&v| v as f64).sum();
-    for ((d, &v), &w) in dch.into_remainder().iter_mut().zip(sch.remainder()).zip(wch.remainder()) {
-        let o = if v.is_nan() { 0.0 } else { (v - mean) * (wr * w) };
-        *d = o;
-        e += (o as f64) * (o as f64);
-    }
-    e
+    lane_sum_squares(dst)
 }
 
 /// [`fill_row`] in place (`row[c] = (row[c] − mean)·wr·wcol[c]`, 0 where NaN); returns
-/// (`Σ row²`, number of non-NaN cells).
+/// (`Σ row²` as [`fill_row`]'s, number of non-NaN cells).
 #[inline(always)]
 fn prepare_row_in_place(row: &mut [f32], wr: f32, wcol: &[f32], mean: f32) -> (f64, usize) {
-    const L: usize = 8;
-    let mut acc = [0.0f32; L];
-    let mut cnt = [0u32; L];
     let n = row.len().min(wcol.len());
     let (row, wcol) = (&mut row[..n], &wcol[..n]);
-    let mut dch = row.chunks_exact_mut(L);
-    let mut wch = wcol.chunks_exact(L);
-    for (d, w) in (&mut dch).zip(&mut wch) {
+    let mut k = 0u32;
+    for (d, &w) in row.iter_mut().zip(wcol) {
+        let v = *d;
+        let ok = !v.is_nan();
+        let o = (v - mean) * (wr * w);
+        *d = if ok { o } else { 0.0 };
+        k += u32::from(ok);
+    }
+    (lane_sum_squares(row), k as usize)
+}
+
+/// `Σ v²` of [`fill_row`]: whole chunks of 8 in 8 f32 lanes, the lanes summed in f64, then
+/// the remainder in f64, in order.
+#[inline(always)]
+fn lane_sum_squares(v: &[f32]) -> f64 {
+    const L: usize = 8;
+    let mut acc = [0.0f32; L];
+    let (chunks, rem) = v.as_chunks::<L>();
+    for c in chunks {
         for l in 0..L {
-            let v = d[l];
-            let ok = !v.is_nan();
-            let o = (v - mean) * (wr * w[l]);
-            let o = if ok { o } else { 0.0 };
-            d[l] = o;
-            acc[l] += o * o;
-            cnt[l] += ok as u32;
+            acc[l] += c[l] * c[l];
         }
     }
     let mut e: f64 = acc.iter().map(|&v| v as f64).sum();
-    let mut k: usize = cnt.iter().map(|&v| v as usize).sum();
-    for (d, &w) in dch.into_remainder().iter_mut().zip(wch.remainder()) {
-        let v = *d;
-        let o = if v.is_nan() { 0.0 } else { (v - mean) * (wr * w) };
-        k += (!v.is_nan()) as usize;
-        *d = o;
+    for &o in rem {
         e += (o as f64) * (o as f64);
     }
-    (e, k)
+    e
 }
 
 /// Reads one value per 64-byte cache line of `v`, in order (brings it into cache).
@@ -1358,9 +1350,6 @@ struct RotateTaps {
     width: usize,
 }
 
-/// Lanes of [`RotateTaps::row_segment`].
-const TAP_LANES: usize = 8;
-
 impl RotateTaps {
     #[inline(always)]
     fn new(height: usize, width: usize, (s, c): (f64, f64)) -> Self {
@@ -1416,26 +1405,20 @@ impl RotateTaps {
     /// Output row `r`, columns `c0..c0 + out.len()` (`src` is the H×W source), straight
     /// into `out` with no scratch, [`COORD_BLOCK`] columns at a time in two passes: first the
     /// taps of every column of the block (source cell, weights, inside flag: branch-free lane
-    /// loops over stack arrays, which vectorise without spilling), then the values 8 columns
-    /// at a time: when the 8 cells are consecutive along the row and span at most two source
-    /// row pairs (a rotation below ~7°: the source row changes every `1/|sin θ|` columns) they
-    /// come from contiguous loads of three source rows and a per-lane row select, else each
-    /// lane is gathered alone. Every lane does the same arithmetic as the scalar [`Self::tap`]
-    /// and bilinear formula, so the values are those bit for bit (NaN where the source point
-    /// is outside the image).
+    /// loops over stack arrays, which vectorise without spilling), then the values **run by
+    /// run**: a run is a stretch of columns whose top-left source cells are consecutive along
+    /// one source row (a rotation by θ changes the source row every `1/|sin θ|` columns, so
+    /// runs are 20–60 columns long at the pipeline's 1–3°), and its values are an element-wise
+    /// loop over contiguous slices of two source rows, which the compiler vectorises (the
+    /// previous 8-column chunks with per-lane row selects stayed scalar code at every level);
+    /// a stretch of columns outside the image is filled with NaN. Every column does the same
+    /// arithmetic as the scalar [`Self::tap`] and bilinear formula, so the values are those
+    /// bit for bit (NaN where the source point is outside the image).
     #[inline(always)]
     fn row_segment(&self, src: &[f32], r: usize, c0: usize, out: &mut [f32]) {
-        const L: usize = TAP_LANES;
         const B: usize = COORD_BLOCK;
         let width = self.width;
         let (base_x, base_y) = self.base(r);
-        let scalar = |i: usize, fx: f32, fy: f32| -> f32 {
-            let (v00, v01) = (src[i], src[i + 1]);
-            let (v10, v11) = (src[i + width], src[i + width + 1]);
-            let top = v00 + fx * (v01 - v00);
-            let bot = v10 + fx * (v11 - v10);
-            top + fy * (bot - top)
-        };
         const ROUND: f32 = 12_582_912.0; // 1.5·2²³ (see `tap`)
         const TWO23: f32 = 8_388_608.0;
         let (cf, sf, wm, hm, xmax, ymax, wf) = (self.cf, self.sf, self.wm, self.hm, self.xmax, self.ymax, self.wf);
@@ -1443,13 +1426,11 @@ impl RotateTaps {
         for (l, v) in lane.iter_mut().enumerate() {
             *v = l as f32;
         }
-        // Bitwise selects (not `if` on floats: those compile to per-lane branches).
-        let sel = |m: u32, a: f32, b: f32| f32::from_bits((a.to_bits() & !m) | (b.to_bits() & m));
         let mut x0 = [0.0f32; B];
         let mut y0 = [0.0f32; B];
         let mut fx = [0.0f32; B];
         let mut fy = [0.0f32; B];
-        let mut ok = [0u32; B];
+        let mut ok = [false; B];
         for (bi, ob) in out.chunks_mut(B).enumerate() {
             let col_b = c0 + bi * B;
             // Pass 1: `tap` for B columns ((col + l) as f32 is exact, as is col + l in f32).
@@ -1469,80 +1450,82 @@ impl RotateTaps {
                 y0[l] = b;
                 fx[l] = sx - a;
                 fy[l] = sy - b;
-                ok[l] = 0u32.wrapping_sub(u32::from(inside));
+                ok[l] = inside;
             }
-            // Pass 2: the values, 8 columns at a time.
-            let mut chunks = ob.chunks_exact_mut(L);
-            let mut k = 0;
-            for o in &mut chunks {
-                let (x0c, y0c) = (&x0[k..k + L], &y0[k..k + L]);
-                let (fxc, fyc, okc) = (&fx[k..k + L], &fy[k..k + L], &ok[k..k + L]);
-                // The chunk's upper source row: y0 is monotonic along the row (either way).
-                let xa = x0c[0];
-                let ya = if y0c[L - 1] < y0c[0] { y0c[L - 1] } else { y0c[0] };
-                let mut run = true;
-                let mut two_rows = false;
-                let mut any_inside = 0u32;
-                for l in 0..L {
-                    run &= (x0c[l] == xa + lane[l]) & ((y0c[l] == ya) | (y0c[l] == ya + 1.0));
-                    two_rows |= y0c[l] != ya;
-                    any_inside |= okc[l];
-                }
-                if any_inside == 0 {
-                    // Every source point outside the image (a corner of the rotated frame).
-                    o.fill(f32::NAN);
-                    k += L;
+            let m = ob.len();
+            // Pass 2, the common case (a rotation below ~1.8°, away from the image's edges): the
+            // block's top-left cells are consecutive along the row and span at most three source
+            // rows; every column's 2×2 comes from contiguous slices of the (at most four) rows and
+            // a per-column row select: one element-wise loop over the block, vectorised.
+            let (xa, ya, yb) = (x0[0], y0[0].min(y0[m - 1]), y0[0].max(y0[m - 1]));
+            let mut consecutive = true;
+            for l in 0..m {
+                consecutive &= x0[l] == xa + lane[l];
+            }
+            if consecutive && yb - ya <= 2.0 {
+                // (y0 is monotonic along the row, either way, so it stays within [ya, yb].)
+                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                // Source rows ya .. ya + span + 1; a row no column can select (the span is below
+                // 2 or 1) is an alias of one that exists.
+                let j2 = if yb - ya >= 1.0 { 2 } else { 1 };
+                let j3 = if yb - ya >= 2.0 { 3 } else { j2 };
+                let row = |j: usize| src.get(i0 + j * width..i0 + j * width + m + 1);
+                if let (Some(r0), Some(r1), Some(r2), Some(r3)) = (row(0), row(1), row(j2), row(j3)) {
+                    let (r0, r1, r2, r3) = (&r0[..m + 1], &r1[..m + 1], &r2[..m + 1], &r3[..m + 1]);
+                    for l in 0..m {
+                        let d = y0[l] - ya;
+                        // Bitwise selects of loaded values (an `if` between slices became a
+                        // select of pointers and a scalar load per column).
+                        let m1 = 0u32.wrapping_sub(u32::from(d >= 1.0));
+                        let m2 = 0u32.wrapping_sub(u32::from(d >= 2.0));
+                        let pick = |a: f32, b: f32, c: f32| f32::from_bits((a.to_bits() & !m1) | (b.to_bits() & m1 & !m2) | (c.to_bits() & m2));
+                        let (v00, v01) = (pick(r0[l], r1[l], r2[l]), pick(r0[l + 1], r1[l + 1], r2[l + 1]));
+                        let (v10, v11) = (pick(r1[l], r2[l], r3[l]), pick(r1[l + 1], r2[l + 1], r3[l + 1]));
+                        let top = v00 + fx[l] * (v01 - v00);
+                        let bot = v10 + fx[l] * (v11 - v10);
+                        let v = top + fy[l] * (bot - top);
+                        ob[l] = if ok[l] { v } else { f32::NAN };
+                    }
                     continue;
                 }
-                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                let rows = if run {
-                    let third = if two_rows { i0 + 2 * width } else { i0 + width };
-                    match (src.get(i0..i0 + L + 1), src.get(i0 + width..i0 + width + L + 1), src.get(third..third + L + 1)) {
-                        (Some(a), Some(b), Some(c)) => Some((a, b, c)),
-                        _ => None,
-                    }
-                } else {
-                    None
-                };
-                if let Some((a, b, c)) = rows {
-                    let (a, b, c) = (&a[..L + 1], &b[..L + 1], &c[..L + 1]);
-                    if two_rows {
-                        for l in 0..L {
-                            let up = 0u32.wrapping_sub(u32::from(y0c[l] != ya));
-                            let (v00, v01) = (sel(up, a[l], b[l]), sel(up, a[l + 1], b[l + 1]));
-                            let (v10, v11) = (sel(up, b[l], c[l]), sel(up, b[l + 1], c[l + 1]));
-                            let top = v00 + fxc[l] * (v01 - v00);
-                            let bot = v10 + fxc[l] * (v11 - v10);
-                            let v = top + fyc[l] * (bot - top);
-                            o[l] = sel(okc[l], f32::NAN, v);
-                        }
-                    } else {
-                        for l in 0..L {
-                            let (v00, v01, v10, v11) = (a[l], a[l + 1], b[l], b[l + 1]);
-                            let top = v00 + fxc[l] * (v01 - v00);
-                            let bot = v10 + fxc[l] * (v11 - v10);
-                            let v = top + fyc[l] * (bot - top);
-                            o[l] = sel(okc[l], f32::NAN, v);
-                        }
-                    }
-                } else {
-                    for l in 0..L {
-                        let i = (((y0c[l] * wf + x0c[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                        o[l] = sel(okc[l], f32::NAN, scalar(i, fxc[l], fyc[l]));
-                    }
-                }
-                k += L;
             }
-            for (j, o) in chunks.into_remainder().iter_mut().enumerate() {
-                let l = k + j;
-                let i = (((y0[l] * wf + x0[l]) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                *o = sel(ok[l], f32::NAN, scalar(i, fx[l], fy[l]));
+            // Pass 2, otherwise: the values run by run.
+            let mut k = 0;
+            while k < m {
+                let mut e = k + 1;
+                if !ok[k] {
+                    while e < m && !ok[e] {
+                        e += 1;
+                    }
+                    ob[k..e].fill(f32::NAN);
+                    k = e;
+                    continue;
+                }
+                let (xa, ya) = (x0[k], y0[k]);
+                while e < m && ok[e] && y0[e] == ya && x0[e] == xa + (e - k) as f32 {
+                    e += 1;
+                }
+                let len = e - k;
+                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                // The run's two source rows (x0 ≤ W − 2 and y0 ≤ H − 2 after the clamp: in range).
+                if let (Some(top_row), Some(bot_row)) = (src.get(i0..i0 + len + 1), src.get(i0 + width..i0 + width + len + 1)) {
+                    let (t0, t1, b0, b1) = (&top_row[..len], &top_row[1..], &bot_row[..len], &bot_row[1..]);
+                    let (fxr, fyr) = (&fx[k..e], &fy[k..e]);
+                    for (t, o) in ob[k..e].iter_mut().enumerate() {
+                        let top = t0[t] + fxr[t] * (t1[t] - t0[t]);
+                        let bot = b0[t] + fxr[t] * (b1[t] - b0[t]);
+                        *o = top + fyr[t] * (bot - top);
+                    }
+                } else {
+                    ob[k..e].fill(f32::NAN);
+                }
+                k = e;
             }
         }
     }
 }
 
-/// Columns whose taps [`RotateTaps::row_segment`] computes together (a multiple of [`TAP_LANES`]).
+/// Columns whose taps [`RotateTaps::row_segment`] computes together.
 const COORD_BLOCK: usize = 64;
 
 /// Row `r` of [`rotate_bilinear_with`]'s output (`theta_rad` as there; same arithmetic, so the
@@ -2402,10 +2385,10 @@ mod tests {
 
     #[test]
     fn register_taps_equal_the_scalar_bilinear_bit_for_bit() {
-        // The 8-lane kernel (contiguous loads, row select, gather fallback) against one scalar
-        // tap per pixel, for small angles (runs that change source row inside a chunk), exact
-        // integer coordinates (θ = 0, ±π/2: ties of the rounding trick), large angles (no
-        // runs), and widths that leave a remainder.
+        // The run kernel (contiguous runs along a source row, NaN stretches outside) against
+        // one scalar tap per pixel, for small angles (runs that end inside a block), exact
+        // integer coordinates (θ = 0, ±π/2: ties of the rounding trick), large angles (runs of
+        // one column), and widths that leave a partial block.
         for &(h, w) in &[(37usize, 53usize), (64, 64), (9, 131)] {
             let mut rng = Rng::new(31 + w as u64);
             let mut src: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
