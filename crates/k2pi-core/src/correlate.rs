@@ -547,7 +547,7 @@ impl Correlator {
             return Err(K2piError::shape(what, format!("{h}×{w} = {} values", h * w), image.len().to_string()));
         }
         // The valid mean, the window and the row FFTs' split and scatter at the CPU's level.
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || {
                 let (mean, valid) = valid_mean_kernel(image, what)?;
@@ -680,7 +680,7 @@ impl Correlator {
         let plan = &mut self.plan;
         let cur_spec = &mut self.cur_spec;
         // The derotation, window and row FFTs' split and scatter at the CPU's level.
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || {
                 plan.forward_rows(
@@ -722,7 +722,7 @@ impl Correlator {
     /// Column FFT of the current spectrum, cross-power spectrum and inverse column FFT, one
     /// column at a time; also the surface's sum and sum of squares (Parseval).
     fn correlate_columns(&mut self) -> Result<()> {
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.correlate_columns_kernel(),
         )
@@ -817,7 +817,7 @@ impl Correlator {
     /// argmax (row, column) and the searched box (rows, columns as (start, length), wrapped).
     #[allow(clippy::type_complexity)]
     fn invert_rows(&mut self, region: SearchRegion) -> Result<(usize, usize, ((usize, usize), (usize, usize)))> {
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.invert_rows_kernel(region),
         )
@@ -1091,7 +1091,7 @@ impl Correlator {
     /// at `δ = 0`: the cross-correlations of `D A` and `D² A` with `B`. The spectra of `D A`
     /// and `D² A` are computed once per reference (six FFTs) on the first call.
     pub(crate) fn rotation_terms(&mut self, dy: f64, dx: f64) -> Result<(f64, f64, f64, f64)> {
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.rotation_terms_kernel(dy, dx),
         )
@@ -1186,7 +1186,7 @@ impl Correlator {
 
     /// `c(t)`, its gradient (∂/∂dy, ∂/∂dx) and its second derivatives (yy, xx, yx).
     fn spectral_taylor(&mut self, dy: f64, dx: f64) -> (f64, f64, f64, f64, f64, f64) {
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.spectral_taylor_kernel(dy, dx),
         )
@@ -1314,7 +1314,7 @@ pub fn rotate_bilinear_with(
     // source rows (one cache line and one page each); a tile's source footprint stays in L1.
     const TILE_R: usize = 16;
     const TILE_C: usize = 64;
-    crate::fft2::dispatch_inline(
+    crate::simd::dispatch_inline(
         #[inline(always)]
         || {
             for r0 in (0..height).step_by(TILE_R) {
@@ -1743,7 +1743,7 @@ struct ThetaFit {
 /// Averages `src` (H×W) over `f × f` blocks into `dst` ((H/f)×(W/f)); a block with an empty
 /// (NaN) cell is empty.
 pub(crate) fn block_average(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32]) {
-    crate::fft2::dispatch_inline(
+    crate::simd::dispatch_inline(
         #[inline(always)]
         || block_average_kernel(src, height, width, f, dst),
     )
@@ -2099,7 +2099,7 @@ impl RotationSearch {
 /// cell; an infinity is an error naming its index, and an image with no valid cell is
 /// `Empty`. Shared by the correlator and the Fourier–Mellin estimator.
 pub(crate) fn valid_mean(image: &[f32], what: &str) -> Result<(f32, usize)> {
-    crate::fft2::dispatch_inline(
+    crate::simd::dispatch_inline(
         #[inline(always)]
         || valid_mean_kernel(image, what),
     )
@@ -2182,7 +2182,7 @@ impl MeanAcc {
 /// two calls: the mean's blocks are added in the same order while the block rows are in
 /// cache) when `f · width` is a multiple of the mean's block, else the two calls.
 pub(crate) fn block_average_and_mean(src: &[f32], height: usize, width: usize, f: usize, dst: &mut [f32], what: &str) -> Result<(f32, usize)> {
-    crate::fft2::dispatch_inline(
+    crate::simd::dispatch_inline(
         #[inline(always)]
         || block_average_and_mean_kernel(src, height, width, f, dst, what),
     )

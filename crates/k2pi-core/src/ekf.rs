@@ -30,26 +30,6 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::pose::{Pose2, wrap_angle};
 
-/// [`crate::simd::dispatch`] of a closure: `f` runs compiled for the CPU's level. Mark the
-/// closure itself `#[inline(always)]` (an attribute on the closure expression) so that its
-/// body is compiled into each level's `#[target_feature]` function instead of staying one
-/// baseline function that each level calls (as `crate::fft2`'s).
-#[inline(always)]
-fn dispatch_inline<R>(f: impl FnOnce() -> R) -> R {
-    crate::simd::dispatch(InlineKernel(f))
-}
-
-/// A closure as a [`crate::simd::Kernel`].
-struct InlineKernel<F>(F);
-
-impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
-    type Output = R;
-    #[inline(always)]
-    fn run(self) -> R {
-        (self.0)()
-    }
-}
-
 /// What happened to one measurement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateOutcome {
@@ -246,7 +226,7 @@ impl TrajectoryEkf {
             let (c01, rest) = self.p.as_mut_slice().split_at_mut(2 * n);
             let (c0, c1) = c01.split_at_mut(n);
             let c2 = &rest[..n];
-            dispatch_inline(
+            crate::simd::dispatch_inline(
                 #[inline(always)]
                 || {
                     for ((a, b), &p2) in c0[3..].iter_mut().zip(c1[3..].iter_mut()).zip(&c2[3..]) {
@@ -386,7 +366,7 @@ impl TrajectoryEkf {
         let (zh, hc, hj) = self.h(j);
         let nu = Vector3::new(z.x_m - zh[0], z.y_m - zh[1], wrap_angle(z.yaw_rad - zh[2]));
         // The O(n) and O(n²) passes at the CPU's level (the same values on every level).
-        dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.update_relative_kernel(j, nu, (hc, hj), rm),
         )
@@ -523,7 +503,7 @@ impl TrajectoryEkf {
             self.x[i] = wrap_angle(self.x[i]);
         }
         let p = self.p.as_mut_slice();
-        dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || {
                 for (col, pc) in p.chunks_exact_mut(n).enumerate() {

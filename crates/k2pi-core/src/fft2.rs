@@ -28,27 +28,6 @@ use rustfft::{Fft, FftPlanner};
 
 use crate::error::{K2piError, Result};
 
-/// [`crate::simd::dispatch`] of a closure: `f` runs compiled for the CPU's level. Mark the
-/// closure itself `#[inline(always)]` (an attribute on the closure expression) so that its
-/// body is compiled into each level's `#[target_feature]` function instead of staying one
-/// baseline function that each level calls (checked with objdump: the closures' loops are in
-/// pulp's `V4::vectorize::imp` functions, on `zmm` registers).
-#[inline(always)]
-pub(crate) fn dispatch_inline<R>(f: impl FnOnce() -> R) -> R {
-    crate::simd::dispatch(InlineKernel(f))
-}
-
-/// A closure as a [`crate::simd::Kernel`].
-struct InlineKernel<F>(F);
-
-impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
-    type Output = R;
-    #[inline(always)]
-    fn run(self) -> R {
-        (self.0)()
-    }
-}
-
 /// Rows transformed together before their spectra are scattered into columns.
 pub const ROW_BLOCK: usize = 64;
 
@@ -156,7 +135,7 @@ impl Fft2Plan {
             return Err(K2piError::shape("fft2 image", (h * w).to_string(), image.len().to_string()));
         }
         // The split-and-scatter at the CPU's level (bit-identical on every level).
-        dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.forward_rows(|r, row| row.copy_from_slice(&image[r * w..(r + 1) * w]), spec),
         )?;
@@ -397,7 +376,7 @@ impl Fft2Plan {
         if image.len() != h * w {
             return Err(K2piError::shape("ifft2 image", (h * w).to_string(), image.len().to_string()));
         }
-        dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || self.inverse_all_rows_kernel(spec, image, norm),
         )

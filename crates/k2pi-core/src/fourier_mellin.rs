@@ -204,7 +204,7 @@ impl FourierMellin {
         let (bins, mag, taps, lp_buf) = (&self.bins, &mut self.mag, &self.taps, &mut self.lp_buf);
         // The window, the row FFTs' split and scatter, the magnitudes and the log-polar taps at
         // the CPU's level (the same values on every level).
-        crate::fft2::dispatch_inline(
+        crate::simd::dispatch_inline(
             #[inline(always)]
             || {
                 plan.forward_rows(
