@@ -529,7 +529,7 @@ impl ImageStage {
         world_from_radar_rows: &[Pose2],
         out: &mut ScanImage,
     ) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.scan_image_at_level(azimuth_rad, power, world_from_radar_mid, world_from_radar_rows, out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.scan_image_at_level(azimuth_rad, power, world_from_radar_mid, world_from_radar_rows, out))
     }
 
     /// [`ImageStage::scan_image_into`], inlined into each level's version of the dispatch.
@@ -678,7 +678,7 @@ impl ImageStage {
     /// Runs compiled for the widest instruction set the CPU has ([`crate::simd::dispatch`]:
     /// the same bits on every level, tested).
     pub fn integrate_into(&mut self, scans: &[&ScanImage], image_from_world: Pose2, out: &mut [f32]) -> Result<f64> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.integrate_at_level(scans, image_from_world, out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.integrate_at_level(scans, image_from_world, out))
     }
 
     /// [`ImageStage::integrate_into`], inlined into each level's version of the dispatch.
@@ -1748,11 +1748,7 @@ fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32
     // Vertical: tmp row i from the rows reflect(i ± d).
     for (i, out) in tmp_all.chunks_exact_mut(w).enumerate() {
         let Some(mid) = img_all.get(i * w..(i + 1) * w) else { return };
-        let row_at = |d: usize| -> (usize, usize) {
-            let up = if d <= i { i - d } else { reflect(i as isize - d as isize, w) };
-            let dn = if i + d < w { i + d } else { reflect((i + d) as isize, w) };
-            (up * w, dn * w)
-        };
+        let row_at = |d: usize| fir_rows_at(i, d, w);
         for b in 0..nb {
             let j = b * FIR_BLOCK;
             let Some(v) = block(mid, j) else { return };
@@ -1822,6 +1818,16 @@ fn fir2(img: &mut [f32], tmp: &mut [f32], w: usize, taps: &[f32], pad: &mut [f32
             }
         }
     }
+}
+
+/// The offsets of the rows `i − d` and `i + d` (mirror-reflected) of a (w, w) image: the
+/// vertical taps of [`fir2`] (a function, so that it is inlined for certain: as a closure it
+/// stayed out of line, a call per tap and block).
+#[inline(always)]
+fn fir_rows_at(i: usize, d: usize, w: usize) -> (usize, usize) {
+    let up = if d <= i { i - d } else { reflect(i as isize - d as isize, w) };
+    let dn = if i + d < w { i + d } else { reflect((i + d) as isize, w) };
+    (up * w, dn * w)
 }
 
 /// The [`FIR_BLOCK`] values of `v` from `j` (None past the end).

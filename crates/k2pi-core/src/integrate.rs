@@ -64,7 +64,7 @@ impl SpatialIntegrator {
     /// Adds one scan: `power` row-major (azimuths, bins) as `plan` expects; `plan` must be
     /// built on this integrator's grid. Allocates only when the polar size changes.
     pub fn add(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.add_at_level(plan, power, scale)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.add_at_level(plan, power, scale))
     }
 
     /// [`SpatialIntegrator::add`], inlined into each level's version of the dispatch.
@@ -106,7 +106,7 @@ impl SpatialIntegrator {
 
     /// Mean linear power per cell into `out` (NaN where no scan reached). Allocates nothing.
     pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_linear_into_at_level(out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.mean_linear_into_at_level(out))
     }
 
     /// [`SpatialIntegrator::mean_linear_into`], inlined into each level's version of the dispatch.
@@ -123,7 +123,7 @@ impl SpatialIntegrator {
 
     /// Mean power per cell in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_db_into_at_level(out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.mean_db_into_at_level(out))
     }
 
     /// [`SpatialIntegrator::mean_db_into`], inlined into each level's version of the dispatch.
@@ -224,7 +224,7 @@ impl SlidingIntegrator {
     /// built on this grid); when the window is full the oldest scan leaves first.
     /// Allocates only while the window first fills (one grid per slot).
     pub fn push(&mut self, plan: &CartesianPlan, power: &[f32], scale: PowerScale) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.push_at_level(plan, power, scale)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.push_at_level(plan, power, scale))
     }
 
     /// [`SlidingIntegrator::push`], inlined into each level's version of the dispatch.
@@ -319,7 +319,7 @@ impl SlidingIntegrator {
     /// Mean linear power of the window per cell into `out` (NaN where no scan of the
     /// window reached). Allocates nothing.
     pub fn mean_linear_into(&self, out: &mut [f32]) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_linear_into_at_level(out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.mean_linear_into_at_level(out))
     }
 
     /// [`SlidingIntegrator::mean_linear_into`], inlined into each level's version of the dispatch.
@@ -346,7 +346,7 @@ impl SlidingIntegrator {
 
     /// Mean power of the window in dB, 10·log10(mean linear) (NaN where no scan reached).
     pub fn mean_db_into(&self, out: &mut [f32]) -> Result<()> {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.mean_db_into_at_level(out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.mean_db_into_at_level(out))
     }
 
     /// [`SlidingIntegrator::mean_db_into`], inlined into each level's version of the dispatch.

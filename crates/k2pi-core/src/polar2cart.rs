@@ -28,23 +28,6 @@ use crate::pose::Pose2;
 use crate::scan::{AzimuthLayout, RangeAxis};
 use std::f64::consts::TAU;
 
-/// A closure as a [`crate::simd::Kernel`], for the imaging modules' dispatched entry points.
-/// The closure must be marked `#[inline(always)]` at its definition
-/// (`dispatch(InlineKernel(#[inline(always)] || ...))`): then its body, and the
-/// `#[inline(always)]` functions it calls, are compiled into each level's version (checked
-/// with `nm`: no closure symbol is left; and by timing). Without the mark the body stays one
-/// baseline function called from every level, as `simd.rs` warns.
-pub(crate) struct InlineKernel<F>(pub(crate) F);
-
-impl<R, F: FnOnce() -> R> crate::simd::Kernel for InlineKernel<F> {
-    type Output = R;
-
-    #[inline(always)]
-    fn run(self) -> R {
-        (self.0)()
-    }
-}
-
 /// Which frame the image axes follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ImageFrame {
@@ -907,7 +890,7 @@ impl CartesianPlan {
     /// Resamples `power` (row-major (azimuths, bins)) into `out` (row-major (height, width)).
     /// Allocates nothing.
     pub fn apply(&self, power: &[f32], out: &mut [f32]) -> Result<()> {
-        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_at_level(power, out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.apply_at_level(power, out))
     }
 
     /// [`CartesianPlan::apply`], inlined into each level's version of the dispatch.
@@ -953,7 +936,7 @@ impl CartesianPlan {
     /// instead of 64 (a group holding |dB| > 376 uses libm's exp), so only values next to such
     /// a sample can differ from the two-pass result, by ≤ 5e-6 relative. Allocates nothing.
     pub fn apply_db_to_linear(&self, power_db: &[f32], out: &mut [f32]) -> Result<usize> {
-        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_db_to_linear_at_level(power_db, out)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.apply_db_to_linear_at_level(power_db, out))
     }
 
     /// [`CartesianPlan::apply_db_to_linear`], inlined into each level's version of the dispatch.
@@ -993,7 +976,7 @@ impl CartesianPlan {
     /// `height` flags): then the row's cells holding data are exactly the plan's. Known from
     /// the symmetric table's pass; the general table says `false` for every row.
     pub(crate) fn apply_db_to_linear_rows(&self, power_db: &[f32], out: &mut [f32], full_rows: &mut [bool]) -> Result<usize> {
-        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.apply_db_to_linear_rows_at_level(power_db, out, full_rows)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.apply_db_to_linear_rows_at_level(power_db, out, full_rows))
     }
 
     /// [`CartesianPlan::apply_db_to_linear_rows`], inlined into each level's version of the dispatch.
@@ -1015,7 +998,7 @@ impl CartesianPlan {
     /// Resamples `power` and adds it into `sum`, counting each cell that received data in
     /// `counts` (the spatial integrator's inner loop). Allocates nothing.
     pub fn accumulate(&self, power: &[f32], sum: &mut [f32], counts: &mut [u32]) -> Result<()> {
-        crate::simd::dispatch(InlineKernel(#[inline(always)] || self.accumulate_at_level(power, sum, counts)))
+        crate::simd::dispatch_inline(#[inline(always)] || self.accumulate_at_level(power, sum, counts))
     }
 
     /// [`CartesianPlan::accumulate`], inlined into each level's version of the dispatch.

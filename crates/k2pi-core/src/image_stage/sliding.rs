@@ -312,7 +312,7 @@ impl SlidingScanIntegrator {
     /// instruction set the CPU has ([`crate::simd::dispatch`]; the same bits on every level,
     /// tested).
     fn push_checked(&mut self, scan: &ScanImage) {
-        crate::simd::dispatch(crate::polar2cart::InlineKernel(#[inline(always)] || self.push_pass(scan)));
+        crate::simd::dispatch_inline(#[inline(always)] || self.push_pass(scan));
     }
 
     /// [`Self::push_checked`], inlined into each level's version of the dispatch.
