@@ -1453,76 +1453,96 @@ impl RotateTaps {
                 ok[l] = inside;
             }
             let m = ob.len();
-            // Pass 2, the common case (a rotation below ~1.8°, away from the image's edges): the
-            // block's top-left cells are consecutive along the row and span at most three source
-            // rows; every column's 2×2 comes from contiguous slices of the (at most four) rows and
-            // a per-column row select: one element-wise loop over the block, vectorised.
-            let (xa, ya, yb) = (x0[0], y0[0].min(y0[m - 1]), y0[0].max(y0[m - 1]));
-            let mut consecutive = true;
-            for l in 0..m {
-                consecutive &= x0[l] == xa + lane[l];
-            }
-            if consecutive && yb - ya <= 2.0 {
-                // (y0 is monotonic along the row, either way, so it stays within [ya, yb].)
-                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                // Source rows ya .. ya + span + 1; a row no column can select (the span is below
-                // 2 or 1) is an alias of one that exists.
-                let j2 = if yb - ya >= 1.0 { 2 } else { 1 };
-                let j3 = if yb - ya >= 2.0 { 3 } else { j2 };
-                let row = |j: usize| src.get(i0 + j * width..i0 + j * width + m + 1);
-                if let (Some(r0), Some(r1), Some(r2), Some(r3)) = (row(0), row(1), row(j2), row(j3)) {
-                    let (r0, r1, r2, r3) = (&r0[..m + 1], &r1[..m + 1], &r2[..m + 1], &r3[..m + 1]);
-                    for l in 0..m {
-                        let d = y0[l] - ya;
-                        // Bitwise selects of loaded values (an `if` between slices became a
-                        // select of pointers and a scalar load per column).
-                        let m1 = 0u32.wrapping_sub(u32::from(d >= 1.0));
-                        let m2 = 0u32.wrapping_sub(u32::from(d >= 2.0));
-                        let pick = |a: f32, b: f32, c: f32| f32::from_bits((a.to_bits() & !m1) | (b.to_bits() & m1 & !m2) | (c.to_bits() & m2));
-                        let (v00, v01) = (pick(r0[l], r1[l], r2[l]), pick(r0[l + 1], r1[l + 1], r2[l + 1]));
-                        let (v10, v11) = (pick(r1[l], r2[l], r3[l]), pick(r1[l + 1], r2[l + 1], r3[l + 1]));
-                        let top = v00 + fx[l] * (v01 - v00);
-                        let bot = v10 + fx[l] * (v11 - v10);
-                        let v = top + fy[l] * (bot - top);
-                        ob[l] = if ok[l] { v } else { f32::NAN };
+            // Pass 2 in sub-blocks: the whole block when it fits the contiguous-rows case below,
+            // else pieces of 16 columns (which fit it up to ~7°).
+            let step = if block_fits(&x0[..m], &y0[..m], &lane[..m]).is_some() { m } else { 16 };
+            let mut lo = 0;
+            while lo < m {
+                let hi = (lo + step).min(m);
+                let n = hi - lo;
+                // The common case (a small rotation, away from the image's edges): the piece's
+                // top-left cells are consecutive along the row and span at most three source
+                // rows; every column's 2×2 comes from contiguous slices of the (at most four)
+                // rows and a per-column row select: one element-wise loop, vectorised.
+                if let Some((xa, ya, yb)) = block_fits(&x0[lo..hi], &y0[lo..hi], &lane[..n]) {
+                    let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                    // Source rows ya .. ya + span + 1; a row no column can select (the span is
+                    // below 2 or 1) is an alias of one that exists.
+                    let j2 = if yb - ya >= 1.0 { 2 } else { 1 };
+                    let j3 = if yb - ya >= 2.0 { 3 } else { j2 };
+                    let row = |j: usize| src.get(i0 + j * width..i0 + j * width + n + 1);
+                    if let (Some(r0), Some(r1), Some(r2), Some(r3)) = (row(0), row(1), row(j2), row(j3)) {
+                        let (r0, r1, r2, r3) = (&r0[..n + 1], &r1[..n + 1], &r2[..n + 1], &r3[..n + 1]);
+                        let (y0p, fxp, fyp, okp, op) = (&y0[lo..hi], &fx[lo..hi], &fy[lo..hi], &ok[lo..hi], &mut ob[lo..hi]);
+                        for l in 0..n {
+                            let d = y0p[l] - ya;
+                            // Bitwise selects of loaded values (an `if` between slices became
+                            // a select of pointers and a scalar load per column).
+                            let m1 = 0u32.wrapping_sub(u32::from(d >= 1.0));
+                            let m2 = 0u32.wrapping_sub(u32::from(d >= 2.0));
+                            let pick = |a: f32, b: f32, c: f32| f32::from_bits((a.to_bits() & !m1) | (b.to_bits() & m1 & !m2) | (c.to_bits() & m2));
+                            let (v00, v01) = (pick(r0[l], r1[l], r2[l]), pick(r0[l + 1], r1[l + 1], r2[l + 1]));
+                            let (v10, v11) = (pick(r1[l], r2[l], r3[l]), pick(r1[l + 1], r2[l + 1], r3[l + 1]));
+                            let top = v00 + fxp[l] * (v01 - v00);
+                            let bot = v10 + fxp[l] * (v11 - v10);
+                            let v = top + fyp[l] * (bot - top);
+                            op[l] = if okp[l] { v } else { f32::NAN };
+                        }
+                        lo = hi;
+                        continue;
                     }
-                    continue;
                 }
-            }
-            // Pass 2, otherwise: the values run by run.
-            let mut k = 0;
-            while k < m {
-                let mut e = k + 1;
-                if !ok[k] {
-                    while e < m && !ok[e] {
+                // Otherwise: the values run by run.
+                let mut k = lo;
+                while k < hi {
+                    let mut e = k + 1;
+                    if !ok[k] {
+                        while e < hi && !ok[e] {
+                            e += 1;
+                        }
+                        ob[k..e].fill(f32::NAN);
+                        k = e;
+                        continue;
+                    }
+                    let (xa, ya) = (x0[k], y0[k]);
+                    while e < hi && ok[e] && y0[e] == ya && x0[e] == xa + (e - k) as f32 {
                         e += 1;
                     }
-                    ob[k..e].fill(f32::NAN);
-                    k = e;
-                    continue;
-                }
-                let (xa, ya) = (x0[k], y0[k]);
-                while e < m && ok[e] && y0[e] == ya && x0[e] == xa + (e - k) as f32 {
-                    e += 1;
-                }
-                let len = e - k;
-                let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
-                // The run's two source rows (x0 ≤ W − 2 and y0 ≤ H − 2 after the clamp: in range).
-                if let (Some(top_row), Some(bot_row)) = (src.get(i0..i0 + len + 1), src.get(i0 + width..i0 + width + len + 1)) {
-                    let (t0, t1, b0, b1) = (&top_row[..len], &top_row[1..], &bot_row[..len], &bot_row[1..]);
-                    let (fxr, fyr) = (&fx[k..e], &fy[k..e]);
-                    for (t, o) in ob[k..e].iter_mut().enumerate() {
-                        let top = t0[t] + fxr[t] * (t1[t] - t0[t]);
-                        let bot = b0[t] + fxr[t] * (b1[t] - b0[t]);
-                        *o = top + fyr[t] * (bot - top);
+                    let len = e - k;
+                    let i0 = (((ya * wf + xa) + TWO23).to_bits() & 0x007F_FFFF) as usize;
+                    // The run's two source rows (x0 ≤ W − 2 and y0 ≤ H − 2 after the clamp: in range).
+                    if let (Some(top_row), Some(bot_row)) = (src.get(i0..i0 + len + 1), src.get(i0 + width..i0 + width + len + 1)) {
+                        let (t0, t1, b0, b1) = (&top_row[..len], &top_row[1..], &bot_row[..len], &bot_row[1..]);
+                        let (fxr, fyr) = (&fx[k..e], &fy[k..e]);
+                        for (t, o) in ob[k..e].iter_mut().enumerate() {
+                            let top = t0[t] + fxr[t] * (t1[t] - t0[t]);
+                            let bot = b0[t] + fxr[t] * (b1[t] - b0[t]);
+                            *o = top + fyr[t] * (bot - top);
+                        }
+                    } else {
+                        ob[k..e].fill(f32::NAN);
                     }
-                } else {
-                    ob[k..e].fill(f32::NAN);
+                    k = e;
                 }
-                k = e;
+                lo = hi;
             }
         }
     }
+}
+
+/// For a piece of a row's taps (`x0`, `y0`, `lane` = 0, 1, 2, …): `(x0[0], min y0, max y0)`
+/// when the top-left cells are consecutive along the row and span at most three source rows
+/// (y0 is monotonic along a row, either way).
+#[inline(always)]
+fn block_fits(x0: &[f32], y0: &[f32], lane: &[f32]) -> Option<(f32, f32, f32)> {
+    let (&first, &last) = (y0.first()?, y0.last()?);
+    let xa = *x0.first()?;
+    let (ya, yb) = if last < first { (last, first) } else { (first, last) };
+    let mut consecutive = true;
+    for (&x, &l) in x0.iter().zip(lane) {
+        consecutive &= x == xa + l;
+    }
+    (consecutive && x0.len() <= lane.len() && yb - ya <= 2.0).then_some((xa, ya, yb))
 }
 
 /// Columns whose taps [`RotateTaps::row_segment`] computes together.
