@@ -646,7 +646,7 @@ pub fn to_db_in_place(x: &mut [f32]) {
 /// `10·log10(p)` for a positive normal `p`, to within 2e-4 dB: the exponent from the bits,
 /// `log2(1 + u)` of the mantissa (u ∈ [0, 1)) from a degree-5 polynomial `u·q(u)` (least
 /// squares on Chebyshev nodes, exact at u = 0). No division, no branch: it vectorizes.
-#[inline]
+#[inline(always)]
 pub fn fast_db(p: f32) -> f32 {
     const DB_PER_LOG2: f32 = 3.010_3; // 10·log10(2) = 3.0102999566
     let bits = p.to_bits();

@@ -28,8 +28,10 @@
 //! - [`dispatch_inline`] of a closure that carries `#[inline(always)]` itself (the attribute
 //!   is accepted on a closure passed as an argument).
 //!
-//! The helper functions the kernel calls must be `#[inline(always)]` too (small iterator
-//! closures inside are inlined anyway). Check with `objdump -d` for `ymm`/`zmm` registers in
+//! The helper functions the kernel calls must be `#[inline(always)]` too. Small iterator
+//! closures inside are inlined anyway, but a closure bound with `let` cannot carry the
+//! attribute on stable and can fall out of line after an unrelated change (seen with the
+//! image stage's FIR row closure): make such a helper a function. Check with `objdump -d` for `ymm`/`zmm` registers in
 //! `pulp::x86::v4::V4::vectorize::imp` (not a bare `jmp`), or by timing `K2PI_SIMD=baseline`
 //! against the default.
 //!
