@@ -331,7 +331,8 @@ impl RangeProcessor {
             }
             crate::error::check_finite_f64("stationary_radial_velocity_mps", v)?;
         }
-        crate::simd::dispatch(Revolution { p: self, beats, azimuths, stationary_radial_velocity_mps, out, scratch })
+        // The per-azimuth loop runs compiled for the CPU's widest level (crate::simd).
+        crate::simd::dispatch_inline(#[inline(always)] || self.process_at_level(beats, azimuths, stationary_radial_velocity_mps, out, scratch))
     }
 
     /// Per-ramp spectra (any radar, e.g. a sawtooth): `beats` is `(ramps, N)`, `out` is
@@ -340,7 +341,7 @@ impl RangeProcessor {
         let n = self.n;
         self.check_len("beats", &beats, ramps, n, &format!("(ramps, {n})"))?;
         self.check_out(out, ramps)?;
-        crate::simd::dispatch(Ramps { p: self, beats, ramps, out, scratch })
+        crate::simd::dispatch_inline(#[inline(always)] || self.process_ramps_at_level(beats, ramps, out, scratch))
     }
 
     fn check_out(&self, out: &[f32], rows: usize) -> Result<()> {
@@ -451,39 +452,34 @@ enum Shift {
     Phasor { conjugate: bool },
 }
 
-/// The per-azimuth loop of [`RangeProcessor::process`] (inputs already checked), run at the
-/// best SIMD level ([`crate::simd`]).
-struct Revolution<'a, 'b> {
-    p: &'a RangeProcessor,
-    beats: Beats<'b>,
-    azimuths: usize,
-    stationary_radial_velocity_mps: Option<&'b [f64]>,
-    out: &'b mut [f32],
-    scratch: &'b mut RangeScratch,
-}
-
-impl crate::simd::Kernel for Revolution<'_, '_> {
-    type Output = Result<()>;
-
+impl RangeProcessor {
+    /// The per-azimuth loop of [`RangeProcessor::process`] (inputs already checked),
+    /// inlined into each level's version of the dispatch ([`crate::simd`]).
     #[inline(always)]
-    fn run(self) -> Result<()> {
-        let Revolution { p, beats, azimuths, stationary_radial_velocity_mps, out, scratch } = self;
-        let (n, g) = (p.n, p.bins());
-        let hz_per_mps = p.config.doppler_hz_per_mps();
+    fn process_at_level(
+        &self,
+        beats: Beats<'_>,
+        azimuths: usize,
+        stationary_radial_velocity_mps: Option<&[f64]>,
+        out: &mut [f32],
+        scratch: &mut RangeScratch,
+    ) -> Result<()> {
+        let (n, g) = (self.n, self.bins());
+        let hz_per_mps = self.config.doppler_hz_per_mps();
         for a in 0..azimuths {
             let f_d = stationary_radial_velocity_mps.map_or(0.0, |v| v[a] * hz_per_mps);
             let row = &mut out[a * g..(a + 1) * g];
             // Up ramp: f_up = f_R + f_D → shift by −f_D; down ramp by +f_D, the conjugate
             // phasor: one table per azimuth serves both.
             if f_d != 0.0 {
-                fill_phasor(-f_d / p.config.sample_rate_hz, &mut scratch.phasor[..n]);
+                fill_phasor(-f_d / self.config.sample_rate_hz, &mut scratch.phasor[..n]);
             }
             for ramp in 0..2 {
                 let x = beats.slice((2 * a + ramp) * n, n);
                 let shift = if f_d == 0.0 { Shift::None } else { Shift::Phasor { conjugate: ramp == 1 } };
-                let (in_cbuf, scale) = p.transform(x, shift, false, scratch)?;
+                let (in_cbuf, scale) = self.transform(x, shift, false, scratch)?;
                 let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
-                let spec = &spec[p.gate_lo..p.gate_hi];
+                let spec = &spec[self.gate_lo..self.gate_hi];
                 if ramp == 0 {
                     power_into(spec, 0.5 * scale, row);
                 } else {
@@ -497,30 +493,17 @@ impl crate::simd::Kernel for Revolution<'_, '_> {
         }
         Ok(())
     }
-}
 
-/// The per-ramp loop of [`RangeProcessor::process_ramps`] (inputs already checked).
-struct Ramps<'a, 'b> {
-    p: &'a RangeProcessor,
-    beats: Beats<'b>,
-    ramps: usize,
-    out: &'b mut [f32],
-    scratch: &'b mut RangeScratch,
-}
-
-impl crate::simd::Kernel for Ramps<'_, '_> {
-    type Output = Result<()>;
-
+    /// The per-ramp loop of [`RangeProcessor::process_ramps`] (inputs already checked).
     #[inline(always)]
-    fn run(self) -> Result<()> {
-        let Ramps { p, beats, ramps, out, scratch } = self;
-        let (n, g) = (p.n, p.bins());
+    fn process_ramps_at_level(&self, beats: Beats<'_>, ramps: usize, out: &mut [f32], scratch: &mut RangeScratch) -> Result<()> {
+        let (n, g) = (self.n, self.bins());
         for r in 0..ramps {
             let x = beats.slice(r * n, n);
-            let (in_cbuf, scale) = p.transform(x, Shift::None, false, scratch)?;
+            let (in_cbuf, scale) = self.transform(x, Shift::None, false, scratch)?;
             let spec = if in_cbuf { &scratch.cbuf[..] } else { &scratch.spec[..] };
             let row = &mut out[r * g..(r + 1) * g];
-            let ok = power_db_into(&spec[p.gate_lo..p.gate_hi], scale, row);
+            let ok = power_db_into(&spec[self.gate_lo..self.gate_hi], scale, row);
             if !ok {
                 return Err(locate_non_finite(&beats, r * n, n));
             }
