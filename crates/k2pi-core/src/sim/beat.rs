@@ -445,20 +445,24 @@ mod tests {
         }
     }
 
+    /// `n` echoes at 1–110 m, ±5 m/s, random phase, amplitudes uniform in `amp_lsb`.
+    fn random_echoes(rng: &mut Rng, n: usize, amp_lsb: (f64, f64)) -> Vec<Echo> {
+        (0..n)
+            .map(|_| Echo {
+                amp_lsb: rng.uniform_range(amp_lsb.0, amp_lsb.1),
+                range_m: rng.uniform_range(1.0, 110.0),
+                radial_velocity_mps: rng.uniform_range(-5.0, 5.0),
+                phase_rad: rng.uniform() * TAU,
+            })
+            .collect()
+    }
+
     #[test]
     fn every_simd_level_gives_the_same_beats() {
         use crate::simd::{SimdLevel, with_max_level};
         let cfg = RadarConfig::k2pi();
         let fe = FrontendSpec { highpass_order: 2, highpass_corner_m: 80.0, leakage_range_m: 0.3 };
-        let mut rng = Rng::new(9);
-        let echoes: Vec<Echo> = (0..300)
-            .map(|_| Echo {
-                amp_lsb: rng.uniform_range(0.5, 400.0),
-                range_m: rng.uniform_range(1.0, 110.0),
-                radial_velocity_mps: rng.uniform_range(-5.0, 5.0),
-                phase_rad: rng.uniform() * TAU,
-            })
-            .collect();
+        let echoes = random_echoes(&mut Rng::new(9), 300, (0.5, 400.0));
         // Both paths: direct sums (few echoes) and Gaussian gridding (many), with noise and clipping.
         let run = |level: SimdLevel| {
             with_max_level(level, || {
@@ -482,15 +486,7 @@ mod tests {
         let cfg = RadarConfig { leakage_power_dbm: -300.0, adc_noise_rms_lsb: 0.01, ..RadarConfig::k2pi() };
         let fe = FrontendSpec { highpass_order: 2, highpass_corner_m: 80.0, leakage_range_m: 0.3 };
         let mut s = BeatSynth::new(&cfg, &fe, 0.0).unwrap();
-        let mut rng = Rng::new(3);
-        let echoes: Vec<Echo> = (0..100)
-            .map(|_| Echo {
-                amp_lsb: rng.uniform_range(1.0, 20.0),
-                range_m: rng.uniform_range(1.0, 110.0),
-                radial_velocity_mps: rng.uniform_range(-5.0, 5.0),
-                phase_rad: rng.uniform() * TAU,
-            })
-            .collect();
+        let echoes = random_echoes(&mut Rng::new(3), 100, (1.0, 20.0));
         // The gridded sum of all 100, against the direct sums of 4 groups of 25... of 24.
         let mut grid_out = vec![0i16; 1024];
         s.synthesize(&echoes, &mut Rng::new(1), &mut grid_out);
