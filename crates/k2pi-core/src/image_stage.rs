@@ -1990,11 +1990,17 @@ mod tests {
         }
     }
 
-    /// Naive f64 2-D Gaussian with mirror border, truncated at 4σ.
-    fn naive_blur(img: &[f32], w: usize, sigma: f64) -> Vec<f64> {
+    /// The Gaussian of σ truncated at 4σ: (radius, taps for −r..=r, their sum).
+    fn gaussian_taps(sigma: f64) -> (isize, Vec<f64>, f64) {
         let r = (4.0 * sigma + 0.5) as isize;
         let g: Vec<f64> = (-r..=r).map(|x| (-0.5 * (x * x) as f64 / (sigma * sigma)).exp()).collect();
-        let s: f64 = g.iter().sum();
+        let s = g.iter().sum();
+        (r, g, s)
+    }
+
+    /// Naive f64 2-D Gaussian with mirror border, truncated at 4σ.
+    fn naive_blur(img: &[f32], w: usize, sigma: f64) -> Vec<f64> {
+        let (r, g, s) = gaussian_taps(sigma);
         let mut out = vec![0.0; w * w];
         for i in 0..w {
             for j in 0..w {
@@ -2013,9 +2019,7 @@ mod tests {
 
     /// [`naive_blur`] as two 1-D passes (the same Gaussian, f64; fast enough for 512²).
     fn separable_blur(img: &[f32], w: usize, sigma: f64) -> Vec<f64> {
-        let r = (4.0 * sigma + 0.5) as isize;
-        let g: Vec<f64> = (-r..=r).map(|x| (-0.5 * (x * x) as f64 / (sigma * sigma)).exp()).collect();
-        let s: f64 = g.iter().sum();
+        let (r, g, s) = gaussian_taps(sigma);
         let mut tmp = vec![0.0; w * w];
         for i in 0..w {
             for j in 0..w {
