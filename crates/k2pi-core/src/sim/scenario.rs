@@ -164,6 +164,38 @@ pub struct FrontendSpec {
     pub leakage_range_m: f64,
 }
 
+/// Per-seed random placement of the scene's discrete objects (`[scenario]`
+/// `layout_jitter_m`, `layout_jitter_deg`).
+///
+/// Every building, wall, tree, parked car, pole and sign is moved rigidly, each by its
+/// own draw from the scene's random stream: a rotation about its reference point (the
+/// mean of a polygon's or polyline's vertices, a car's or tree's centre) uniform in
+/// ±`max_rotation_deg`, then a translation uniform in a disc of radius `max_offset_m`.
+/// The clutter (already random per seed), the movers (their paths are roads) and the
+/// vehicle's trajectory are not moved. Why: with a fixed layout every seed of a scenario
+/// shares the structural part of each scan-match error, so seeds are not independent
+/// Monte-Carlo runs of the filter; drawing the layout per seed makes them so.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LayoutJitter {
+    /// Radius of the disc the offset of each object's reference point is drawn in (m).
+    pub max_offset_m: f64,
+    /// Bound of the uniform rotation of each object about its reference point (degrees).
+    pub max_rotation_deg: f64,
+}
+
+impl LayoutJitter {
+    /// Largest accepted `layout_jitter_m` (m): beyond that a layout is no longer the
+    /// scenario's (objects would cross roads and each other).
+    pub const MAX_OFFSET_M: f64 = 10.0;
+    /// Largest accepted `layout_jitter_deg` (degrees).
+    pub const MAX_ROTATION_DEG: f64 = 30.0;
+
+    /// True when nothing is moved (both bounds 0).
+    pub fn is_none(&self) -> bool {
+        self.max_offset_m == 0.0 && self.max_rotation_deg == 0.0
+    }
+}
+
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
@@ -171,6 +203,9 @@ pub struct Scenario {
     pub description: String,
     /// Optional cap on the run duration (s).
     pub duration_s: Option<f64>,
+    /// Layout jitter (see [`LayoutJitter`]): 0 (the default) keeps every object where
+    /// the file puts it.
+    pub layout_jitter: LayoutJitter,
     pub clutter: Vec<ClutterSpec>,
     pub walls: Vec<WallSpec>,
     pub trees: Vec<TreeSpec>,
@@ -221,11 +256,16 @@ impl Scenario {
         let mut name = String::from("custom");
         let mut description = String::new();
         let mut duration_s = None;
+        let mut layout_jitter = LayoutJitter::default();
         if let Some(t) = top.table("scenario")? {
             let mut r = Reader::new("scenario.scenario", t);
             name = r.string("name", "custom")?;
             description = r.string("description", "")?;
             duration_s = r.opt_f64("duration_s", 1.0, 1.0e6)?;
+            layout_jitter = LayoutJitter {
+                max_offset_m: r.f64("layout_jitter_m", Some(0.0), 0.0, LayoutJitter::MAX_OFFSET_M)?,
+                max_rotation_deg: r.f64("layout_jitter_deg", Some(0.0), 0.0, LayoutJitter::MAX_ROTATION_DEG)?,
+            };
             r.finish()?;
         }
         let mut clutter = Vec::new();
@@ -439,6 +479,7 @@ impl Scenario {
             name,
             description,
             duration_s,
+            layout_jitter,
             clutter,
             walls,
             trees,
@@ -751,6 +792,31 @@ mod tests {
         let text = "[trajectory]\nwaypoints = [[0, 0], [10, 0]]\nspeed_kmh = 40\n";
         let msg = Scenario::from_toml_str(text).unwrap_err().to_string();
         assert!(msg.contains("scenario.trajectory.speed_kmh") && msg.contains("[0.01, 15]"), "{msg}");
+    }
+
+    #[test]
+    fn layout_jitter_defaults_to_none_and_bad_values_name_the_key() {
+        let s = Scenario::from_toml_str(MINIMAL).unwrap();
+        assert!(s.layout_jitter.is_none());
+        let ok = Scenario::from_toml_str(&format!("[scenario]\nlayout_jitter_m = 1.5\nlayout_jitter_deg = 2\n{MINIMAL}")).unwrap();
+        assert_eq!(ok.layout_jitter, LayoutJitter { max_offset_m: 1.5, max_rotation_deg: 2.0 });
+        for (key, val, range) in [
+            ("layout_jitter_m", "-0.5", "[0, 10]"),
+            ("layout_jitter_m", "11", "[0, 10]"),
+            ("layout_jitter_m", "nan", "[0, 10]"),
+            ("layout_jitter_m", "inf", "[0, 10]"),
+            ("layout_jitter_deg", "-1", "[0, 30]"),
+            ("layout_jitter_deg", "45", "[0, 30]"),
+            ("layout_jitter_deg", "nan", "[0, 30]"),
+        ] {
+            let text = format!("[scenario]\n{key} = {val}\n{MINIMAL}");
+            let msg = Scenario::from_toml_str(&text).unwrap_err().to_string();
+            assert!(msg.contains(&format!("scenario.scenario.{key}")) && msg.contains(range), "{key} = {val}: {msg}");
+        }
+        let msg = Scenario::from_toml_str(&format!("[scenario]\nlayout_jitter_m = \"1\"\n{MINIMAL}")).unwrap_err().to_string();
+        assert!(msg.contains("layout_jitter_m") && msg.contains("number"), "{msg}");
+        let msg = Scenario::from_toml_str(&format!("[scenario]\nlayout_jiter_m = 1\n{MINIMAL}")).unwrap_err().to_string();
+        assert!(msg.contains("layout_jiter_m") && msg.contains("layout_jitter_m") && msg.contains("layout_jitter_deg"), "{msg}");
     }
 
     #[test]
