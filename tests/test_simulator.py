@@ -131,6 +131,41 @@ def test_iteration_ends_with_none(tmp_path: Path) -> None:
     assert sim.next_revolution() is None
 
 
+PARK_TOML = Path(__file__).resolve().parents[1] / "crates" / "k2pi-core" / "scenarios" / "park.toml"
+
+
+def park_with(tmp_path: Path, extra: str, name: str) -> Path:
+    """The built-in park file with `extra` lines added to its [scenario] table."""
+    text = PARK_TOML.read_text(encoding="utf-8")
+    assert "[scenario]\n" in text
+    return write(tmp_path, text.replace("[scenario]\n", f"[scenario]\n{extra}\n", 1), name)
+
+
+def test_layout_jitter_zero_is_the_builtin_park_and_jitter_moves_objects_per_seed(tmp_path: Path) -> None:
+    base_sim = k2pi.Simulator("park", seed=2)
+    zero_sim = k2pi.Simulator(park_with(tmp_path, "layout_jitter_m = 0\nlayout_jitter_deg = 0.0", "zero.toml"), seed=2)
+    base = base_sim.scene_points()
+    np.testing.assert_array_equal(zero_sim.scene_points(), base)
+    np.testing.assert_array_equal(zero_sim.next_revolution().beats, base_sim.next_revolution().beats)
+
+    jit = park_with(tmp_path, "layout_jitter_m = 1.5\nlayout_jitter_deg = 2", "jitter.toml")
+    a, b, c = (k2pi.Simulator(jit, seed=s).scene_points() for s in (2, 2, 3))
+    np.testing.assert_array_equal(a, b)
+    assert len(a) == len(base) == len(c)
+    np.testing.assert_array_equal(a["rcs_m2"], base["rcs_m2"])  # the RCS draws are untouched
+    moved = np.hypot(a["x_m"] - base["x_m"], a["y_m"] - base["y_m"])
+    n_clutter = round(350 * 300 * 0.3)  # park's clutter comes first and is not moved
+    assert np.all(moved[:n_clutter] == 0)
+    obj = moved[n_clutter:]
+    assert np.all(obj > 0)
+    # Offset ≤ 1.5 m plus the chord of a ≤ 2° turn about the reference point; the
+    # farthest point from its reference is a fence end (120 m).
+    assert obj.max() <= 1.5 + 2 * math.sin(math.radians(1.0)) * 121
+    assert np.median(obj) <= 1.5 + 2 * math.sin(math.radians(1.0)) * 60
+    other = np.hypot(c["x_m"] - a["x_m"], c["y_m"] - a["y_m"])[n_clutter:]
+    assert np.all(other > 0)
+
+
 def test_same_seed_same_beats_different_seed_differs() -> None:
     a = k2pi.Simulator("field", seed=11).next_revolution()
     b = k2pi.Simulator("field", seed=11).next_revolution()
@@ -443,6 +478,18 @@ def test_scenario_value_out_of_range_names_key_and_range(tmp_path: Path) -> None
         k2pi.Simulator(p)
     p = write(tmp_path, "[trajectory]\nwaypoints = [[0, 0], [10, 0]]\n[gps]\nnoise_std_m = -1\n")
     with pytest.raises(ValueError, match=r"gps\.noise_std_m"):
+        k2pi.Simulator(p)
+
+
+def test_layout_jitter_bad_values_name_the_key(tmp_path: Path) -> None:
+    for key, val, rng in [("layout_jitter_m", "-0.1", r"\[0, 10\]"), ("layout_jitter_m", "nan", r"\[0, 10\]"),
+                          ("layout_jitter_m", "20", r"\[0, 10\]"), ("layout_jitter_deg", "90", r"\[0, 30\]"),
+                          ("layout_jitter_deg", "-inf", r"\[0, 30\]")]:
+        p = write(tmp_path, f"[scenario]\n{key} = {val}\n[trajectory]\nwaypoints = [[0, 0], [10, 0]]\n")
+        with pytest.raises(k2pi.InvalidInputError, match=rf"scenario\.scenario\.{key}.*{rng}"):
+            k2pi.Simulator(p)
+    p = write(tmp_path, "[scenario]\nlayout_jitter_m = '1'\n[trajectory]\nwaypoints = [[0, 0], [10, 0]]\n")
+    with pytest.raises(k2pi.InvalidInputError, match=r"layout_jitter_m"):
         k2pi.Simulator(p)
 
 
