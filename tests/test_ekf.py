@@ -127,3 +127,62 @@ def test_bad_input_is_a_clear_error() -> None:
         f.predict((1.0, 0.0), np.eye(3))
     with pytest.raises(k2pi.InvalidInputError, match="symmetric"):
         k2pi.TrajectoryEkf.from_state(np.zeros(6), np.triu(np.ones((6, 6))))
+
+
+def test_motion_model_parameters_match_a_dense_numpy_reference() -> None:
+    """A filter with one motion-model parameter (the odometer's scale correction κ): predict
+    with ∂u/∂κ and an update through a frame against the dense textbook EKF written here."""
+    x0 = np.array([2.0, -1.0, 0.4, 0.99])  # pose, κ
+    p0 = np.diag([0.01, 0.02, 1e-4, 4e-4])
+    f = k2pi.TrajectoryEkf(tuple(x0[:3]), p0[:3, :3].copy(), params=[0.99], params_covariance=np.array([[4e-4]]))
+    assert f.num_params == 1 and f.dim == 4
+    u_odo = np.array([3.0, 0.1, 0.02])  # the odometer's increment
+    q = np.diag([0.02**2, 0.03**2, np.radians(0.5) ** 2])
+    u = np.array([0.99 * u_odo[0], 0.99 * u_odo[1], u_odo[2]])
+    f.predict(tuple(u), q, np.array([[u_odo[0], u_odo[1], 0.0]]), [1e-8])
+    # Dense reference: x' = x ∘ (κ·t_odo, dyaw); F = ∂x'/∂(x, κ), G = ∂x'/∂u.
+    c, s = np.cos(x0[2]), np.sin(x0[2])
+    rot = np.array([[c, -s], [s, c]])
+    fm = np.eye(4)
+    fm[0, 2], fm[1, 2] = -s * u[0] - c * u[1], c * u[0] - s * u[1]
+    fm[:2, 3] = rot @ u_odo[:2]
+    g = np.zeros((4, 3))
+    g[:2, :2], g[2, 2] = rot, 1.0
+    p1 = fm @ p0 @ fm.T + g @ q @ g.T
+    p1[3, 3] += 1e-8
+    x1 = x0.copy()
+    x1[:2] += rot @ u[:2]
+    x1[2] += u[2]
+    np.testing.assert_allclose(f.state, x1, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(f.covariance, p1, rtol=0, atol=1e-14)
+    # A frame, more motion, then a measurement that says the vehicle went farther: κ rises.
+    j = f.augment()
+    f.predict((2.97, 0.0, 0.0), q, np.array([[3.0, 0.0, 0.0]]), [0.0])
+    k_before = float(f.params[0])
+    z = np.array(f.predicted_measurement(j)) + np.array([0.1, 0.0, 0.0])
+    assert f.update_relative(j, tuple(z), np.diag([0.01**2, 0.01**2, 1e-6])).accepted
+    assert f.params[0] > k_before
+    assert f.params_covariance.shape == (1, 1) and 0 < f.params_covariance[0, 0] < 4e-4
+    # Round trip through the full state.
+    g2 = k2pi.TrajectoryEkf.from_state(f.state, f.covariance, num_params=1)
+    assert g2.num_frames == 1 and g2.frame_pose(0) == f.frame_pose(0)
+
+
+def test_bad_motion_model_parameters_are_clear_errors() -> None:
+    c = np.eye(3) * 0.01
+    with pytest.raises(ValueError, match="give both"):
+        k2pi.TrajectoryEkf((0.0, 0.0, 0.0), c, params=[1.0])
+    with pytest.raises(ValueError, match="params_covariance must have shape"):
+        k2pi.TrajectoryEkf((0.0, 0.0, 0.0), c, params=[1.0], params_covariance=np.eye(2))
+    with pytest.raises(k2pi.InvalidInputError, match="number of motion-model parameters"):
+        k2pi.TrajectoryEkf((0.0, 0.0, 0.0), c, params=[1.0] * 4, params_covariance=np.eye(4))
+    with pytest.raises(k2pi.InvalidInputError, match="positive semi-definite"):
+        k2pi.TrajectoryEkf((0.0, 0.0, 0.0), c, params=[1.0], params_covariance=-np.eye(1))
+    f = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), c, params=[1.0], params_covariance=np.eye(1) * 1e-4)
+    with pytest.raises(ValueError, match="params_jacobian must have shape"):
+        f.predict((1.0, 0.0, 0.0), c, np.zeros((2, 3)))
+    with pytest.raises(k2pi.InvalidInputError, match="drift"):
+        f.predict((1.0, 0.0, 0.0), c, np.zeros((1, 3)), [-1.0])
+    with pytest.raises(k2pi.InvalidInputError, match="state"):
+        k2pi.TrajectoryEkf.from_state(np.zeros(6), np.eye(6), num_params=1)
+    np.testing.assert_array_equal(f.state, [0.0, 0.0, 0.0, 1.0])

@@ -295,3 +295,24 @@ def test_scans_waiting_to_be_integrated_follow_their_frame(anchored: bool) -> No
     else:
         # The scans stayed where they were: the image moved by ≈ 2.2 m (≈ 3 cells).
         assert float(np.mean(diff > 1.0)) > 0.05
+
+
+def test_the_odometer_scale_is_learnt_from_the_radar_matches() -> None:
+    """park's odometer reads 1 % long (scenario ``odometer.scale_error`` 0.01, the truth
+    here): the filter's scale correction κ starts at 1 ± 3 % and, after 40 s of matches, is
+    within 3σ of 1/1.01 with σ below 1 %; with the estimate off the state has no parameter."""
+    sim = k2pi.Simulator("park", seed=31)
+    truth = 1.0 / (1.0 + 0.01)
+    slam = ScanSlam(sim.config)
+    off = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"estimate_odometer_scale": False}))
+    for rev in sim:
+        if rev.t_s[0] >= 40.0:
+            break
+        slam.step(rev)
+        off.step(rev)
+    sc = slam.odometer_scale()
+    assert sc is not None and slam.counts.get("updates_accepted", 0) >= 30
+    assert sc["correction_std"] < 0.01
+    assert abs(sc["correction"] - truth) <= 3 * sc["correction_std"], sc
+    assert abs(sc["reads_long_pct"] - 100 * (1 / sc["correction"] - 1)) < 1e-12
+    assert off.odometer_scale() is None and off.ekf is not None and off.ekf.num_params == 0

@@ -154,8 +154,12 @@ class EkfStage:
     odometry_min_yaw_std_deg: float = 0.1  # floor added to the scan-to-scan match's yaw σ
     odometry_min_translation_std_m: float = 0.05  # floor added to its translation σ
     state_time: str = "mid"  # the filter's time in a revolution: "mid" (its middle) or "end" (last azimuth)
-    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it
-    odometer_noise_m: float = 0.01
+    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it, when the scale is not estimated (it then covers the odometer's uncalibrated scale error); also the dead reckoning's
+    odometer_noise_m: float = 0.01  # σ floor of a distance increment (encoder ticks, timing)
+    estimate_odometer_scale: bool = True  # the odometer's scale correction is a state of the filter, learnt from the radar matches
+    odometer_scale_std: float = 0.03  # prior σ of that correction (a wheel odometer's calibration, tyre radius and load: ±3 %)
+    odometer_scale_drift_per_sqrt_m: float = 1e-4  # random walk of the correction (tyre pressure and wear): 0.3 % per km
+    odometer_noise_m_per_sqrt_m: float = 0.01  # white part of the odometer's error with the scale estimated: a random walk, σ = this·√distance
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
     yaw_increment_std_deg: float = 0.7  # compass-difference yaw increment per revolution
     initial_position_std_m: float = 0.01
@@ -237,6 +241,9 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("ekf", "gate_mahalanobis2"): (0.0, 1e9),
     ("ekf", "odometer_noise_frac"): (0.0, 1.0),
     ("ekf", "odometer_noise_m"): (0.0, 10.0),
+    ("ekf", "odometer_scale_std"): (0.0, 0.5),
+    ("ekf", "odometer_scale_drift_per_sqrt_m"): (0.0, 0.1),
+    ("ekf", "odometer_noise_m_per_sqrt_m"): (0.0, 1.0),
     ("ekf", "lateral_noise_frac"): (0.0, 1.0),
     ("ekf", "yaw_increment_std_deg"): (0.0, 90.0),
     ("ekf", "initial_position_std_m"): (0.0, 1e4),
@@ -698,7 +705,13 @@ class ScanSlam:
             # 3x the ATE, gated matches). The initial yaw error is reported instead, as a
             # rotation about the start (_reported_covariance).
             fcov[2, 2] = 1e-12
-        self.ekf = TrajectoryEkf(tuple(float(v) for v in pose), fcov)
+        if c.estimate_odometer_scale:
+            # State: pose, then κ (true distance = κ · odometer distance), prior 1 ± σ.
+            self.ekf = TrajectoryEkf(
+                tuple(float(v) for v in pose), fcov, params=[1.0], params_covariance=np.array([[c.odometer_scale_std**2 + 1e-12]])
+            )
+        else:
+            self.ekf = TrajectoryEkf(tuple(float(v) for v in pose), fcov)
         self.ekf.gate_mahalanobis2 = c.gate_mahalanobis2
         self.dr = DeadReckoner(
             t0_s=float(t_first),
@@ -941,6 +954,16 @@ class ScanSlam:
             self.dr.forget_before(t_ref - DR_HISTORY_S)
         assert self._prev_dr is not None
         u = compose(inverse(self._prev_dr), dr_end)
+        # With the odometer's scale correction κ in the state, the increment's translation is
+        # κ̂ times the odometer's, and ∂u/∂κ is the odometer's translation (none while coasting:
+        # that distance is the radar's speed, not the odometer's).
+        u_jac: np.ndarray | None = None
+        if self.ekf.num_params:
+            u_jac = np.zeros((1, 3))
+            if not odo_silent:
+                k = float(self.ekf.params[0])
+                u_jac[0, :2] = u[:2]
+                u = np.array([k * u[0], k * u[1], u[2]])
         dt = max(t_ref - self._prev_tref, 0.0)
         q = self._motion_covariance(u, dt, odo_silent)
         self._rate_radps = float(u[2]) / dt if dt > 0 else 0.0
@@ -969,7 +992,7 @@ class ScanSlam:
         # 2. range processing
         skip = self._check_revolution(rev, t_az)
         if skip is not None:
-            self._predict(u, q, dr_end, has_compass, index, t_end)
+            self._predict(u, q, u_jac, dr_end, has_compass, index, t_end)
             self._prev_image = None
             self._event("revolution_skipped", index, t_end, skip)
             return self._result(index, t_ref, [], None, skip, dr_end, rev)
@@ -977,7 +1000,7 @@ class ScanSlam:
         t0 = self._timed("range_processing", t0)
         if self._flat(power):
             why = "no signal: every range bin of every azimuth has the same power (dead front end?)"
-            self._predict(u, q, dr_end, has_compass, index, t_end)
+            self._predict(u, q, u_jac, dr_end, has_compass, index, t_end)
             self._prev_image = None
             self._event("revolution_skipped", index, t_end, why)
             return self._result(index, t_ref, [], None, why, dr_end, rev)
@@ -1008,9 +1031,11 @@ class ScanSlam:
         # Prediction: the radar's own increment from the previous revolution's image (scan-to-
         # scan odometry) when it matches, fused with the odometer's distance; else dead reckoning.
         if c.ekf.radar_odometry and self._prev_image is not None and valid >= 0.05:
-            u, q = self._radar_increment(image, psi_k, u, q, index, t_end)
+            u, q, gain = self._radar_increment(image, psi_k, u, q, index, t_end)
+            if u_jac is not None:
+                u_jac = np.array([[*(gain @ u_jac[0, :2]), 0.0]])
         self._prev_image = (image, psi_k)
-        self._predict(u, q, dr_end, has_compass, index, t_end)
+        self._predict(u, q, u_jac, dr_end, has_compass, index, t_end)
         if c.imaging.register_with_estimate:
             x_pred = np.array(self.ekf.vehicle_pose)
             self._scans[-1] = scan.moved(compose(x_pred, compose(inverse(x_prior), np.array(self._scans[-1].world_from_radar))))
@@ -1123,6 +1148,16 @@ class ScanSlam:
         """The most recent result (None before the first)."""
         return self._last_result()
 
+    def odometer_scale(self) -> dict[str, float] | None:
+        """The filter's estimate of the odometer's scale (``ekf.estimate_odometer_scale``):
+        ``correction`` κ (true distance = κ · odometer distance) and its σ ``correction_std``,
+        and ``reads_long_pct`` = 100·(1/κ − 1), how much longer than the truth the odometer
+        measures. None without the estimate or before the first revolution."""
+        if self.ekf is None or not self.ekf.num_params:
+            return None
+        k = float(self.ekf.params[0])
+        return {"correction": k, "correction_std": float(math.sqrt(max(float(self.ekf.params_covariance[0, 0]), 0.0))), "reads_long_pct": 100.0 * (1.0 / k - 1.0)}
+
     def _yaw_profile(self, t_end: float, dr_end: np.ndarray, u: np.ndarray, dt: float) -> tuple[float, float, float] | None:
         """(t_end, yaw at t_end, yaw rate) of the scan image's yaw profile, or None (the
         dead-reckoned yaw). The rate is the filter's over the previous revolution (radar-
@@ -1141,12 +1176,17 @@ class ScanSlam:
         rate = rate_r if abs(rate_c - rate_r) * dt <= math.radians(ci.turn_change_deg) else rate_c
         return (t_end, float(dr_end[2]), rate)
 
-    def _predict(self, u: np.ndarray, q: np.ndarray, dr_end: np.ndarray, has_compass: bool, index: int, t_end: float) -> None:
-        """EKF prediction by ``u`` (vehicle frame) with covariance ``q``, then the compass."""
+    def _predict(self, u: np.ndarray, q: np.ndarray, u_jac: np.ndarray | None, dr_end: np.ndarray, has_compass: bool, index: int, t_end: float) -> None:
+        """EKF prediction by ``u`` (vehicle frame) with covariance ``q`` (and ``u_jac`` =
+        ∂u/∂κ when the filter carries the odometer's scale correction κ), then the compass."""
         assert self.ekf is not None
         c = self.config
         try:
-            self.ekf.predict(tuple(float(v) for v in u), q)
+            if u_jac is None:
+                self.ekf.predict(tuple(float(v) for v in u), q)
+            else:
+                drift = c.ekf.odometer_scale_drift_per_sqrt_m**2 * float(math.hypot(u[0], u[1]))
+                self.ekf.predict(tuple(float(v) for v in u), q, u_jac, [drift])
         except K2piError as exc:
             self._event("prediction_failed", index, t_end, str(exc))
         if c.ekf.compass_update and has_compass and self._compass_travel_m >= c.ekf.compass_update_distance_m:
@@ -1162,11 +1202,14 @@ class ScanSlam:
             except K2piError as exc:
                 self._event("compass_update_failed", index, t_end, str(exc))
 
-    def _radar_increment(self, image: np.ndarray, psi_k: float, u_dr: np.ndarray, q_dr: np.ndarray, index: int, t_end: float) -> tuple[np.ndarray, np.ndarray]:
+    def _radar_increment(self, image: np.ndarray, psi_k: float, u_dr: np.ndarray, q_dr: np.ndarray, index: int, t_end: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The increment ``vehicle_prev_from_vehicle`` measured by matching this revolution's
         image against the previous one's, its yaw from the radar, its translation the
         inverse-variance mean of the radar's and the odometer's; ``(u_dr, q_dr)`` when the
-        match is rejected or far from dead reckoning (gate ``ekf.gate_mahalanobis2``)."""
+        match is rejected or far from dead reckoning (gate ``ekf.gate_mahalanobis2``). The
+        third value is the 2×2 weight of the odometer's translation in the result (I for
+        ``u_dr``): the odometer-scale Jacobian passes through it."""
+        keep = (u_dr, q_dr, np.eye(2))
         assert self._prev_image is not None
         m = self.config.matching
         cell = self.config.imaging.cell_m
@@ -1188,10 +1231,10 @@ class ScanSlam:
             (mx, my, myaw), mcov = res.reference_from_current(cell)
         except K2piError as exc:
             self._event("odometry_match_failed", index, t_end, str(exc))
-            return u_dr, q_dr
+            return keep
         if not res.accepted:
             self._count("odometry_rejected_psr")
-            return u_dr, q_dr
+            return keep
         z = compose(compose(np.array([0.0, 0.0, -psi_p]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
         j = _rot3(-psi_p)
         r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
@@ -1208,7 +1251,7 @@ class ScanSlam:
             d2 = math.inf
         if not math.isfinite(d2) or d2 > e.gate_mahalanobis2:
             self._count("odometry_gated")
-            return u_dr, q_dr
+            return keep
         # Fuse: the odometer constrains the translation (the DR yaw, a compass increment, is
         # dropped): information-weighted mean of the two translations.
         wr = np.linalg.inv(r[:2, :2])
@@ -1223,7 +1266,7 @@ class ScanSlam:
         q[:2, 2] = q[2, :2] = qt @ wr @ r[:2, 2]
         q = 0.5 * (q + q.T) + np.eye(3) * 1e-12
         self._count("odometry_radar")
-        return u, q
+        return u, q, qt @ wd
 
     def _reported_covariance(self) -> np.ndarray:
         """The vehicle's 3×3 covariance in the world frame: the filter's (in the compass's
@@ -1259,7 +1302,11 @@ class ScanSlam:
     def _motion_covariance(self, u: np.ndarray, dt: float, odo_silent: bool) -> np.ndarray:
         c = self.config.ekf
         d = float(math.hypot(u[0], u[1]))
-        sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m**2
+        if self.ekf is not None and self.ekf.num_params:
+            # The scale error is the filter's state; what is left is the odometer's random walk.
+            sd2 = c.odometer_noise_m_per_sqrt_m**2 * d + c.odometer_noise_m**2
+        else:
+            sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m**2
         sl2 = (c.lateral_noise_frac * d) ** 2 + (0.1 * c.odometer_noise_m) ** 2
         if odo_silent:
             # Coasting: the speed may have changed by up to ~1 m/s² since it was measured.

@@ -3,9 +3,14 @@
 //! state by the caller (keyed by the frame index this filter returns).
 //!
 //! Conventions:
-//! - State layout: `x = [x_c, y_c, θ_c, x_0, y_0, θ_0, …, x_{k−1}, y_{k−1}, θ_{k−1}]`, all
-//!   `world_from_*` poses (m, m, rad), angles wrapped to (−π, π]. Frame `j` occupies
-//!   indices `3 + 3j .. 6 + 3j`. Frames are never removed, so an index is a stable id.
+//! - State layout: `x = [x_c, y_c, θ_c, a_0 … a_{m−1}, x_0, y_0, θ_0, …, x_{k−1}, y_{k−1},
+//!   θ_{k−1}]`: the vehicle pose, `m` ≤ [`MAX_PARAMS`] motion-model parameters (e.g. the
+//!   odometer's scale correction; `m = 0` unless made with [`TrajectoryEkf::with_params`]),
+//!   then the landmark frames. Poses are `world_from_*` (m, m, rad), angles wrapped to
+//!   (−π, π]; parameters are whatever the caller's motion model makes them (the filter only
+//!   sees them through the Jacobian given to [`TrajectoryEkf::predict_with_params`]). Frame
+//!   `j` occupies indices `3 + m + 3j .. 6 + m + 3j`. Frames are never removed, so an index is
+//!   a stable id.
 //! - Covariance: the joint `P` (n × n, column-major), exactly symmetric because only its
 //!   **lower triangle** (row ≥ column) is stored state: the strict upper triangle of the
 //!   buffer is not maintained and never read; every reader takes `P[i][j]` from
@@ -16,7 +21,11 @@
 //!   triangles were equal bit for bit). Only the rows and columns of the blocks involved are
 //!   read (`P Hᵀ` uses 6 columns), so an update costs O(n²) and a predict O(n).
 //! - Prediction: an increment `u = (dx, dy, dyaw)` in the vehicle frame at the previous pose
-//!   (`world_from_vehicle ← world_from_vehicle ∘ u`) with a 3×3 covariance in that frame.
+//!   (`world_from_vehicle ← world_from_vehicle ∘ u`) with a 3×3 covariance in that frame;
+//!   with parameters, `u` is the caller's model evaluated at the current parameter estimate
+//!   and `∂u/∂a` (3 × m, vehicle frame) carries their uncertainty into the pose, so that a
+//!   constant error such as an odometer's scale is estimated from the radar matches instead
+//!   of being treated as independent noise in every increment.
 //! - Measurement: `z = frame_from_vehicle = (R(θ_j)ᵀ(p_c − p_j), wrap(θ_c − θ_j))` with a
 //!   3×3 covariance; the angle innovation is wrapped; a Mahalanobis gate rejects outliers.
 //! - The delayed-state form (eq. 4) is this filter with a frame added at every scan
@@ -29,6 +38,9 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
 use crate::error::{K2piError, Result, check_finite_f64};
 use crate::pose::{Pose2, wrap_angle};
+
+/// The most motion-model parameters a filter can carry.
+pub const MAX_PARAMS: usize = 3;
 
 /// What happened to one measurement.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,6 +61,8 @@ pub struct TrajectoryEkf {
     /// Squared Mahalanobis distance above which a relative-pose update is rejected
     /// (default 16.27 = χ²₃ at 99.9 %).
     pub gate_mahalanobis2: f64,
+    /// Size of the vehicle block: the pose (3) and the parameters (m). Frames start here.
+    nv: usize,
     // Scratch for the update (n × 3 each, as 3 columns), kept to avoid allocation.
     pht: [Vec<f64>; 3],
     // Scratch: the 3 columns of `P` of the measured frame (symmetric reads), n each.
@@ -95,17 +109,60 @@ impl TrajectoryEkf {
             x: DVector::from_column_slice(&pose.to_array()),
             p,
             gate_mahalanobis2: 16.27,
+            nv: 3,
             pht: [Vec::new(), Vec::new(), Vec::new()],
             cols: [Vec::new(), Vec::new(), Vec::new()],
         })
     }
 
+    /// A filter with no frames and `params.len()` ≤ [`MAX_PARAMS`] motion-model parameters:
+    /// the vehicle at `pose` with covariance `cov` (3×3, PSD), the parameters at `params`
+    /// with covariance `params_cov` (m × m, row-major, PSD), uncorrelated with the pose.
+    pub fn with_params(pose: Pose2, cov: [[f64; 3]; 3], params: &[f64], params_cov: &[f64]) -> Result<Self> {
+        let m = params.len();
+        if m > MAX_PARAMS {
+            return Err(K2piError::out_of_range("number of motion-model parameters", m, format!("0..={MAX_PARAMS}")));
+        }
+        if params_cov.len() != m * m {
+            return Err(K2piError::shape("parameter covariance", format!("{m}×{m}"), params_cov.len().to_string()));
+        }
+        check_finite_f64("initial parameters", params)?;
+        check_finite_f64("initial parameter covariance", params_cov)?;
+        let pm = DMatrix::from_row_slice(m, m, params_cov);
+        if (&pm - pm.transpose()).abs().max() > 1e-9 * (1.0 + pm.abs().max()) {
+            return Err(K2piError::invalid("initial parameter covariance", "the covariance is not symmetric"));
+        }
+        if m > 0 && pm.clone().symmetric_eigenvalues().min() < -1e-12 * (1.0 + pm.abs().max()) {
+            return Err(K2piError::invalid("initial parameter covariance", "the covariance is not positive semi-definite"));
+        }
+        let mut f = Self::new(pose, cov)?;
+        let nv = 3 + m;
+        let mut x = DVector::zeros(nv);
+        x.rows_mut(0, 3).copy_from(&f.x);
+        x.rows_mut(3, m).copy_from_slice(params);
+        let mut p = DMatrix::zeros(nv, nv);
+        p.view_mut((0, 0), (3, 3)).copy_from(&f.p);
+        p.view_mut((3, 3), (m, m)).copy_from(&((&pm + pm.transpose()) * 0.5));
+        (f.x, f.p, f.nv) = (x, p, nv);
+        Ok(f)
+    }
+
     /// A filter from a full state (length 3 + 3k) and covariance (n × n, row-major), e.g.
     /// to resume or to test. `P` must be symmetric; angles are wrapped.
     pub fn from_state(x: &[f64], p_row_major: &[f64]) -> Result<Self> {
+        Self::from_state_with_params(x, p_row_major, 0)
+    }
+
+    /// [`Self::from_state`] for a state with `num_params` motion-model parameters (length
+    /// 3 + m + 3k, see the module doc for the layout).
+    pub fn from_state_with_params(x: &[f64], p_row_major: &[f64], num_params: usize) -> Result<Self> {
+        if num_params > MAX_PARAMS {
+            return Err(K2piError::out_of_range("number of motion-model parameters", num_params, format!("0..={MAX_PARAMS}")));
+        }
         let n = x.len();
-        if n < 3 || n % 3 != 0 {
-            return Err(K2piError::shape("state", "3 + 3k values", n.to_string()));
+        let nv = 3 + num_params;
+        if n < nv || (n - nv) % 3 != 0 {
+            return Err(K2piError::shape("state", format!("{nv} + 3k values ({num_params} parameters)"), n.to_string()));
         }
         if p_row_major.len() != n * n {
             return Err(K2piError::shape("covariance", format!("{n}×{n}"), p_row_major.len().to_string()));
@@ -122,21 +179,50 @@ impl TrajectoryEkf {
         if (0..n).any(|i| p[(i, i)] < 0.0) {
             return Err(K2piError::invalid("covariance", "a negative variance on the diagonal"));
         }
-        let mut xv = DVector::from_column_slice(x);
-        for i in (2..n).step_by(3) {
-            xv[i] = wrap_angle(xv[i]);
-        }
-        Ok(Self { x: xv, p, gate_mahalanobis2: 16.27, pht: [Vec::new(), Vec::new(), Vec::new()], cols: [Vec::new(), Vec::new(), Vec::new()] })
+        let mut f = Self { x: DVector::from_column_slice(x), p, gate_mahalanobis2: 16.27, nv, pht: [Vec::new(), Vec::new(), Vec::new()], cols: [Vec::new(), Vec::new(), Vec::new()] };
+        f.wrap_angles();
+        Ok(f)
     }
 
-    /// State dimension n = 3 + 3k.
+    /// Wraps every angle of the state (the vehicle's and each frame's yaw) to (−π, π].
+    fn wrap_angles(&mut self) {
+        self.x[2] = wrap_angle(self.x[2]);
+        let n = self.dim();
+        for i in (self.nv + 2..n).step_by(3) {
+            self.x[i] = wrap_angle(self.x[i]);
+        }
+    }
+
+    /// State index of frame `j`'s x.
+    #[inline]
+    fn offset(&self, j: usize) -> usize {
+        self.nv + 3 * j
+    }
+
+    /// State dimension n = 3 + m + 3k.
     pub fn dim(&self) -> usize {
         self.x.len()
     }
 
     /// Number of landmark frames k.
     pub fn num_frames(&self) -> usize {
-        (self.x.len() - 3) / 3
+        (self.x.len() - self.nv) / 3
+    }
+
+    /// Number of motion-model parameters m.
+    pub fn num_params(&self) -> usize {
+        self.nv - 3
+    }
+
+    /// The motion-model parameters' estimate (m values).
+    pub fn params(&self) -> &[f64] {
+        &self.x.as_slice()[3..self.nv]
+    }
+
+    /// The parameters' covariance (m × m, row-major).
+    pub fn params_covariance(&self) -> Vec<f64> {
+        let m = self.num_params();
+        (0..m * m).map(|i| self.sym(3 + i / m, 3 + i % m)).collect()
     }
 
     /// The state vector.
@@ -176,7 +262,7 @@ impl TrajectoryEkf {
     /// The pose of frame `j` (`world_from_frame`).
     pub fn frame_pose(&self, j: usize) -> Result<Pose2> {
         self.check_frame(j)?;
-        let o = 3 + 3 * j;
+        let o = self.offset(j);
         Ok(Pose2 { x_m: self.x[o], y_m: self.x[o + 1], yaw_rad: self.x[o + 2] })
     }
 
@@ -194,7 +280,8 @@ impl TrajectoryEkf {
     /// The 3×3 covariance of frame `j`.
     pub fn frame_covariance(&self, j: usize) -> Result<[[f64; 3]; 3]> {
         self.check_frame(j)?;
-        Ok(self.block(3 + 3 * j, 3 + 3 * j))
+        let o = self.offset(j);
+        Ok(self.block(o, o))
     }
 
     fn check_frame(&self, j: usize) -> Result<()> {
@@ -206,11 +293,40 @@ impl TrajectoryEkf {
 
     /// Prediction with an increment `u = (dx_m, dy_m, dyaw_rad)` in the vehicle frame at the
     /// previous pose and its covariance `q_vehicle` (3×3, PSD, in that frame):
-    /// `x_c ← x_c ∘ u`, `P_cc ← F P_cc Fᵀ + G Q Gᵀ`, `P_cj ← F P_cj` for every frame.
+    /// `x_c ← x_c ∘ u`, `P_cc ← F P_cc Fᵀ + G Q Gᵀ`, `P_cj ← F P_cj` for every frame. With
+    /// parameters, the increment is taken as independent of them (see
+    /// [`Self::predict_with_params`]).
     pub fn predict(&mut self, u: Pose2, q_vehicle: [[f64; 3]; 3]) -> Result<()> {
+        let m = self.num_params();
+        let zeros = [[0.0; 3]; MAX_PARAMS];
+        self.predict_with_params(u, q_vehicle, &zeros[..m], &[0.0; MAX_PARAMS][..m])
+    }
+
+    /// Prediction with a parameter-dependent increment: `u` is the motion model evaluated at
+    /// the current parameter estimate [`Self::params`], `du_dparams[i]` its derivative with
+    /// respect to parameter `i` (vehicle frame, (dx, dy, dyaw) per unit of the parameter), and
+    /// `params_noise[i]` ≥ 0 the variance each parameter may drift by during this increment
+    /// (a random walk; 0 for a constant). With `J = G·∂u/∂a` the extended Jacobian is
+    /// `[[F, J], [0, I]]` on the vehicle block (pose and parameters) and every frame's cross
+    /// block: `P_vv ← F_v P_vv F_vᵀ + diag(G Q Gᵀ, params_noise)`, `P_vj ← F_v P_vj`.
+    pub fn predict_with_params(&mut self, u: Pose2, q_vehicle: [[f64; 3]; 3], du_dparams: &[[f64; 3]], params_noise: &[f64]) -> Result<()> {
         check_finite_f64("odometry increment", &[u.x_m, u.y_m, u.yaw_rad])?;
         let q = mat3(&q_vehicle);
         check_psd3("odometry covariance", &q)?;
+        let m = self.num_params();
+        if du_dparams.len() != m {
+            return Err(K2piError::shape("increment Jacobian w.r.t. the parameters", format!("{m} columns"), du_dparams.len().to_string()));
+        }
+        if params_noise.len() != m {
+            return Err(K2piError::shape("parameter drift variances", format!("{m} values"), params_noise.len().to_string()));
+        }
+        for d in du_dparams {
+            check_finite_f64("increment Jacobian w.r.t. the parameters", d)?;
+        }
+        check_finite_f64("parameter drift variances", params_noise)?;
+        if let Some(v) = params_noise.iter().find(|v| **v < 0.0) {
+            return Err(K2piError::out_of_range("parameter drift variance", v, ">= 0"));
+        }
         let th = self.x[2];
         let (s, c) = th.sin_cos();
         let (dx, dy) = (u.x_m, u.y_m);
@@ -218,31 +334,92 @@ impl TrajectoryEkf {
         let f02 = -s * dx - c * dy;
         let f12 = c * dx - s * dy;
         let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+        // J = G·∂u/∂a (world frame), column i for parameter i.
+        let mut jw = [[0.0; 3]; MAX_PARAMS];
+        for (col, d) in jw.iter_mut().zip(du_dparams) {
+            *col = [c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]];
+        }
         let n = self.dim();
-        // Rows/cols 0 and 1 gain f·(row/col 2): in the lower triangle the cross blocks are
-        // columns 0, 1 and 2 below row 3 (contiguous); then the 3×3 block exactly.
+        let nv = self.nv;
+        // The vehicle block (pose and parameters), read before the cross blocks change.
+        let mut vb = [[0.0; 3 + MAX_PARAMS]; 3 + MAX_PARAMS];
+        for (r, row) in vb.iter_mut().enumerate().take(nv) {
+            for (k, v) in row.iter_mut().enumerate().take(nv) {
+                *v = self.sym(r, k);
+            }
+        }
+        // Rows/cols 0 and 1 gain f·(row/col 2), and rows/cols 0..3 gain J·(the parameters'
+        // rows/cols): in the lower triangle the cross blocks are columns 0..nv below row nv
+        // (contiguous); then the vehicle block exactly.
         {
-            // Columns 0, 1 and 2 of the column-major buffer, rows 3.. (at the CPU's level).
-            let (c01, rest) = self.p.as_mut_slice().split_at_mut(2 * n);
+            // Columns 0, 1 and 2 of the column-major buffer, rows nv.. (at the CPU's level).
+            let (c012, params_cols) = self.p.as_mut_slice().split_at_mut(3 * n);
+            let (c01, c2) = c012.split_at_mut(2 * n);
             let (c0, c1) = c01.split_at_mut(n);
-            let c2 = &rest[..n];
             crate::simd::dispatch_inline(
                 #[inline(always)]
                 || {
-                    for ((a, b), &p2) in c0[3..].iter_mut().zip(c1[3..].iter_mut()).zip(&c2[3..]) {
+                    for ((a, b), &p2) in c0[nv..].iter_mut().zip(c1[nv..].iter_mut()).zip(&c2[nv..]) {
                         *a += f02 * p2;
                         *b += f12 * p2;
+                    }
+                    for (i, j) in jw.iter().enumerate().take(m) {
+                        let pi = &params_cols[i * n + nv..(i + 1) * n];
+                        for (((a, b), cc), &v) in c0[nv..].iter_mut().zip(c1[nv..].iter_mut()).zip(c2[nv..].iter_mut()).zip(pi) {
+                            *a += j[0] * v;
+                            *b += j[1] * v;
+                            *cc += j[2] * v;
+                        }
                     }
                 },
             );
         }
-        let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
-        let pcc = Matrix3::from_fn(|r, k| self.sym(r, k));
-        let mut new_cc = f * pcc * f.transpose() + g * q * g.transpose();
-        new_cc = (new_cc + new_cc.transpose()) * 0.5;
-        for r in 0..3 {
-            for k in 0..3 {
-                self.p[(r, k)] = new_cc[(r, k)];
+        if m == 0 {
+            let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
+            let pcc = Matrix3::from_fn(|r, k| vb[r][k]);
+            let mut new_cc = f * pcc * f.transpose() + g * q * g.transpose();
+            new_cc = (new_cc + new_cc.transpose()) * 0.5;
+            for r in 0..3 {
+                for k in 0..3 {
+                    self.p[(r, k)] = new_cc[(r, k)];
+                }
+            }
+        } else {
+            // F_v = [[F, J], [0, I]] on the nv × nv vehicle block.
+            let mut fv = [[0.0; 3 + MAX_PARAMS]; 3 + MAX_PARAMS];
+            for (r, row) in fv.iter_mut().enumerate().take(nv) {
+                row[r] = 1.0;
+            }
+            fv[0][2] = f02;
+            fv[1][2] = f12;
+            for (i, j) in jw.iter().enumerate().take(m) {
+                for a in 0..3 {
+                    fv[a][3 + i] = j[a];
+                }
+            }
+            let gqg = g * q * g.transpose();
+            let mut fp = [[0.0; 3 + MAX_PARAMS]; 3 + MAX_PARAMS];
+            for r in 0..nv {
+                for k in 0..nv {
+                    fp[r][k] = (0..nv).map(|t| fv[r][t] * vb[t][k]).sum();
+                }
+            }
+            let mut out = [[0.0; 3 + MAX_PARAMS]; 3 + MAX_PARAMS];
+            for r in 0..nv {
+                for k in 0..nv {
+                    out[r][k] = (0..nv).map(|t| fp[r][t] * fv[k][t]).sum::<f64>();
+                    if r < 3 && k < 3 {
+                        out[r][k] += gqg[(r, k)];
+                    }
+                }
+                if r >= 3 {
+                    out[r][r] += params_noise[r - 3];
+                }
+            }
+            for r in 0..nv {
+                for k in 0..nv {
+                    self.p[(r, k)] = 0.5 * (out[r][k] + out[k][r]);
+                }
             }
         }
         self.x[0] += c * dx - s * dy;
@@ -291,7 +468,7 @@ impl TrajectoryEkf {
         check_psd3("frame registration covariance", &c)?;
         let c = (c + c.transpose()) * 0.5;
         let j = self.augment();
-        let o = 3 + 3 * j;
+        let o = self.offset(j);
         for r in 0..3 {
             for k in 0..3 {
                 self.p[(o + r, o + k)] += c[(r, k)];
@@ -303,7 +480,7 @@ impl TrajectoryEkf {
     /// The predicted measurement `frame_from_vehicle` of frame `j` and its Jacobians
     /// (w.r.t. the vehicle pose and w.r.t. the frame pose).
     fn h(&self, j: usize) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
-        let o = 3 + 3 * j;
+        let o = self.offset(j);
         let (xj, yj, tj) = (self.x[o], self.x[o + 1], self.x[o + 2]);
         let (s, c) = tj.sin_cos();
         let (ddx, ddy) = (self.x[0] - xj, self.x[1] - yj);
@@ -338,7 +515,7 @@ impl TrajectoryEkf {
     /// Reads only the four 3×3 blocks: O(1) in the number of frames.
     pub fn relative_pose(&self, j: usize) -> Result<(Pose2, [[f64; 3]; 3])> {
         self.check_frame(j)?;
-        let o = 3 + 3 * j;
+        let o = self.offset(j);
         let (z, hc, hj) = self.h(j);
         let pcc = mat3(&self.block(0, 0));
         let pcj = mat3(&self.block(0, o));
@@ -376,7 +553,7 @@ impl TrajectoryEkf {
     #[inline(always)]
     fn update_relative_kernel(&mut self, j: usize, nu: Vector3<f64>, (hc, hj): (Matrix3<f64>, Matrix3<f64>), rm: Matrix3<f64>) -> Result<UpdateOutcome> {
         let n = self.dim();
-        let o = 3 + 3 * j;
+        let o = self.offset(j);
         // PHᵀ (n×3) = P[:, c]·Hcᵀ + P[:, j]·Hjᵀ, built column by column. The vehicle's
         // columns 0..3 are stored whole below row 2 (rows 0..3 from the 3×3 block); the
         // frame's columns o..o+3 are stored from row o down, and above it as rows o..o+3
@@ -461,9 +638,7 @@ impl TrajectoryEkf {
             p1[i] = w1;
             p2[i] = w2;
         }
-        for i in (2..n).step_by(3) {
-            self.x[i] = wrap_angle(self.x[i]);
-        }
+        self.wrap_angles();
         // P ← P − W Wᵀ on the lower triangle.
         downdate_rank3_lower(self.p.as_mut_slice(), n, [&self.pht[0][..n], &self.pht[1][..n], &self.pht[2][..n]]);
         // A cheap health check on the diagonal (a full PD check is O(n³): `is_positive_definite`).
@@ -499,9 +674,7 @@ impl TrajectoryEkf {
         for (x, &v) in self.x.iter_mut().zip(&p2) {
             *x += v / s * nu;
         }
-        for i in (2..n).step_by(3) {
-            self.x[i] = wrap_angle(self.x[i]);
-        }
+        self.wrap_angles();
         let p = self.p.as_mut_slice();
         crate::simd::dispatch_inline(
             #[inline(always)]
@@ -577,7 +750,12 @@ mod tests {
 
     /// The dense 3 × n Jacobian of the relative pose of frame `j` (frame_from_vehicle) at `x`.
     fn dense_jacobian(x: &DVector<f64>, j: usize) -> DMatrix<f64> {
-        let o = 3 + 3 * j;
+        dense_jacobian_p(x, j, 0)
+    }
+
+    /// The same with `m` parameters after the vehicle pose (their columns are zero).
+    fn dense_jacobian_p(x: &DVector<f64>, j: usize, m: usize) -> DMatrix<f64> {
+        let o = 3 + m + 3 * j;
         let (s, c) = x[o + 2].sin_cos();
         let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
         let mut h = DMatrix::zeros(3, x.len());
@@ -598,11 +776,15 @@ mod tests {
 
     /// Dense textbook EKF step for comparison.
     fn dense_update(x: &DVector<f64>, p: &DMatrix<f64>, j: usize, z: Vector3<f64>, r: Matrix3<f64>) -> (DVector<f64>, DMatrix<f64>) {
-        let o = 3 + 3 * j;
+        dense_update_p(x, p, j, z, r, 0)
+    }
+
+    fn dense_update_p(x: &DVector<f64>, p: &DMatrix<f64>, j: usize, z: Vector3<f64>, r: Matrix3<f64>, m: usize) -> (DVector<f64>, DMatrix<f64>) {
+        let o = 3 + m + 3 * j;
         let (s, c) = x[o + 2].sin_cos();
         let (ddx, ddy) = (x[0] - x[o], x[1] - x[o + 1]);
         let zh = Vector3::new(c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(x[2] - x[o + 2]));
-        let h = dense_jacobian(x, j);
+        let h = dense_jacobian_p(x, j, m);
         let mut nu = z - zh;
         nu[2] = wrap_angle(nu[2]);
         let rr = DMatrix::from_fn(3, 3, |a, b| r[(a, b)]);
@@ -614,21 +796,198 @@ mod tests {
     }
 
     fn random_filter(rng: &mut Rng, k: usize) -> TrajectoryEkf {
-        let n = 3 + 3 * k;
+        random_filter_p(rng, k, 0)
+    }
+
+    /// A random filter with `k` frames and `m` parameters (all correlated).
+    fn random_filter_p(rng: &mut Rng, k: usize, m: usize) -> TrajectoryEkf {
+        let n = 3 + m + 3 * k;
         let g = DMatrix::from_fn(n, n, |_, _| rng.normal());
         let p = &g * g.transpose() * (0.01 / n as f64) + DMatrix::identity(n, n) * 1e-4;
         let mut x = vec![0.0; n];
         for j in 0..k {
-            x[3 + 3 * j] = j as f64;
-            x[4 + 3 * j] = 0.3 * (0.2 * j as f64).sin();
-            x[5 + 3 * j] = wrap_angle(0.02 * j as f64);
+            x[3 + m + 3 * j] = j as f64;
+            x[4 + m + 3 * j] = 0.3 * (0.2 * j as f64).sin();
+            x[5 + m + 3 * j] = wrap_angle(0.02 * j as f64);
+        }
+        for i in 0..m {
+            x[3 + i] = 1.0 + 0.01 * i as f64;
         }
         x[0] = k as f64 + 0.1;
         x[1] = 0.3 * (0.2 * k as f64).sin();
         x[2] = 0.02 * k as f64;
         let pr: Vec<f64> = (0..n * n).map(|i| p[(i / n, i % n)]).collect();
-        TrajectoryEkf::from_state(&x, &pr).unwrap()
+        TrajectoryEkf::from_state_with_params(&x, &pr, m).unwrap()
     }
+
+    /// With parameters, the prediction is the dense `F_v P F_vᵀ + Q` with the extended
+    /// Jacobian, the update the dense textbook one with zero parameter columns in `H`; the
+    /// frame accessors, `relative_pose` and `augment` see the shifted layout.
+    #[test]
+    fn parameters_predict_and_update_like_the_dense_textbook() {
+        let mut rng = Rng::new(77);
+        for m in 1..=MAX_PARAMS {
+            let mut f = random_filter_p(&mut rng, 7, m);
+            assert_eq!((f.num_params(), f.num_frames(), f.dim()), (m, 7, 3 + m + 21));
+            let (x0, p0) = (f.state().clone(), f.covariance().clone());
+            let n = x0.len();
+            let q = [[0.03f64.powi(2), 0.0004, 0.0], [0.0004, 0.02f64.powi(2), 0.0], [0.0, 0.0, 0.4f64.to_radians().powi(2)]];
+            let u = Pose2 { x_m: 1.7, y_m: -0.1, yaw_rad: 0.03 };
+            let jac: Vec<[f64; 3]> = (0..m).map(|i| [1.7 * (i + 1) as f64, -0.1 * (i + 1) as f64, 0.002 * i as f64]).collect();
+            let drift: Vec<f64> = (0..m).map(|i| 1e-6 * (i + 1) as f64).collect();
+            f.predict_with_params(u, q, &jac, &drift).unwrap();
+            let (s, c) = x0[2].sin_cos();
+            let gm = DMatrix::from_row_slice(3, 3, &[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
+            let mut fm = DMatrix::identity(n, n);
+            fm[(0, 2)] = -s * u.x_m - c * u.y_m;
+            fm[(1, 2)] = c * u.x_m - s * u.y_m;
+            for (i, d) in jac.iter().enumerate() {
+                let jw = &gm * DVector::from_column_slice(d);
+                for a in 0..3 {
+                    fm[(a, 3 + i)] = jw[a];
+                }
+            }
+            let qm = DMatrix::from_fn(3, 3, |r, k| q[r][k]);
+            let mut pd = &fm * &p0 * fm.transpose();
+            let gqg = &gm * qm * gm.transpose();
+            for r in 0..3 {
+                for k in 0..3 {
+                    pd[(r, k)] += gqg[(r, k)];
+                }
+            }
+            for i in 0..m {
+                pd[(3 + i, 3 + i)] += drift[i];
+            }
+            assert!((f.covariance() - &pd).abs().max() < 1e-14, "m {m}: predict");
+            assert!((f.state()[0] - (x0[0] + c * u.x_m - s * u.y_m)).abs() < 1e-14);
+            assert_eq!(&f.state().as_slice()[3..3 + m], &x0.as_slice()[3..3 + m], "the prediction moves no parameter");
+            // The update through a frame: every parameter moves by its gain.
+            let (x1, p1) = (f.state().clone(), f.covariance().clone());
+            let r = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.5f64.to_radians().powi(2)));
+            let zh = f.predicted_measurement(4).unwrap();
+            let z = Vector3::new(zh.x_m + 0.05, zh.y_m - 0.02, zh.yaw_rad + 0.003);
+            assert!(f.update_relative(4, Pose2 { x_m: z[0], y_m: z[1], yaw_rad: z[2] }, diag3(0.01, 0.01, r[(2, 2)])).unwrap().accepted);
+            let (xd, pdd) = dense_update_p(&x1, &p1, 4, z, r, m);
+            assert!((f.state() - &xd).abs().max() < 1e-12, "m {m}: update state");
+            assert!((f.covariance() - &pdd).abs().max() < 1e-12, "m {m}: update covariance");
+            assert!(f.params().iter().zip(&x1.as_slice()[3..3 + m]).all(|(a, b)| a != b));
+            // Accessors on the shifted layout.
+            let o = 3 + m + 3 * 4;
+            let fp = f.frame_pose(4).unwrap();
+            assert_eq!([fp.x_m, fp.y_m, fp.yaw_rad], [f.state()[o], f.state()[o + 1], f.state()[o + 2]]);
+            let (_, sr) = f.relative_pose(4).unwrap();
+            let h = dense_jacobian_p(f.state(), 4, m);
+            let sd = &h * f.covariance() * h.transpose();
+            assert!((0..9).all(|i| (sr[i / 3][i % 3] - sd[(i / 3, i % 3)]).abs() < 1e-15));
+            let pc = f.params_covariance();
+            assert!((0..m * m).all(|i| pc[i] == f.covariance()[(3 + i / m, 3 + i % m)]));
+            let j = f.augment();
+            assert_eq!(j, 7);
+            let full = f.covariance();
+            for r in 0..f.dim() {
+                for k in 0..3 {
+                    assert_eq!(full[(3 + m + 3 * j + k, r)], full[(k, r)], "m {m}: the new frame duplicates the vehicle pose");
+                }
+            }
+            // A heading update leaves every yaw wrapped, no parameter "wrapped".
+            f.update_heading(f.vehicle_pose().yaw_rad + 0.01, 1e-4).unwrap();
+            assert!(f.params().iter().all(|v| (v - 1.0).abs() < 0.5));
+        }
+    }
+
+    #[test]
+    fn bad_parameter_inputs_are_errors() {
+        let c = diag3(0.1, 0.1, 0.01);
+        assert!(TrajectoryEkf::with_params(Pose2::identity(), c, &[1.0; 4], &[0.0; 16]).is_err());
+        assert!(TrajectoryEkf::with_params(Pose2::identity(), c, &[1.0], &[0.0; 4]).is_err());
+        assert!(TrajectoryEkf::with_params(Pose2::identity(), c, &[1.0], &[-1.0]).is_err());
+        assert!(TrajectoryEkf::with_params(Pose2::identity(), c, &[f64::NAN], &[1.0]).is_err());
+        assert!(TrajectoryEkf::with_params(Pose2::identity(), c, &[1.0, 2.0], &[1.0, 0.5, 0.4, 1.0]).is_err(), "asymmetric");
+        let mut f = TrajectoryEkf::with_params(Pose2::identity(), c, &[1.0], &[1e-4]).unwrap();
+        let u = Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: 0.0 };
+        assert!(f.predict_with_params(u, c, &[], &[]).is_err(), "one Jacobian column per parameter");
+        assert!(f.predict_with_params(u, c, &[[1.0, 0.0, 0.0]], &[-1e-6]).is_err());
+        assert!(f.predict_with_params(u, c, &[[f64::INFINITY, 0.0, 0.0]], &[0.0]).is_err());
+        assert_eq!(f.dim(), 4, "a rejected prediction leaves the filter as it was");
+        assert_eq!(f.state().as_slice(), &[0.0, 0.0, 0.0, 1.0]);
+        // from_state: the layout must fit the parameter count.
+        assert!(TrajectoryEkf::from_state_with_params(&[0.0; 6], &[0.0; 36], 1).is_err());
+        assert!(TrajectoryEkf::from_state_with_params(&[0.0; 7], &[0.0; 49], 4).is_err());
+        assert_eq!(TrajectoryEkf::from_state_with_params(&[0.0; 7], &[0.0; 49], 1).unwrap().num_frames(), 1);
+    }
+
+    /// An odometer with a constant scale error, estimated as a parameter: driving a square
+    /// loop with landmark frames every 10 m and matches to the two newest frames, then 80 m
+    /// with no match (open field), the scale is learnt and the filter is consistent at the end
+    /// (Monte-Carlo NEES of the vehicle pose and of the scale inside their 95 % bounds). The
+    /// same drive with the scale error taken as 2 % white noise in every increment is not: the
+    /// error it accumulates without matches grows with the distance, its σ with its root.
+    #[test]
+    fn a_constant_odometer_scale_is_estimated_consistently() {
+        let runs = 200;
+        let true_correction = 1.0 / 1.02; // measured distance = 1.02 × true
+        let (sig_odo, sig_z, sig_yaw) = (0.02, 0.05, 0.2f64.to_radians());
+        let mut nees_pose = 0.0;
+        let mut nees_scale = 0.0;
+        let mut nees_white = 0.0;
+        let mut rng = Rng::new(2026);
+        for _ in 0..runs {
+            let c0 = diag3(1e-8, 1e-8, 1e-10);
+            let mut f = TrajectoryEkf::with_params(Pose2::identity(), c0, &[1.0], &[0.03f64.powi(2)]).unwrap();
+            let mut w = TrajectoryEkf::new(Pose2::identity(), c0).unwrap();
+            let mut truth = Pose2::identity();
+            let mut frames_true = Vec::new();
+            let mut travelled = 0.0;
+            for step in 0..160 {
+                // 2 m per step; a 90° turn every 40 steps.
+                let turn = if step % 40 == 39 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+                let d_true = 2.0;
+                let d_meas = d_true / true_correction + rng.gaussian(0.0, sig_odo);
+                let yaw_meas = turn + rng.gaussian(0.0, sig_yaw);
+                truth = truth.compose(&Pose2 { x_m: d_true, y_m: 0.0, yaw_rad: turn });
+                let q = diag3(sig_odo.powi(2), 1e-6, sig_yaw.powi(2));
+                let k = f.params()[0];
+                f.predict_with_params(Pose2 { x_m: k * d_meas, y_m: 0.0, yaw_rad: yaw_meas }, diag3(k * k * sig_odo.powi(2), 1e-6, sig_yaw.powi(2)), &[[d_meas, 0.0, 0.0]], &[0.0]).unwrap();
+                // The white-noise model: a 2 % σ per increment on top.
+                w.predict(Pose2 { x_m: d_meas, y_m: 0.0, yaw_rad: yaw_meas }, [[q[0][0] + (0.02 * d_meas).powi(2), 0.0, 0.0], q[1], q[2]]).unwrap();
+                travelled += d_true;
+                if frames_true.is_empty() || (travelled >= 10.0 && step < 120) {
+                    f.augment();
+                    w.augment();
+                    frames_true.push(truth);
+                    travelled = 0.0;
+                }
+                let kf = frames_true.len();
+                for j in kf.saturating_sub(2)..if step < 120 { kf } else { 0 } {
+                    let rel = frames_true[j].inverse().compose(&truth);
+                    let z = Pose2 { x_m: rel.x_m + rng.gaussian(0.0, sig_z), y_m: rel.y_m + rng.gaussian(0.0, sig_z), yaw_rad: rel.yaw_rad + rng.gaussian(0.0, 0.003) };
+                    let r = diag3(sig_z.powi(2), sig_z.powi(2), 0.003f64.powi(2));
+                    f.update_relative(j, z, r).unwrap();
+                    w.update_relative(j, z, r).unwrap();
+                }
+            }
+            let e = |p: Pose2| Vector3::new(p.x_m - truth.x_m, p.y_m - truth.y_m, wrap_angle(p.yaw_rad - truth.yaw_rad));
+            let nees = |ev: Vector3<f64>, c: [[f64; 3]; 3]| ev.dot(&(mat3(&c).try_inverse().unwrap() * ev));
+            let ef = e(f.vehicle_pose());
+            nees_pose += nees(ef, f.vehicle_covariance());
+            nees_white += nees(e(w.vehicle_pose()), w.vehicle_covariance());
+            nees_scale += (f.params()[0] - true_correction).powi(2) / f.params_covariance()[0];
+        }
+        let (mean_pose, mean_scale, mean_white) = (nees_pose / runs as f64, nees_scale / runs as f64, nees_white / runs as f64);
+        // 95 % bounds of the mean of `runs` χ²_d values: χ²_{d·runs} quantiles / runs,
+        // by the Wilson–Hilferty approximation.
+        let bounds = |d: f64| {
+            let k = d * runs as f64;
+            let q = |z: f64| k * (1.0 - 2.0 / (9.0 * k) + z * (2.0 / (9.0 * k)).sqrt()).powi(3) / runs as f64;
+            (q(-1.96), q(1.96))
+        };
+        let (lo3, hi3) = bounds(3.0);
+        let (lo1, hi1) = bounds(1.0);
+        assert!((lo3..=hi3).contains(&mean_pose), "pose NEES {mean_pose} outside [{lo3}, {hi3}]");
+        assert!((lo1..=hi1).contains(&mean_scale), "scale NEES {mean_scale} outside [{lo1}, {hi1}]");
+        assert!(mean_white > 3.0 * hi3, "the white-noise model should be overconfident here: NEES {mean_white}");
+    }
+
 
     /// The blocked lower-triangle downdate against the per-cell formula, bit for bit, for
     /// every n mod 4; the strict upper triangle is left as it was.

@@ -393,16 +393,32 @@ pub struct PyTrajectoryEkf {
 
 #[pymethods]
 impl PyTrajectoryEkf {
-    /// A filter with no frames, the vehicle at `pose` (x_m, y_m, yaw_rad) with 3×3 `covariance`.
+    /// A filter with no frames, the vehicle at `pose` (x_m, y_m, yaw_rad) with 3×3 `covariance`;
+    /// with `params` (m ≤ 3 floats) and `params_covariance` ((m, m) float64), the state also
+    /// carries m motion-model parameters after the pose (see `predict`).
     #[new]
-    fn new(pose: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>) -> PyResult<Self> {
+    #[pyo3(signature = (pose, covariance, params=None, params_covariance=None))]
+    fn new(pose: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>, params: Option<Vec<f64>>, params_covariance: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
         let p = pose_arg(pose, "pose")?;
         let c = mat3_arg(covariance, "covariance")?;
-        Ok(Self { inner: TrajectoryEkf::new(p, c).py()? })
+        match (params, params_covariance) {
+            (None, None) => Ok(Self { inner: TrajectoryEkf::new(p, c).py()? }),
+            (Some(a), Some(pc)) => {
+                let pc = array2::<f64>(pc, "params_covariance", "float64")?;
+                let m = a.len();
+                if pc.shape() != [m, m] {
+                    return Err(PyValueError::new_err(format!("params_covariance must have shape ({m}, {m}) for {m} params, got {:?}", pc.shape())));
+                }
+                Ok(Self { inner: TrajectoryEkf::with_params(p, c, &a, pc.as_slice()?).py()? })
+            }
+            _ => Err(PyValueError::new_err("params and params_covariance go together: give both or neither")),
+        }
     }
-    /// A filter from a full state (n,) and covariance (n, n), float64.
+    /// A filter from a full state (n,) and covariance (n, n), float64, with `num_params`
+    /// motion-model parameters after the vehicle pose (n = 3 + num_params + 3k).
     #[staticmethod]
-    fn from_state(state: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>) -> PyResult<Self> {
+    #[pyo3(signature = (state, covariance, num_params=0))]
+    fn from_state(state: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>, num_params: usize) -> PyResult<Self> {
         let x: Vec<f64> = match state.cast::<PyArray1<f64>>() {
             Ok(a) => a.readonly().as_slice()?.to_vec(),
             Err(_) => return Err(PyTypeError::new_err("state must be a 1-D float64 numpy array")),
@@ -412,7 +428,24 @@ impl PyTrajectoryEkf {
         if p.shape() != [n, n] {
             return Err(PyValueError::new_err(format!("covariance must have shape ({n}, {n}), got {:?}", p.shape())));
         }
-        Ok(Self { inner: TrajectoryEkf::from_state(&x, p.as_slice()?).py()? })
+        Ok(Self { inner: TrajectoryEkf::from_state_with_params(&x, p.as_slice()?, num_params).py()? })
+    }
+    /// Number of motion-model parameters m.
+    #[getter]
+    fn num_params(&self) -> usize {
+        self.inner.num_params()
+    }
+    /// The parameters' estimate (m,).
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.params().to_vec().into_pyarray(py)
+    }
+    /// The parameters' covariance (m, m).
+    #[getter]
+    fn params_covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let m = self.inner.num_params();
+        let a = Array2::from_shape_vec((m, m), self.inner.params_covariance()).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(a.into_pyarray(py))
     }
     #[getter]
     fn dim(&self) -> usize {
@@ -471,10 +504,30 @@ impl PyTrajectoryEkf {
         Ok(((z.x_m, z.y_m, z.yaw_rad), mat3_out(py, &s)))
     }
     /// Predict with a vehicle-frame increment (dx_m, dy_m, dyaw_rad) and its 3×3 covariance.
-    fn predict(&mut self, increment: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>) -> PyResult<()> {
+    /// With parameters: the increment is the motion model at the current `params`,
+    /// `params_jacobian` ((m, 3) float64) row i its derivative w.r.t. parameter i, and
+    /// `params_drift` (m floats ≥ 0) each parameter's random-walk variance over the increment.
+    #[pyo3(signature = (increment, covariance, params_jacobian=None, params_drift=None))]
+    fn predict(&mut self, increment: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>, params_jacobian: Option<&Bound<'_, PyAny>>, params_drift: Option<Vec<f64>>) -> PyResult<()> {
         let u = pose_arg(increment, "increment")?;
         let q = mat3_arg(covariance, "covariance")?;
-        self.inner.predict(u, q).py()
+        if params_jacobian.is_none() && params_drift.is_none() {
+            return self.inner.predict(u, q).py();
+        }
+        let m = self.inner.num_params();
+        let jac: Vec<[f64; 3]> = match params_jacobian {
+            None => vec![[0.0; 3]; m],
+            Some(j) => {
+                let a = array2::<f64>(j, "params_jacobian", "float64")?;
+                if a.shape() != [m, 3] {
+                    return Err(PyValueError::new_err(format!("params_jacobian must have shape ({m}, 3) for {m} params, got {:?}", a.shape())));
+                }
+                let v = a.as_array();
+                (0..m).map(|i| [v[[i, 0]], v[[i, 1]], v[[i, 2]]]).collect()
+            }
+        };
+        let drift = params_drift.unwrap_or_else(|| vec![0.0; m]);
+        self.inner.predict_with_params(u, q, &jac, &drift).py()
     }
     /// Adds a landmark frame at the current pose; returns its index. With
     /// `registration_covariance` (3×3), that covariance is added to the new frame's own block

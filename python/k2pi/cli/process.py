@@ -19,7 +19,8 @@ even when the run stops early on bad data, so the folder is always complete and 
 - ``report.json``: metrics (ATE/RPE/KITTI of the causal SLAM estimate, of the smoothed one
   under ``metrics.smoothed``, and of dead reckoning; the NEES of the causal filter's
   covariance; end-point error) when a ground truth exists, per-stage timings, counts and the log of everything
-  skipped and why, the configuration used;
+  skipped and why, the odometer scale the filter learnt (``odometer_scale``, null when
+  ``ekf.estimate_odometer_scale`` is off), the configuration used;
 - ``steps.jsonl``: every revolution's result (pose, covariance, dead reckoning, true pose,
   match records), one JSON line each, appended and flushed as the run goes
   (``k2pi.step_log``): the pipeline keeps only the last ``KEEP_RESULTS`` in memory, so a run
@@ -398,6 +399,7 @@ def write_outputs(
         "skipped": _skipped_summary(slam, arrays),
         "events": slam.events[:500],
         "metrics": metrics(slam, arrays),
+        "odometer_scale": slam.odometer_scale() if hasattr(slam, "odometer_scale") else None,
         "figure_error": fig_ok,
         "config": slam.config.to_dict(),
         "files": sorted(p.name for p in out.iterdir() if not p.name.endswith(".tmp")) + ["report.json"],
