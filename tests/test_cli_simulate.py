@@ -151,8 +151,12 @@ def test_a_burst_of_signals_while_stopping_still_leaves_a_complete_recording(tmp
         # the interpreter wherever it is — not what this test is about.
         end = time.monotonic() + 3.0
         while proc.poll() is None and time.monotonic() < end and not _closed(out):
+            # Two different signals back to back (one of a kind could merge with a pending
+            # one): on a loaded machine the sleep can outlast the whole close, and a burst of
+            # one signal would not test the later ones.
+            proc.send_signal(signal.SIGINT)
             proc.send_signal(signal.SIGINT if sent % 5 else signal.SIGTERM)
-            sent += 1
+            sent += 2
             time.sleep(0.002)
         _, stderr = proc.communicate(timeout=60)
     finally:

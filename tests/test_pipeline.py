@@ -282,9 +282,13 @@ def test_scans_waiting_to_be_integrated_follow_their_frame(anchored: bool) -> No
     before, valid0 = slam._integrated_image(v, psi, n)
     # A rigid correction T of every pose in the state (world_from_x ← T ∘ world_from_x).
     t = np.array([2.0, -1.0, math.radians(0.5)])
-    x = np.array(slam.ekf.state).reshape(-1, 3)
-    moved = compose(t[None, :], x).reshape(-1)
-    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance))
+    # (The motion-model parameters after the vehicle pose, the odometer's scale, stay.)
+    m = slam.ekf.num_params
+    state = np.array(slam.ekf.state)
+    poses = np.concatenate([state[:3], state[3 + m :]]).reshape(-1, 3)
+    moved_poses = compose(t[None, :], poses).reshape(-1)
+    moved = np.concatenate([moved_poses[:3], state[3 : 3 + m], moved_poses[3:]])
+    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance), num_params=m)
     after, valid1 = slam._integrated_image(compose(t, v), psi, n)
     both = np.isfinite(before) & np.isfinite(after)
     diff = np.abs(before[both] - after[both])
