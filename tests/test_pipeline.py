@@ -303,12 +303,13 @@ def test_scans_waiting_to_be_integrated_follow_their_frame(anchored: bool) -> No
 
 def test_the_odometer_scale_is_learnt_from_the_radar_matches() -> None:
     """park's odometer reads 1 % long (scenario ``odometer.scale_error`` 0.01, the truth
-    here): the filter's scale correction κ starts at 1 ± 3 % and, after 40 s of matches, is
-    within 3σ of 1/1.01 with σ below 1 %; with the estimate off the state has no parameter."""
+    here): with ``ekf.estimate_odometer_scale`` the filter's scale correction κ starts at
+    1 ± 3 % and, after 40 s of matches, is within 3σ of 1/1.01 with σ below 1 %; without it
+    (the default) the state has no parameter."""
     sim = k2pi.Simulator("park", seed=31)
     truth = 1.0 / (1.0 + 0.01)
-    slam = ScanSlam(sim.config)
-    off = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"estimate_odometer_scale": False}))
+    slam = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"estimate_odometer_scale": True}))
+    off = ScanSlam(sim.config)
     for rev in sim:
         if rev.t_s[0] >= 40.0:
             break

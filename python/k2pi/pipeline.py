@@ -154,12 +154,12 @@ class EkfStage:
     odometry_min_yaw_std_deg: float = 0.1  # floor added to the scan-to-scan match's yaw σ
     odometry_min_translation_std_m: float = 0.05  # floor added to its translation σ
     state_time: str = "mid"  # the filter's time in a revolution: "mid" (its middle) or "end" (last azimuth)
-    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it, when the scale is not estimated (it then covers the odometer's uncalibrated scale error); also the dead reckoning's
+    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it (it also covers the odometer's uncalibrated scale error); also the dead reckoning's
+    odometer_noise_m_per_sqrt_m: float = 0.0  # a random-walk part of that σ: this·√distance (added in variance)
     odometer_noise_m: float = 0.01  # σ floor of a distance increment (encoder ticks, timing)
-    estimate_odometer_scale: bool = True  # the odometer's scale correction is a state of the filter, learnt from the radar matches
+    estimate_odometer_scale: bool = False  # the odometer's scale correction as a state of the filter, learnt from the radar matches (docs/pipeline.md, "Session 8": measured no better on park, off by default)
     odometer_scale_std: float = 0.03  # prior σ of that correction (a wheel odometer's calibration, tyre radius and load: ±3 %)
     odometer_scale_drift_per_sqrt_m: float = 1e-4  # random walk of the correction (tyre pressure and wear): 0.3 % per km
-    odometer_noise_m_per_sqrt_m: float = 0.01  # white part of the odometer's error with the scale estimated: a random walk, σ = this·√distance
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
     yaw_increment_std_deg: float = 0.7  # compass-difference yaw increment per revolution
     initial_position_std_m: float = 0.01
@@ -1302,11 +1302,7 @@ class ScanSlam:
     def _motion_covariance(self, u: np.ndarray, dt: float, odo_silent: bool) -> np.ndarray:
         c = self.config.ekf
         d = float(math.hypot(u[0], u[1]))
-        if self.ekf is not None and self.ekf.num_params:
-            # The scale error is the filter's state; what is left is the odometer's random walk.
-            sd2 = c.odometer_noise_m_per_sqrt_m**2 * d + c.odometer_noise_m**2
-        else:
-            sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m**2
+        sd2 = (c.odometer_noise_frac * d) ** 2 + c.odometer_noise_m_per_sqrt_m**2 * d + c.odometer_noise_m**2
         sl2 = (c.lateral_noise_frac * d) ** 2 + (0.1 * c.odometer_noise_m) ** 2
         if odo_silent:
             # Coasting: the speed may have changed by up to ~1 m/s² since it was measured.
