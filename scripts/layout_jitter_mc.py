@@ -15,7 +15,10 @@ reference frame) accepted in every given seed, takes the error of the measured
   RMS of the standard errors (ratio ≈ 1) and |mean| > 3 SE on ≈ 1 % of the keys (t, M − 1 dof);
 - the intra-class correlation ICC(1) = (MSB − MSW) / (MSB + (M − 1)·MSW) of the one-way
   random-effects model e_ks = shared_k + own_ks: the share of the error variance that all seeds
-  have in common (0 for independent runs).
+  have in common (0 for independent runs);
+- the correlation of the per-key seed means with those of the first log set, on their common
+  keys: near 1 when the shared part is the same in both (then what differs between the two
+  sets, e.g. the layout, is not what the seeds share).
 
     python scripts/layout_jitter_mc.py --seeds 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 \\
         --logs fixed=/tmp/s8_fixed:park --logs jitter=/tmp/s8_jitter:park_jitter
@@ -59,6 +62,7 @@ def shared_error(errors: dict[tuple[int, int], dict[int, np.ndarray]], seeds: li
         return {"keys": len(keys), "seeds": m}
     e = np.array([[errors[k][s] for s in seeds] for k in keys])  # (K, M, 3)
     mean = e.mean(axis=1)  # (K, 3)
+    means = {k: mean[i] for i, k in enumerate(keys)}
     sd = e.std(axis=1, ddof=1)
     se = sd / math.sqrt(m)
     msb = m * mean.var(axis=0, ddof=1)
@@ -74,7 +78,17 @@ def shared_error(errors: dict[tuple[int, int], dict[int, np.ndarray]], seeds: li
         "beyond_3se": (np.abs(mean) > 3 * se).mean(axis=0),
         "icc": (msb - msw) / (msb + (m - 1) * msw),
         "rms_error": np.sqrt((e**2).mean(axis=(0, 1))),
+        "means": means,
     }
+
+
+def mean_correlation(a: dict[tuple[int, int], np.ndarray], b: dict[tuple[int, int], np.ndarray]) -> tuple[int, np.ndarray]:
+    """(common keys, per-axis correlation of two sets' per-key seed means)."""
+    keys = sorted(set(a) & set(b))
+    if len(keys) < 3:
+        return len(keys), np.full(3, math.nan)
+    x, y = np.array([a[k] for k in keys]), np.array([b[k] for k in keys])
+    return len(keys), np.array([np.corrcoef(x[:, i], y[:, i])[0, 1] for i in range(3)])
 
 
 def fmt(v: np.ndarray, spec: str = ".4f") -> str:
@@ -96,15 +110,17 @@ def main(argv: list[str] | None = None) -> int:
         stats = shared_error(load_errors(Path(folder), scenario, a.seeds, not a.all_matches), a.seeds)
         rows.append((label, stats))
     print(f"# shared scan-match error over seeds {a.seeds} ({len(a.seeds)} runs; {'all' if a.all_matches else 'accepted'} matches present in every run); per axis x (m) / y (m) / yaw (deg)")
-    print("| logs | keys | RMS error | RMS of the seed mean | RMS standard error | ratio | |seed mean|: 95th pct (max) | keys with seed mean > 3 SE | ICC (shared share of the variance) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| logs | keys | RMS error | RMS of the seed mean | RMS standard error | ratio | |seed mean|: 95th pct (max) | keys with seed mean > 3 SE | ICC (shared share of the variance) | corr. of the seed means with the first set (common keys) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for label, st in rows:
         if "rms_mean" not in st:
-            print(f"| {label} | {st['keys']} | | | | | | | |")
+            print(f"| {label} | {st['keys']} | | | | | | | | |")
             continue
+        first = rows[0][1]
+        nc, corr = mean_correlation(first["means"], st["means"]) if "means" in first else (0, np.full(3, math.nan))
         print(
             f"| {label} | {st['keys']} | {fmt(st['rms_error'])} | {fmt(st['rms_mean'])} | {fmt(st['rms_se'])} | {fmt(st['rms_mean'] / st['rms_se'], '.2f')} | "
-            f"{' / '.join(f'{q:.3f} ({x:.3f})' for q, x in zip(st['p95_abs_mean'], st['max_abs_mean']))} | {fmt(100 * st['beyond_3se'], '.1f')} % | {fmt(st['icc'], '.3f')} |"
+            f"{' / '.join(f'{q:.3f} ({x:.3f})' for q, x in zip(st['p95_abs_mean'], st['max_abs_mean']))} | {fmt(100 * st['beyond_3se'], '.1f')} % | {fmt(st['icc'], '.3f')} | {fmt(corr, '.3f')} ({nc}) |"
         )
     return 0
 

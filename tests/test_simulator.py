@@ -525,3 +525,28 @@ def test_path_objects_are_accepted(tmp_path: Path) -> None:
     p = write(tmp_path, static_scenario(""))
     assert k2pi.Simulator(p).revolutions == 1
     assert k2pi.Simulator(str(p)).revolutions == 1
+
+
+def test_shared_error_statistics_of_layout_jitter_mc_against_a_known_shared_share() -> None:
+    # scripts/layout_jitter_mc.py on synthetic match errors e_ks = shared_k + own_ks with known
+    # variances: independent seeds give ICC ≈ 0 and RMS(seed mean) ≈ RMS(standard error);
+    # a shared part of variance 0.5·σ² gives ICC ≈ 1/3.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("layout_jitter_mc", Path(__file__).resolve().parents[1] / "scripts" / "layout_jitter_mc.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(3)
+    seeds, n_keys = list(range(16)), 2000
+    for shared_var, icc in ((0.0, 0.0), (0.5, 1 / 3)):
+        shared = rng.normal(0.0, math.sqrt(shared_var), (n_keys, 3))
+        errors = {(k, 0): {s: shared[k] + rng.normal(0.0, 1.0, 3) for s in seeds} for k in range(n_keys)}
+        errors[(n_keys, 0)] = {0: np.zeros(3)}  # a key missing in most seeds is left out
+        st = mod.shared_error(errors, seeds)
+        assert st["keys"] == n_keys
+        np.testing.assert_allclose(st["icc"], icc, atol=0.04)
+        ratio = st["rms_mean"] / st["rms_se"]
+        np.testing.assert_allclose(ratio, math.sqrt(1 + 16 * shared_var), rtol=0.06)
+    n, corr = mod.mean_correlation(st["means"], st["means"])
+    assert n == n_keys and np.allclose(corr, 1.0)

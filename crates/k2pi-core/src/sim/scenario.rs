@@ -173,8 +173,9 @@ pub struct FrontendSpec {
 /// ±`max_rotation_deg`, then a translation uniform in a disc of radius `max_offset_m`.
 /// The clutter (already random per seed), the movers (their paths are roads) and the
 /// vehicle's trajectory are not moved. Why: with a fixed layout every seed of a scenario
-/// shares the structural part of each scan-match error, so seeds are not independent
-/// Monte-Carlo runs of the filter; drawing the layout per seed makes them so.
+/// sees the same structures from the same poses, so seeds are not independent Monte-Carlo
+/// runs of the filter in that respect. (Measured in `park`: the layout is not what the
+/// seeds' match errors share; see docs/scenarios.md.)
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LayoutJitter {
     /// Radius of the disc the offset of each object's reference point is drawn in (m).
