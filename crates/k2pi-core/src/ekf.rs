@@ -161,7 +161,7 @@ impl TrajectoryEkf {
         }
         let n = x.len();
         let nv = 3 + num_params;
-        if n < nv || (n - nv) % 3 != 0 {
+        if n < nv || !(n - nv).is_multiple_of(3) {
             return Err(K2piError::shape("state", format!("{nv} + 3k values ({num_params} parameters)"), n.to_string()));
         }
         if p_row_major.len() != n * n {
@@ -416,10 +416,8 @@ impl TrajectoryEkf {
                     out[r][r] += params_noise[r - 3];
                 }
             }
-            for r in 0..nv {
-                for k in 0..nv {
-                    self.p[(r, k)] = 0.5 * (out[r][k] + out[k][r]);
-                }
+            for (r, k) in (0..nv).flat_map(|r| (0..nv).map(move |k| (r, k))) {
+                self.p[(r, k)] = 0.5 * (out[r][k] + out[k][r]);
             }
         }
         self.x[0] += c * dx - s * dy;
@@ -958,8 +956,8 @@ mod tests {
                     travelled = 0.0;
                 }
                 let kf = frames_true.len();
-                for j in kf.saturating_sub(2)..if step < 120 { kf } else { 0 } {
-                    let rel = frames_true[j].inverse().compose(&truth);
+                for (j, frame) in frames_true.iter().enumerate().skip(kf.saturating_sub(2)).take(if step < 120 { 2 } else { 0 }) {
+                    let rel = frame.inverse().compose(&truth);
                     let z = Pose2 { x_m: rel.x_m + rng.gaussian(0.0, sig_z), y_m: rel.y_m + rng.gaussian(0.0, sig_z), yaw_rad: rel.yaw_rad + rng.gaussian(0.0, 0.003) };
                     let r = diag3(sig_z.powi(2), sig_z.powi(2), 0.003f64.powi(2));
                     f.update_relative(j, z, r).unwrap();
