@@ -399,7 +399,7 @@ def write_outputs(
         "skipped": _skipped_summary(slam, arrays),
         "events": slam.events[:500],
         "metrics": metrics(slam, arrays),
-        "odometer_scale": slam.odometer_scale() if hasattr(slam, "odometer_scale") else None,
+        "odometer_scale": slam.odometer_scale(),
         "figure_error": fig_ok,
         "config": slam.config.to_dict(),
         "files": sorted(p.name for p in out.iterdir() if not p.name.endswith(".tmp")) + ["report.json"],
