@@ -374,6 +374,9 @@ impl TrajectoryEkf {
                 },
             );
         }
+        // Without parameters the 3×3 product is kept as it was: the general form below adds
+        // zero terms in another order, which changes last bits, and a park run is chaotic in
+        // its last bits (docs/pipeline.md, *Session 8*): every default run would differ.
         if m == 0 {
             let f = Matrix3::new(1.0, 0.0, f02, 0.0, 1.0, f12, 0.0, 0.0, 1.0);
             let pcc = Matrix3::from_fn(|r, k| vb[r][k]);
