@@ -157,7 +157,7 @@ class EkfStage:
     odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it (it also covers the odometer's uncalibrated scale error); also the dead reckoning's
     odometer_noise_m_per_sqrt_m: float = 0.0  # a random-walk part of that σ: this·√distance (added in variance)
     odometer_noise_m: float = 0.01  # σ floor of a distance increment (encoder ticks, timing)
-    estimate_odometer_scale: bool = False  # the odometer's scale correction as a state of the filter, learnt from the radar matches (docs/pipeline.md, "Session 8": measured no better on park, off by default)
+    estimate_odometer_scale: bool = False  # the odometer's scale correction as a state of the filter, learnt from the radar matches (docs/pipeline.md, "Session 8": measured no better on park, off by default); the 2 % odometer_noise_frac then no longer has a scale error to cover: pair it with odometer_noise_frac = 0 and the odometer's random walk in odometer_noise_m_per_sqrt_m
     odometer_scale_std: float = 0.03  # prior σ of that correction (a wheel odometer's calibration, tyre radius and load: ±3 %)
     odometer_scale_drift_per_sqrt_m: float = 1e-4  # random walk of the correction (tyre pressure and wear): 0.3 % per km
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
