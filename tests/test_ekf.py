@@ -186,3 +186,45 @@ def test_bad_motion_model_parameters_are_clear_errors() -> None:
     with pytest.raises(k2pi.InvalidInputError, match="state"):
         k2pi.TrajectoryEkf.from_state(np.zeros(6), np.eye(6), num_params=1)
     np.testing.assert_array_equal(f.state, [0.0, 0.0, 0.0, 1.0])
+
+
+def test_clone_and_combination_match_a_dense_numpy_reference() -> None:
+    """``clone_vehicle_into`` is x' = A x, P' = A P Aᵀ (frame j's rows select the vehicle);
+    ``augment_combination`` appends f = Σ J_i frame_i linearised: [[P, P Hᵀ], [H P, H P Hᵀ + Q]]."""
+    x0, p0, *_ = si.ekf_inputs(6)
+    n = len(x0)
+    f = k2pi.TrajectoryEkf.from_state(x0, p0)
+    f.clone_vehicle_into(2)
+    a = np.eye(n)
+    a[9:12, 9:12] = 0.0
+    a[9:12, 0:3] = np.eye(3)
+    assert _rel(f.state, a @ x0) < 1e-15 and _rel(f.covariance, a @ p0 @ a.T) < 1e-15
+    x1, p1 = f.state, f.covariance
+    rng = np.random.default_rng(12)
+    jac = rng.normal(size=(2, 3, 3)) * 0.5
+    q = np.diag([0.03**2, 0.02**2, 0.001**2])
+    j = f.augment_combination([2, 4], jac, (1.0, -2.0, 0.25), q)
+    assert j == 6 and f.num_frames == 7
+    h = np.zeros((3, n))
+    h[:, 9:12] += jac[0]
+    h[:, 15:18] += jac[1]
+    ref = np.block([[p1, p1 @ h.T], [h @ p1, h @ p1 @ h.T + q]])
+    assert _rel(f.covariance, ref) < 1e-12
+    np.testing.assert_allclose(f.state[:n], x1, rtol=0, atol=0)
+    assert f.frame_pose(6) == pytest.approx((1.0, -2.0, 0.25))
+
+
+def test_bad_clone_and_combination_input_is_a_clear_error() -> None:
+    f = k2pi.TrajectoryEkf((0.0, 0.0, 0.0), np.eye(3) * 0.01)
+    f.augment()
+    with pytest.raises(k2pi.K2piError, match="frame"):
+        f.clone_vehicle_into(1)
+    with pytest.raises(ValueError, match=r"shape \(1, 3, 3\)"):
+        f.augment_combination([0], np.zeros((2, 3, 3)), (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="float64"):
+        f.augment_combination([0], [[1, 0, 0]], (0.0, 0.0, 0.0))
+    with pytest.raises(k2pi.K2piError, match="at least one"):
+        f.augment_combination([], np.zeros((0, 3, 3)), (0.0, 0.0, 0.0))
+    with pytest.raises(k2pi.K2piError, match="semi-definite"):
+        f.augment_combination([0], np.eye(3)[None], (0.0, 0.0, 0.0), -np.eye(3))
+    assert f.num_frames == 1 and f.dim == 6

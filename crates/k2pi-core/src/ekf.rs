@@ -478,6 +478,102 @@ impl TrajectoryEkf {
         Ok(j)
     }
 
+    /// Frame `j` becomes a copy of the current vehicle pose (fully correlated with it, like a
+    /// frame just made by [`Self::augment`]); what frame `j` held before is marginalised out.
+    /// This is stochastic cloning with a reused slot: a caller that keeps the poses of the
+    /// last few scans in the state (to say later how a stored image made from them is
+    /// registered, [`Self::augment_combination`]) overwrites the oldest. O(n); the index
+    /// stays the same, so every other frame keeps its id.
+    pub fn clone_vehicle_into(&mut self, j: usize) -> Result<()> {
+        self.check_frame(j)?;
+        let n = self.dim();
+        let o = self.offset(j);
+        // Lower-triangle storage: entry (r, c) lives at (max, min). The vehicle rows (0..3)
+        // are read, frame j's rows and columns written; they never overlap.
+        for c in 0..n {
+            if (o..o + 3).contains(&c) {
+                continue;
+            }
+            for k in 0..3 {
+                let v = self.sym(k, c);
+                if c < o { self.p[(o + k, c)] = v } else { self.p[(c, o + k)] = v }
+            }
+        }
+        for a in 0..3 {
+            for b in 0..=a {
+                self.p[(o + a, o + b)] = self.sym(a, b);
+            }
+            self.x[o + a] = self.x[a];
+        }
+        Ok(())
+    }
+
+    /// Adds a frame whose true pose is a function `f` of existing frames, linearised: its
+    /// estimate is `pose` (the caller's `f` at the current estimates), its covariance
+    /// `Σ_i Σ_l J_i P_{j_i j_l} J_lᵀ + noise` and its cross-covariance with the rest of the
+    /// state `Σ_i J_i P_{j_i ·}`, where `parts = [(j_i, J_i = ∂f/∂frame_{j_i})]` (3×3 each,
+    /// world frame) and `noise` (3×3, PSD) is an error of its own, independent of everything.
+    /// Example: a stored image drawn from several scans, each at the estimate of its own
+    /// cloned pose, is registered to the mean of those poses, not to the pose of the last.
+    /// Returns the new frame's index. O(n · parts).
+    pub fn augment_combination(&mut self, parts: &[(usize, [[f64; 3]; 3])], pose: Pose2, noise: [[f64; 3]; 3]) -> Result<usize> {
+        if parts.is_empty() {
+            return Err(K2piError::invalid("parts", "at least one (frame, Jacobian) is needed"));
+        }
+        for (j, jac) in parts {
+            self.check_frame(*j)?;
+            check_finite_f64("Jacobian of the combination", jac.as_flattened())?;
+        }
+        check_finite_f64("pose of the combination", &[pose.x_m, pose.y_m, pose.yaw_rad])?;
+        let q = mat3(&noise);
+        check_psd3("combination noise covariance", &q)?;
+        let q = (q + q.transpose()) * 0.5;
+        let n = self.dim();
+        // Rows of H P (3 × n): Σ_i J_i P_{j_i, c}.
+        let mut hp = vec![[0.0f64; 3]; n];
+        for (j, jac) in parts {
+            let o = self.offset(*j);
+            for (c, row) in hp.iter_mut().enumerate() {
+                let col = [self.sym(o, c), self.sym(o + 1, c), self.sym(o + 2, c)];
+                for (k, v) in row.iter_mut().enumerate() {
+                    *v += jac[k][0] * col[0] + jac[k][1] * col[1] + jac[k][2] * col[2];
+                }
+            }
+        }
+        // H P Hᵀ = Σ_l (H P)_{·, j_l} J_lᵀ.
+        let mut hph = Matrix3::zeros();
+        for (j, jac) in parts {
+            let o = self.offset(*j);
+            let hp_j = Matrix3::from_fn(|r, c| hp[o + c][r]);
+            hph += hp_j * mat3(jac).transpose();
+        }
+        let pff = (hph + hph.transpose()) * 0.5 + q;
+        let m = n + 3;
+        let mut p = DMatrix::zeros(m, m);
+        p.view_mut((0, 0), (n, n)).copy_from(&self.p);
+        for (c, row) in hp.iter().enumerate() {
+            for k in 0..3 {
+                p[(n + k, c)] = row[k];
+            }
+        }
+        for a in 0..3 {
+            for b in 0..=a {
+                p[(n + a, n + b)] = pff[(a, b)];
+            }
+        }
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(K2piError::numerical("augment_combination", "the new covariance is not finite"));
+        }
+        self.p = p;
+        let mut x = DVector::zeros(m);
+        x.rows_mut(0, n).copy_from(&self.x);
+        x[n] = pose.x_m;
+        x[n + 1] = pose.y_m;
+        x[n + 2] = wrap_angle(pose.yaw_rad);
+        self.x = x;
+        Ok(self.num_frames() - 1)
+    }
+
     /// The predicted measurement `frame_from_vehicle` of frame `j` and its Jacobians
     /// (w.r.t. the vehicle pose and w.r.t. the frame pose).
     fn h(&self, j: usize) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
@@ -819,6 +915,112 @@ mod tests {
         x[2] = 0.02 * k as f64;
         let pr: Vec<f64> = (0..n * n).map(|i| p[(i / n, i % n)]).collect();
         TrajectoryEkf::from_state_with_params(&x, &pr, m).unwrap()
+    }
+
+    /// `clone_vehicle_into(j)` is the dense `x' = A x`, `P' = A P Aᵀ` with `A` the identity
+    /// whose frame-j rows select the vehicle pose (with and without parameters); the other
+    /// frames' indices and values do not move.
+    #[test]
+    fn clone_vehicle_into_is_the_dense_selection() {
+        let mut rng = Rng::new(909);
+        for m in [0usize, 2] {
+            let mut f = random_filter_p(&mut rng, 6, m);
+            let (x0, p0) = (f.state().clone(), f.covariance().clone());
+            let n = x0.len();
+            let j = 3;
+            f.clone_vehicle_into(j).unwrap();
+            let o = 3 + m + 3 * j;
+            let mut a = DMatrix::<f64>::identity(n, n);
+            for k in 0..3 {
+                a[(o + k, o + k)] = 0.0;
+                a[(o + k, k)] = 1.0;
+            }
+            let pd = &a * &p0 * a.transpose();
+            let xd = &a * &x0;
+            assert!((f.covariance() - &pd).abs().max() < 1e-15, "m {m}");
+            assert!((f.state() - &xd).abs().max() < 1e-15, "m {m}");
+            assert_eq!(f.num_frames(), 6);
+            assert_eq!(f.frame_pose(2).unwrap(), Pose2 { x_m: x0[3 + m + 6], y_m: x0[4 + m + 6], yaw_rad: x0[5 + m + 6] });
+            // The clone is the vehicle: their relative pose is the identity with zero covariance.
+            let (rel, cov) = f.relative_pose(j).unwrap();
+            assert!(rel.x_m.abs() + rel.y_m.abs() + rel.yaw_rad.abs() < 1e-15);
+            assert!(cov.as_flattened().iter().all(|v| v.abs() < 1e-15));
+        }
+        let mut f = random_filter(&mut rng, 2);
+        assert!(matches!(f.clone_vehicle_into(2), Err(K2piError::OutOfRange { .. })));
+    }
+
+    /// `augment_combination` is the dense `[[P, P Hᵀ], [H P, H P Hᵀ + Q]]` with `H` the
+    /// 3 × n matrix of the parts' Jacobians; the mean of clones made by `clone_vehicle_into`
+    /// right after one another is then the vehicle pose again (zero relative covariance).
+    #[test]
+    fn augment_combination_is_the_dense_linear_augmentation() {
+        let mut rng = Rng::new(4242);
+        for m in [0usize, 1] {
+            let mut f = random_filter_p(&mut rng, 5, m);
+            let (x0, p0) = (f.state().clone(), f.covariance().clone());
+            let n = x0.len();
+            let j1 = [[0.5, 0.0, -0.3], [0.0, 0.5, 1.2], [0.0, 0.0, 0.5]];
+            let j2 = [[0.25, 0.01, 0.7], [-0.02, 0.25, -0.4], [0.0, 0.0, 0.25]];
+            let j3 = [[0.25, 0.0, 0.1], [0.0, 0.25, 0.2], [0.0, 0.0, 0.25]];
+            let q = [[0.05f64.powi(2), 0.0, 0.0], [0.0, 0.04f64.powi(2), 0.0], [0.0, 0.0, 0.002f64.powi(2)]];
+            let pose = Pose2 { x_m: 3.2, y_m: -1.0, yaw_rad: 0.4 };
+            let parts = [(1usize, j1), (4usize, j2), (1usize, j3)];
+            let id = f.augment_combination(&parts, pose, q).unwrap();
+            assert_eq!(id, 5);
+            let mut h = DMatrix::<f64>::zeros(3, n);
+            for (j, jac) in parts {
+                for r in 0..3 {
+                    for c in 0..3 {
+                        h[(r, 3 + m + 3 * j + c)] += jac[r][c];
+                    }
+                }
+            }
+            let ph = &p0 * h.transpose();
+            let mut pd = DMatrix::<f64>::zeros(n + 3, n + 3);
+            pd.view_mut((0, 0), (n, n)).copy_from(&p0);
+            pd.view_mut((0, n), (n, 3)).copy_from(&ph);
+            pd.view_mut((n, 0), (3, n)).copy_from(&ph.transpose());
+            let hph = &h * &ph;
+            for r in 0..3 {
+                for c in 0..3 {
+                    pd[(n + r, n + c)] = hph[(r, c)] + q[r][c];
+                }
+            }
+            assert!((f.covariance() - &pd).abs().max() < 1e-15, "m {m}");
+            assert_eq!(f.frame_pose(5).unwrap(), pose);
+            assert!(f.is_positive_definite());
+        }
+        // Three clones of the vehicle, combined with weights 1/3: the vehicle pose again.
+        let mut f = random_filter(&mut rng, 3);
+        for j in 0..3 {
+            f.clone_vehicle_into(j).unwrap();
+        }
+        let third = [[1.0 / 3.0, 0.0, 0.0], [0.0, 1.0 / 3.0, 0.0], [0.0, 0.0, 1.0 / 3.0]];
+        let v = f.vehicle_pose();
+        let id = f.augment_combination(&[(0, third), (1, third), (2, third)], v, [[0.0; 3]; 3]).unwrap();
+        let (_, cov) = f.relative_pose(id).unwrap();
+        assert!(cov.as_flattened().iter().all(|c| c.abs() < 1e-15), "{cov:?}");
+    }
+
+    #[test]
+    fn augment_combination_rejects_bad_input_and_leaves_the_filter_unchanged() {
+        let mut rng = Rng::new(31);
+        let mut f = random_filter(&mut rng, 2);
+        let before = (f.state().clone(), f.covariance().clone());
+        let i3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let pose = Pose2 { x_m: 0.0, y_m: 0.0, yaw_rad: 0.0 };
+        let zero = [[0.0; 3]; 3];
+        assert!(f.augment_combination(&[], pose, zero).unwrap_err().to_string().contains("at least one"));
+        assert!(matches!(f.augment_combination(&[(2, i3)], pose, zero), Err(K2piError::OutOfRange { .. })));
+        let mut nan = i3;
+        nan[1][2] = f64::NAN;
+        assert!(f.augment_combination(&[(0, nan)], pose, zero).unwrap_err().to_string().contains("Jacobian"));
+        let bad = Pose2 { x_m: f64::INFINITY, ..pose };
+        assert!(f.augment_combination(&[(0, i3)], bad, zero).unwrap_err().to_string().contains("pose"));
+        let neg = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(f.augment_combination(&[(0, i3)], pose, neg).unwrap_err().to_string().contains("positive semi-definite"));
+        assert_eq!((f.state(), &f.covariance()), (&before.0, &before.1));
     }
 
     /// With parameters, the prediction is the dense `F_v P F_vᵀ + Q` with the extended

@@ -542,6 +542,35 @@ impl PyTrajectoryEkf {
             }
         }
     }
+    /// Frame `j` becomes a copy of the current vehicle pose (its old content marginalised):
+    /// stochastic cloning into a reused slot. The index stays valid.
+    fn clone_vehicle_into(&mut self, j: usize) -> PyResult<()> {
+        self.inner.clone_vehicle_into(j).py()
+    }
+    /// Adds a frame whose true pose is a linearised function of existing frames: `frames`
+    /// (k,) their indices, `jacobians` (k, 3, 3) float64 ∂f/∂frame, `pose` the estimate,
+    /// `noise_covariance` (3×3, PSD, default 0) an independent error of its own. Returns its index.
+    #[pyo3(signature = (frames, jacobians, pose, noise_covariance=None))]
+    fn augment_combination(&mut self, frames: Vec<usize>, jacobians: &Bound<'_, PyAny>, pose: &Bound<'_, PyAny>, noise_covariance: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+        let a = jacobians
+            .extract::<numpy::PyReadonlyArray3<'_, f64>>()
+            .map_err(|_| PyValueError::new_err("jacobians must be a float64 array of shape (k, 3, 3)"))?;
+        if a.shape() != [frames.len(), 3, 3] {
+            return Err(PyValueError::new_err(format!("jacobians must have shape ({}, 3, 3) for {} frames, got {:?}", frames.len(), frames.len(), a.shape())));
+        }
+        let v = a.as_array();
+        let parts: Vec<(usize, [[f64; 3]; 3])> = frames
+            .iter()
+            .enumerate()
+            .map(|(i, &j)| (j, [[v[[i, 0, 0]], v[[i, 0, 1]], v[[i, 0, 2]]], [v[[i, 1, 0]], v[[i, 1, 1]], v[[i, 1, 2]]], [v[[i, 2, 0]], v[[i, 2, 1]], v[[i, 2, 2]]]]))
+            .collect();
+        let p = pose_arg(pose, "pose")?;
+        let q = match noise_covariance {
+            None => [[0.0; 3]; 3],
+            Some(c) => mat3_arg(c, "noise_covariance")?,
+        };
+        self.inner.augment_combination(&parts, p, q).py()
+    }
     /// The predicted `frame_from_vehicle` of frame `j`.
     fn predicted_measurement(&self, j: usize) -> PyResult<(f64, f64, f64)> {
         let p = self.inner.predicted_measurement(j).py()?;
