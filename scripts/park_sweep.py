@@ -13,9 +13,11 @@ the simulator produced, beats included: ≈ 240 MB per park seed) and reuses it 
 (the simulation is ≈ 30 % of a run's CPU time); the pipeline sees the same data either way.
 ``--log DIR`` writes ``SCENARIO_seedN_matches.json``: every match attempted, with the error of
 the measured ``frame_from_vehicle`` against the true relative pose, its NEES against the
-reported covariance, PSR, the gate's d² and the decision; and ``SCENARIO_seedN_trajectory.npz``:
-the per-revolution poses, truth, covariances and the NEES series (plain and gauge-fixed) that
-``scripts/nees_monte_carlo.py`` averages over runs.
+reported covariance, PSR, the gate's d² and the decision, plus every landmark frame with the
+scans its stored image was drawn from (revolution and drawn pose: what
+``scripts/match_error_structure.py`` needs for the image offsets); and
+``SCENARIO_seedN_trajectory.npz``: the per-revolution poses, truth, covariances and the NEES
+series (plain and gauge-fixed) that ``scripts/nees_monte_carlo.py`` averages over runs.
 
 The metrics are those of ``k2pi demo``'s ``report.json`` (``k2pi.cli.process.metrics``).
 """
@@ -167,14 +169,14 @@ def nees_series(
     pose: np.ndarray, cov: np.ndarray, truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray, gauge_covariance: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """One run's per-revolution 3-DoF NEES, plain (world frame, reported covariance) and
-    gauge-fixed (relative to landmark frame 0, against the truth relative to the true pose at
-    frame 0's revolution; NaN up to and including that revolution and where the filter has no
+    gauge-fixed (relative to landmark frame 0 — the run's first, whatever its EKF index —
+    against the truth relative to the true pose at frame 0's revolution; NaN up to and including that revolution and where the filter has no
     relative pose): the values ``report.json``'s ``nees`` and ``nees_gauge_fixed`` count."""
     from k2pi.cli.process import gauge_truth_relative, pose_nees
 
     plain = pose_nees(pose, cov, truth)[0]
     gauge = np.full(len(pose), math.nan)
-    made = np.nonzero(new_frame == 0)[0]
+    made = np.nonzero(new_frame >= 0)[0]
     if len(made):
         i0 = int(made[0])
         k = np.all(np.isfinite(gauge_relative), axis=1) & (np.arange(len(pose)) > i0)
@@ -221,7 +223,14 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
     log = _match_log(slam)
     if log_dir:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
-        frames = [{"index": f.index, "revolution": f.revolution} for f in slam.frames]
+        frames = [
+            {
+                "index": f.index, "revolution": f.revolution,
+                "pose": None if f.pose_at_creation is None else [float(v) for v in f.pose_at_creation],
+                "scans": [{"revolution": int(r), "pose": [float(v) for v in q]} for r, q in zip(f.scan_revolutions, f.scan_poses if f.scan_poses is not None else [])],
+            }
+            for f in slam.frames
+        ]
         Path(log_dir, f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_matches.json").write_text(json.dumps({"frames": frames, "matches": log, "counts": slam.counts}))
         rs = [r for r in slam.results if r.true_pose is not None]
         nees_plain, nees_gauge = nees_series(

@@ -321,3 +321,73 @@ def test_the_odometer_scale_is_learnt_from_the_radar_matches() -> None:
     assert abs(sc["correction"] - truth) <= 3 * sc["correction_std"], sc
     assert abs(sc["reads_long_pct"] - 100 * (1 / sc["correction"] - 1)) < 1e-12
     assert off.odometer_scale() is None and off.ekf is not None and off.ekf.num_params == 0
+
+
+def _run_until(slam: ScanSlam, sim: k2pi.Simulator, t_stop_s: float) -> dict[int, np.ndarray]:
+    """Steps ``slam`` through ``sim`` up to ``t_stop_s``; returns the true pose by revolution."""
+    truth = {}
+    for rev in sim:
+        r = slam.step(rev)
+        if r.true_pose is not None:
+            truth[r.revolution] = np.array(r.true_pose)
+        if rev.t_s[-1] >= t_stop_s:
+            break
+    return truth
+
+
+def test_a_frame_records_the_scans_its_image_was_drawn_from() -> None:
+    """``LandmarkFrame.scan_revolutions`` / ``scan_poses`` / ``pose_at_creation`` are what the
+    stored image was made of: integrating the same scans at the recorded poses, in the image
+    frame of the recorded pose, gives the stored image again."""
+    sim = k2pi.Simulator("park", seed=5)
+    slam = ScanSlam(sim.config)
+    n = slam.config.imaging.integrate_scans
+    checked = 0
+    for rev in sim:
+        made = len(slam.frames)
+        slam.step(rev)
+        if len(slam.frames) > made and len(slam._scans) >= 2:
+            f = slam.frames[-1]
+            k = len(f.scan_revolutions)
+            assert 1 <= k <= n and f.scan_revolutions[-1] == f.revolution
+            assert list(f.scan_revolutions) == sorted(f.scan_revolutions) and f.scan_poses.shape == (k, 3)
+            scans = [s.moved(q) for s, q in zip(list(slam._scans)[-k:], f.scan_poses)]
+            i_from_world = compose(np.array([0.0, 0.0, f.psi_rad]), inverse(f.pose_at_creation))
+            again, _ = slam._image_stage_plan().integrate(scans, i_from_world)
+            np.testing.assert_array_equal(np.isfinite(again), np.isfinite(f.image))
+            assert float(np.nanmax(np.abs(again - f.image))) < 1e-4
+            checked += 1
+        if checked >= 3:
+            break
+    assert checked == 3
+
+
+def test_cloned_scan_poses_keep_one_slot_per_scan_and_move_with_the_state() -> None:
+    """``frames.clone_scan_poses``: the EKF holds one clone per scan of the integration window
+    besides the landmark frames (slots reused, every index stable), and an image drawn at the
+    clones' estimates moves rigidly with the state (a loop closure moves the clones through
+    their correlation, like the anchored scans)."""
+    cfg = PipelineConfig().with_overrides(frames={"clone_scan_poses": True})
+    sim = k2pi.Simulator("park", seed=3)
+    slam = ScanSlam(sim.config, cfg)
+    n = cfg.imaging.integrate_scans
+    _run_until(slam, sim, 20.0)
+    assert slam.ekf is not None and len(slam.frames) >= 2
+    slots = [c[0] for c in slam._scan_clones if c is not None]
+    assert len(slots) == n and len(set(slots)) == n
+    landmarks = {f.index for f in slam.frames}
+    assert not landmarks & set(slots)
+    assert slam.ekf.num_frames == len(slam.frames) + n
+    # The newest clone is the vehicle after its update: zero relative covariance.
+    _, cov = slam.ekf.relative_pose(slots[-1])
+    assert np.max(np.abs(cov)) < 1e-12
+    v = np.array(slam.ekf.vehicle_pose)
+    before, valid0 = slam._integrated_image(v, float(v[2]), n)
+    t = np.array([2.0, -1.0, math.radians(0.5)])
+    state = np.array(slam.ekf.state)
+    moved = compose(t[None, :], state.reshape(-1, 3)).reshape(-1)
+    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance))
+    after, valid1 = slam._integrated_image(compose(t, v), float(v[2]), n)
+    both = np.isfinite(before) & np.isfinite(after)
+    assert valid1 == pytest.approx(valid0, abs=1e-3)
+    assert float(np.max(np.abs(before[both] - after[both]))) < 1e-2

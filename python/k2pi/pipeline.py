@@ -143,6 +143,7 @@ class FramesStage:
     require_match: bool = True  # only after a revolution whose match was accepted (or the first)
     registration_std_m: float = 0.05  # σ of the stored image's registration to its frame, per axis (shared by all matches against it)
     registration_yaw_std_deg: float = 0.3  # the same for its rotation
+    clone_scan_poses: bool = False  # keep the poses of the scans in the integration window in the EKF (stochastic clones): a stored image is drawn with its scans at their clones' estimates and its frame is their mean, correlated with the filter (measured: lower ATE, worse NEES; docs/pipeline.md, Session 9)
 
 
 @dataclass(frozen=True)
@@ -537,6 +538,11 @@ class LandmarkFrame:
     t_s: float
     revolution: int
     valid_fraction: float
+    # Where the stored image came from: the frame's estimate when it was made (the image's
+    # drawn origin), and the revolution and drawn world_from_radar of each scan in it.
+    pose_at_creation: np.ndarray | None = None
+    scan_revolutions: tuple[int, ...] = ()
+    scan_poses: np.ndarray | None = None
 
 
 @dataclass
@@ -626,6 +632,11 @@ class ScanSlam:
         self._scans: deque[ScanImage] = deque(maxlen=max(c.imaging.integrate_scans, c.imaging.match_scans))
         # Per scan in _scans: (landmark frame index, frame_from_radar) or None (imaging.anchor_scans).
         self._scan_anchors: deque[tuple[int, np.ndarray] | None] = deque(maxlen=self._scans.maxlen)
+        # Per scan in _scans with frames.clone_scan_poses: (EKF frame slot holding the scan's
+        # vehicle pose, vehicle_from_radar) or None; slots of scans that left are reused.
+        self._scan_clones: deque[tuple[int, np.ndarray] | None] = deque(maxlen=self._scans.maxlen)
+        self._free_clone_slots: list[int] = []
+        self._scan_revs: deque[int] = deque(maxlen=self._scans.maxlen)
         n_az = radar.azimuths_per_revolution
         self._plan = CartesianPlan(
             self.range_m, np.arange(n_az) * (2 * math.pi / n_az), c.imaging.width_px, c.imaging.cell_m,
@@ -929,6 +940,9 @@ class ScanSlam:
             self._event("recording_gap", index, t_end, f"{gap:.2f} s of data missing before this revolution: prediction with inflated covariance")
             self._scans.clear()
             self._scan_anchors.clear()
+            self._free_clone_slots.extend(c[0] for c in self._scan_clones if c is not None)
+            self._scan_clones.clear()
+            self._scan_revs.clear()
             self._prev_image = None
             gap_s = gap
 
@@ -1023,6 +1037,10 @@ class ScanSlam:
             self._scans.append(scan)
             img_ref = dr_end
         self._scan_anchors.append(None)
+        if len(self._scan_clones) == self._scan_clones.maxlen and self._scan_clones[0] is not None:
+            self._free_clone_slots.append(self._scan_clones[0][0])
+        self._scan_clones.append(None)
+        self._scan_revs.append(index)
         psi_k = float(x_prior[2])
         image, valid = self._integrated_image(img_ref, psi_k, c.imaging.match_scans)
         self._last_image, self._last_psi = image, psi_k
@@ -1062,17 +1080,25 @@ class ScanSlam:
                 # frame after the closure registered 0.5-1.9 m off on park seeds 0-3).
                 a = self.frames[-1].index
                 self._scan_anchors[-1] = (a, compose(inverse(np.array(self.ekf.frame_pose(a))), np.array(self._scans[-1].world_from_radar)))
+            if c.frames.clone_scan_poses:
+                slot = self._clone_vehicle(self._free_clone_slots.pop() if self._free_clone_slots else None)
+                self._scan_clones[-1] = (slot, compose(inverse(x_post), np.array(self._scans[-1].world_from_radar)))
 
         # 6. landmark frames
         new_frame = None
         if self._needs_frame() and (not c.frames.require_match or accepted or not self.frames or not matches):
             try:
                 stored, psi_j = image, psi_k
+                placed: list[tuple[int, np.ndarray]] = []
                 if c.imaging.integrate_scans != c.imaging.match_scans or c.imaging.register_with_estimate:
                     psi_j = float(x_post[2]) if c.imaging.register_with_estimate else psi_k
-                    stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans)
+                    stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans, placed)
                 fc = c.frames
-                if fc.registration_std_m > 0 or fc.registration_yaw_std_deg > 0:
+                clones = [cl for cl in list(self._scan_clones)[-c.imaging.integrate_scans:] if cl is not None]
+                if fc.clone_scan_poses and clones:
+                    reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
+                    j = self._augment_from_clones([cl[0] for cl in clones], x_post, reg)
+                elif fc.registration_std_m > 0 or fc.registration_yaw_std_deg > 0:
                     # The stored image is integrated over several scans placed at the filter's
                     # poses: its registration to the frame has an error of its own, shared by
                     # every later match against it (measured on park seed 0: ≈ 0.35° per frame).
@@ -1080,7 +1106,14 @@ class ScanSlam:
                     j = self.ekf.augment(reg)
                 else:
                     j = self.ekf.augment()
-                self.frames.append(LandmarkFrame(j, stored, psi_j, t_ref, index, valid))
+                if not placed:
+                    # The matched image was stored as it is: its scans are where they were drawn.
+                    n_m = c.imaging.match_scans
+                    placed = [(int(r), np.array(sc.world_from_radar)) for r, sc in zip(list(self._scan_revs)[-n_m:], list(self._scans)[-n_m:])]
+                self.frames.append(LandmarkFrame(
+                    j, stored, psi_j, t_ref, index, valid, pose_at_creation=np.array(self.ekf.frame_pose(j)),
+                    scan_revolutions=tuple(r for r, _ in placed), scan_poses=np.array([q for _, q in placed]),
+                ))
                 new_frame = j
             except K2piError as exc:
                 self._event("augment_failed", index, t_end, str(exc))
@@ -1106,7 +1139,8 @@ class ScanSlam:
         if self.frames:
             anchor = int(self.frames[-1].index)
             rel, rel_cov = relative_pose(self.ekf, anchor)
-            g_rel, g_cov = (rel, rel_cov) if anchor == 0 else relative_pose(self.ekf, 0)
+            g0 = int(self.frames[0].index)
+            g_rel, g_cov = (rel, rel_cov) if anchor == g0 else relative_pose(self.ekf, g0)
         r = StepResult(
             revolution=index,
             t_s=t_s,
@@ -1405,18 +1439,49 @@ class ScanSlam:
         at the border, as OpenCV's ``BORDER_CONSTANT``)."""
         return warp_rigid(np.ascontiguousarray(img, dtype=np.float32), self.config.imaging.cell_m, np.asarray(b_from_a, dtype=np.float64))
 
-    def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
+    def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int, placed: list[tuple[int, np.ndarray]] | None = None) -> tuple[np.ndarray, float]:
         """The north-up (by ``psi_k``) integrated image in the image frame ``I_k`` from the
         last ``n_scans`` scans (each warped from its own frame by dead reckoning), averaged
         in linear power, high-passed and floored (Rust, ``ImageStage.integrate``); returns it
-        (dB, NaN = empty) and its valid-cell fraction."""
+        (dB, NaN = empty) and its valid-cell fraction. ``placed``, if given, receives each
+        scan's (revolution, world_from_radar where it was drawn)."""
         i_from_world = compose(np.array([0.0, 0.0, psi_k]), inverse(dr_end))
         scans = list(self._scans)[-n_scans:]
         anchors = list(self._scan_anchors)[-n_scans:]
         if self.ekf is not None and len(anchors) == len(scans):
             # Anchored scans at their frame's current estimate (imaging.anchor_scans).
             scans = [s if a is None else s.moved(compose(np.array(self.ekf.frame_pose(a[0])), a[1])) for s, a in zip(scans, anchors)]
+        clones = list(self._scan_clones)[-n_scans:]
+        if self.ekf is not None and len(clones) == len(scans):
+            # Cloned scans at their clone's current estimate (frames.clone_scan_poses).
+            scans = [s if cl is None else s.moved(compose(np.array(self.ekf.frame_pose(cl[0])), cl[1])) for s, cl in zip(scans, clones)]
+        if placed is not None:
+            revs = list(self._scan_revs)[-n_scans:]
+            placed.extend((int(r), np.array(s.world_from_radar)) for r, s in zip(revs, scans))
         return self._image_stage_plan().integrate(scans, i_from_world)
+
+    def _clone_vehicle(self, slot: int | None) -> int:
+        """The current vehicle pose cloned into EKF frame ``slot`` (its old content, a scan
+        that left the window, marginalised) or into a new frame; returns the slot."""
+        assert self.ekf is not None
+        if slot is None:
+            return int(self.ekf.augment())
+        self.ekf.clone_vehicle_into(slot)
+        return slot
+
+    def _augment_from_clones(self, slots: list[int], x_ref: np.ndarray, reg: np.ndarray) -> int:
+        """A new frame for an image drawn with each scan at its clone's estimate ``T̂_i``: the
+        image's origin is truly at ``mean_i(T_i ∘ C_i)``, ``C_i = T̂_i⁻¹ ∘ x_ref`` (so its
+        estimate is ``x_ref``), with ``∂/∂T_i = J_a(T̂_i, C_i) / n`` (the Jacobian of a
+        composition ``a ∘ b`` in ``a``) and ``reg`` an error of its own."""
+        assert self.ekf is not None
+        jac = np.zeros((len(slots), 3, 3))
+        for i, slot in enumerate(slots):
+            t = np.array(self.ekf.frame_pose(slot))
+            b = compose(inverse(t), x_ref)
+            cs, sn = math.cos(t[2]), math.sin(t[2])
+            jac[i] = np.array([[1.0, 0.0, -sn * b[0] - cs * b[1]], [0.0, 1.0, cs * b[0] - sn * b[1]], [0.0, 0.0, 1.0]]) / len(slots)
+        return int(self.ekf.augment_combination(slots, jac, tuple(float(v) for v in x_ref), reg))
 
     def _searcher(self, frame: LandmarkFrame) -> Any:
         s = self._searchers.get(frame.index)

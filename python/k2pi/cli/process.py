@@ -273,8 +273,10 @@ def gauge_truth_relative(gauge_truth: np.ndarray, truth: np.ndarray) -> np.ndarr
 def _gauge_fixed_nees(a: Any) -> dict[str, Any] | None:
     """:func:`gauge_fixed_nees_stats` over a run's columns (``StepArrays``): every pose after
     the revolution that made frame 0 (whose relative pose is the identity by construction),
-    with the truth; None without frame 0 or its truth."""
-    made = np.nonzero(a.new_frame == 0)[0]
+    with the truth; None without frame 0 or its truth. Frame 0 is the run's first landmark
+    frame, the first revolution with a ``new_frame`` (its EKF index is not 0 when scan clones,
+    ``frames.clone_scan_poses``, took the first slots)."""
+    made = np.nonzero(a.new_frame >= 0)[0]
     if len(made) == 0 or not a.has_truth[made[0]]:
         return None
     i0 = int(made[0])
