@@ -73,6 +73,11 @@ def _slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def _fit(x: np.ndarray, y: np.ndarray) -> dict[str, list[float]]:
+    """Per axis of (n, 3) arrays: the correlation of y with x and the slope of y on x."""
+    return {"corr": [_r(x[:, k], y[:, k]) for k in range(3)], "slope": [_slope(x[:, k], y[:, k]) for k in range(3)]}
+
+
 def _corr(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[float]:
     if len(pairs) < 3:
         return [math.nan] * 3
@@ -156,11 +161,7 @@ def prior_dependence(runs: list[dict[str, Any]]) -> dict[str, Any] | None:
         return None
     e = np.array([m["error"] for m in ms])
     p = np.array([m["predicted_error"] for m in ms])
-    return {
-        "n": len(ms),
-        "corr": [_r(e[:, k], p[:, k]) for k in range(3)],
-        "slope": [_slope(p[:, k], e[:, k]) for k in range(3)],
-    }
+    return {"n": len(ms), **_fit(p, e)}
 
 
 def prior_dependence_at_image_origin(runs: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -186,12 +187,7 @@ def prior_dependence_at_image_origin(runs: list[dict[str, Any]]) -> dict[str, An
     if len(e) < 3:
         return None
     ea, pa = np.array(e), np.array(p)
-    return {
-        "n": len(ea),
-        "corr": [_r(ea[:, k], pa[:, k]) for k in range(3)],
-        "slope": [_slope(pa[:, k], ea[:, k]) for k in range(3)],
-        "rms_error": np.sqrt((ea**2).mean(axis=0)).tolist(),
-    }
+    return {"n": len(ea), **_fit(pa, ea), "rms_error": np.sqrt((ea**2).mean(axis=0)).tolist()}
 
 
 def image_offset(frame: dict[str, Any], truth: dict[int, np.ndarray]) -> np.ndarray | None:
@@ -236,8 +232,7 @@ def offset_explains(runs: list[dict[str, Any]], min_matches: int = 3) -> dict[st
     p, m = np.array(pred), np.array(meas)
     return {
         "frames": len(p),
-        "corr": [_r(p[:, k], m[:, k]) for k in range(3)],
-        "slope": [_slope(p[:, k], m[:, k]) for k in range(3)],
+        **_fit(p, m),
         "rms_frame_mean_error": np.sqrt((m**2).mean(axis=0)).tolist(),
         "rms_predicted": np.sqrt((p**2).mean(axis=0)).tolist(),
         "rms_after": np.sqrt(((m - p) ** 2).mean(axis=0)).tolist(),

@@ -145,8 +145,8 @@ class Checked(ScanSlam):
         self.scan_pairs.append((out, ref))
         return out
 
-    def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int) -> tuple[np.ndarray, float]:
-        img, valid = super()._integrated_image(dr_end, psi_k, n_scans)
+    def _integrated_image(self, dr_end: np.ndarray, psi_k: float, n_scans: int, placed: list[Any] | None = None) -> tuple[np.ndarray, float]:
+        img, valid = super()._integrated_image(dr_end, psi_k, n_scans, placed)
         # The pipeline re-registers scans (ScanImage.moved): look the reference up by content
         # and place it where the scan's image frame is now (the reference's own frame turned
         # and moved with the radar: world_from_radar_now ∘ radar_from_image).
