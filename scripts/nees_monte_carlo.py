@@ -15,6 +15,12 @@ braking / stopped).
 
     python scripts/nees_monte_carlo.py --logs /tmp/nees --seeds 8 9 10 11 12 13 14 15 --run --cache /tmp/k2pi_sim_cache
     python scripts/nees_monte_carlo.py --logs /tmp/nees --seeds 0 1 2 3 4 5 6 7 --json mc.json --plot mc.png
+    python scripts/nees_monte_carlo.py --logs /tmp/nees --seeds 0 … 15 --perturb 0 1e-6 2e-6
+
+``--perturb ε …`` reads the runs of ``park_sweep.py --perturb`` (the compass turned by ε): the
+filter is chaotic in its last bits, so the test is repeated in each realization and the spread
+printed (the default's gauge-fixed fraction over 16 park seeds was 78.8 % unperturbed and
+43.6 % at ε = 10⁻⁶ rad: docs/pipeline.md, *Session 9*).
 
 ``--logs DIR`` holds ``park_sweep.py --log`` outputs (``SCENARIO_seedN_trajectory.npz``);
 ``--run`` first runs ``park_sweep.py`` (``nice`` +5, ``--jobs``) for the seeds whose file is missing.
@@ -35,12 +41,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def load_runs(logs: Path, scenario: str, seeds: list[int]) -> list[dict[str, np.ndarray]]:
+def log_name(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
+    """The trajectory log ``park_sweep.py --log`` writes for one run (``--perturb`` ε ≠ 0 adds
+    ``_pε``)."""
+    return f"{scenario}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_trajectory.npz"
+
+
+def load_runs(logs: Path, scenario: str, seeds: list[int], perturb_rad: float = 0.0) -> list[dict[str, np.ndarray]]:
     from park_sweep import nees_series
 
     runs = []
     for s in seeds:
-        with np.load(logs / f"{scenario}_seed{s}_trajectory.npz") as z:
+        with np.load(logs / log_name(scenario, s, perturb_rad)) as z:
             d = {k: z[k] for k in z.files}
         plain, gauge = nees_series(d["pose"], d["covariance"], d["truth"], d["new_frame"], d["gauge_relative"], d["gauge_covariance"])
         if "nees_plain" in d:  # written by park_sweep.py: the same computation
@@ -54,7 +66,8 @@ def check_alignment(runs: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     """The runs' revolutions, times, true poses and gauge revolution against the first run."""
     ref = runs[0]
     out: dict[str, Any] = {"revolutions": len(ref["revolution"]), "same_revolutions": True, "max_dt_s": 0.0, "max_dpos_m": 0.0, "max_dyaw_rad": 0.0}
-    g0 = [int(r["revolution"][np.nonzero(r["new_frame"] == 0)[0][0]]) if (r["new_frame"] == 0).any() else None for r in runs]
+    # Landmark frame 0 is the first new frame (its EKF index is not 0 when scan clones come first).
+    g0 = [int(r["revolution"][np.nonzero(r["new_frame"] >= 0)[0][0]]) if (r["new_frame"] >= 0).any() else None for r in runs]
     out["gauge_revolutions"] = sorted(set(g0), key=lambda v: -1 if v is None else v)
     for r in runs[1:]:
         if not np.array_equal(r["revolution"], ref["revolution"]):
@@ -137,6 +150,41 @@ def describe(name: str, test: dict[str, Any], ref: dict[str, np.ndarray], labels
     return lines
 
 
+def realizations(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> list[dict[str, Any]]:
+    """The Monte-Carlo test (plain and gauge-fixed) in each realization: the same seeds run with
+    the compass turned by each ε (``park_sweep.py --perturb``). The filter is chaotic, so one
+    realization's fraction is one draw of a quantity that moves by tens of points."""
+    from k2pi.evaluation import monte_carlo_nees
+
+    out = []
+    for e in perturbs:
+        runs = load_runs(logs, scenario, seeds, e)
+        if not check_alignment(runs)["aligned"]:
+            raise SystemExit(f"the runs of perturbation {e:g} do not line up")
+        row: dict[str, Any] = {"perturb_rad": e}
+        for key, name in (("nees_plain", "plain"), ("nees_gauge_fixed", "gauge-fixed")):
+            t = monte_carlo_nees(np.array([r[key] for r in runs]), 3)
+            row[name] = {"within": t["within"], "below": t["below_fraction"], "above": t["above_fraction"], "mean": t["mean"]}
+        out.append(row)
+    return out
+
+
+def describe_realizations(rows: list[dict[str, Any]], n_seeds: int) -> list[str]:
+    lines = [
+        f"### The test in {len(rows)} realizations ({n_seeds} seeds each): % of revolutions inside / below / above (grand mean NEES)",
+        "",
+        "| compass turned by (rad) | plain | gauge-fixed |",
+        "|---|---|---|",
+    ]
+    for r in rows:
+        cells = [f"{100 * r[n]['within']:.1f} / {100 * r[n]['below']:.1f} / {100 * r[n]['above']:.1f} ({r[n]['mean']:.2f})" for n in ("plain", "gauge-fixed")]
+        lines.append(f"| {r['perturb_rad']:g} | {cells[0]} | {cells[1]} |")
+    means = [100 * np.mean([r[n]["within"] for r in rows]) for n in ("plain", "gauge-fixed")]
+    lows = [100 * min(r[n]["within"] for r in rows) for n in ("plain", "gauge-fixed")]
+    lines.append(f"| mean (lowest) | {means[0]:.1f} ({lows[0]:.1f}) | {means[1]:.1f} ({lows[1]:.1f}) |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     from k2pi.evaluation import monte_carlo_nees, nees_bounds
 
@@ -148,22 +196,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", help="park_sweep.py --cache (with --run)")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--set", action="append", default=[], help="park_sweep.py --set (with --run)")
+    p.add_argument(
+        "--perturb", type=float, nargs="+", default=[0.0],
+        help="realizations: the runs of park_sweep.py --perturb ε for each ε given (0 = unperturbed); "
+        "the detail is for the first, then a table of the test in every realization",
+    )
     p.add_argument("--json", help="write the per-revolution series and the test to this JSON file")
     p.add_argument("--plot", help="write a PNG of ε̄_k with its bounds")
     a = p.parse_args(argv)
     logs = Path(a.logs)
-    missing = [s for s in a.seeds if not (logs / f"{a.scenario}_seed{s}_trajectory.npz").exists()]
+    missing = sorted({s for s in a.seeds for e in a.perturb if not (logs / log_name(a.scenario, s, e)).exists()})
     if missing:
         if not a.run:
-            raise SystemExit(f"no log for seeds {missing} in {logs} (use --run)")
+            raise SystemExit(f"no log for seeds {missing} in {logs} (perturbations {a.perturb}; use --run)")
         cmd = [sys.executable, str(Path(__file__).resolve().parent / "park_sweep.py"), "--scenario", a.scenario, "--seeds", *map(str, missing), "--jobs", str(a.jobs), "--log", str(logs)]
+        cmd += ["--perturb", *map(str, a.perturb)]
         cmd += ["--cache", a.cache] if a.cache else []
         for s in a.set:
             cmd += ["--set", s]
         subprocess.run(["nice", "-n", "5", *cmd], check=True)
-    runs = load_runs(logs, a.scenario, a.seeds)
+    runs = load_runs(logs, a.scenario, a.seeds, a.perturb[0])
     al = check_alignment(runs)
-    print(f"# Monte-Carlo NEES, {a.scenario}, seeds {a.seeds} ({len(runs)} runs)")
+    print(f"# Monte-Carlo NEES, {a.scenario}, seeds {a.seeds} ({len(runs)} runs{f', perturbation {a.perturb[0]:g} rad' if a.perturb[0] else ''})")
     print(
         f"alignment: {al['revolutions']} revolutions, same in every run: {al['same_revolutions']}; max |Δt| {al['max_dt_s']:.3g} s, "
         f"max |Δ true position| {al['max_dpos_m']:.3g} m, |Δ true yaw| {al['max_dyaw_rad']:.3g} rad; gauge (frame 0) made at revolution(s) {al['gauge_revolutions']}"
@@ -194,6 +248,10 @@ def main(argv: list[str] | None = None) -> int:
         v = mat[~np.isnan(mat)]
         out[name]["pooled_single_run_within"] = float(np.mean((v >= lo1) & (v <= hi1)))
         print(f"(pooled: {100 * out[name]['pooled_single_run_within']:.1f} % of all {v.size} run-poses inside the single-run bounds)")
+    if len(a.perturb) > 1:
+        out["realizations"] = realizations(logs, a.scenario, a.seeds, a.perturb)
+        print()
+        print("\n".join(describe_realizations(out["realizations"], len(a.seeds))))
     if a.json:
         Path(a.json).write_text(json.dumps(out, allow_nan=True))
     if a.plot:
