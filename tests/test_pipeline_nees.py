@@ -255,7 +255,7 @@ def test_kink_inflation_reports_the_fit_error_at_a_turn_onset_without_moving_the
 
 
 def test_shared_image_error_counted_once_by_sequential_updates() -> None:
-    """``matching.turn_image_*`` (off by default): n matches of one revolution share the
+    """``matching.turn_image_*`` (on by default since session 9): n matches of one revolution share the
     current image's error w ~ N(0, Σ) (vehicle frame). (1) The mapping: z ∘ w − z ≈ A w with
     A = blockdiag(R(z_yaw), 1), checked by composing small draws. (2) A linear Kalman update
     with the n measurements stacked and their true joint covariance (R_i + Σ on the diagonal
@@ -297,6 +297,10 @@ def test_shared_image_error_counted_once_by_sequential_updates() -> None:
     assert slam._turn_image_covariance() is None
     slam._rate_radps = -math.radians(10.0)
     assert np.allclose(slam._turn_image_covariance(), np.diag([0.13**2, 0.0, math.radians(0.22) ** 2]))
-    off = ScanSlam(k2pi.RadarConfig(), PipelineConfig())
+    off = ScanSlam(k2pi.RadarConfig(), PipelineConfig().with_overrides(matching={"turn_image_std_m": 0.0, "turn_image_yaw_std_deg": 0.0}))
     off._rate_radps = math.radians(20.0)
     assert off._turn_image_covariance() is None
+    # On by default since session 9, with session 5's measured values.
+    default = ScanSlam(k2pi.RadarConfig(), PipelineConfig())
+    default._rate_radps = math.radians(20.0)
+    assert np.allclose(default._turn_image_covariance(), np.diag([0.12**2, 0.0, math.radians(0.25) ** 2]))

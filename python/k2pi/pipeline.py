@@ -126,9 +126,12 @@ class MatchingStage:
     min_yaw_std_deg: float = 0.5  # floor on rotation (compass noise inside the images); also rotates the shift
     # The current image's own error in a turn, shared by all its matches of the revolution
     # (σ forward and yaw, vehicle frame; 0 = off): each of the N matches gets N × that
-    # covariance added, so that sequential updates count it once (docs/pipeline.md, Session 5).
-    turn_image_std_m: float = 0.0
-    turn_image_yaw_std_deg: float = 0.0
+    # covariance added, so that sequential updates count it once. The values are session 5's
+    # measurement (0.09-0.14 m, 0.2-0.27° shared by the matches of a revolution turning faster
+    # than 3°/s); on by default since session 9, when 48 park runs and field seeds 0-3 showed
+    # it more consistent than without (docs/pipeline.md, Session 9).
+    turn_image_std_m: float = 0.12
+    turn_image_yaw_std_deg: float = 0.25
     turn_rate_deg_s: float = 3.0  # a revolution whose predicted yaw rate exceeds this is "in a turn"
     max_frames: int = 3  # landmark frames matched per revolution (nearest first)
     overlap_distance_m: float = 60.0  # frames farther than this (estimated) are not matched
