@@ -5,7 +5,6 @@ dependence on the prior, and frames whose older scans were drawn displaced by a 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -15,16 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "match_error_structure.py"
+from _scripts import SCRIPTS, load_script
+
+SCRIPT = SCRIPTS / "match_error_structure.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("match_error_structure", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("match_error_structure")
 
 
 def _write_run(logs: Path, seed: int, rng: np.random.Generator, *, std_true: np.ndarray, std_reported: np.ndarray,

@@ -6,22 +6,16 @@ index 0)."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "nees_monte_carlo.py"
+from _scripts import load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("nees_monte_carlo", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("nees_monte_carlo")
 
 
 def _write(logs: Path, seed: int, suffix: str, rng: np.random.Generator, reported_over_true: float, gauge_index: int) -> None:
