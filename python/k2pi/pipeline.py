@@ -1097,15 +1097,14 @@ class ScanSlam:
                     psi_j = float(x_post[2]) if c.imaging.register_with_estimate else psi_k
                     stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans, placed)
                 fc = c.frames
-                clones = [cl for cl in list(self._scan_clones)[-c.imaging.integrate_scans:] if cl is not None]
-                if fc.clone_scan_poses and clones:
-                    reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
-                    j = self._augment_from_clones([cl[0] for cl in clones], x_post, reg)
+                # The stored image is integrated over several scans placed at the filter's
+                # poses: its registration to the frame has an error of its own, shared by
+                # every later match against it (measured on park seed 0: ≈ 0.35° per frame).
+                reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
+                clones = [cl[0] for cl in list(self._scan_clones)[-c.imaging.integrate_scans:] if cl is not None] if fc.clone_scan_poses else []
+                if clones:
+                    j = self._augment_from_clones(clones, x_post, reg)
                 elif fc.registration_std_m > 0 or fc.registration_yaw_std_deg > 0:
-                    # The stored image is integrated over several scans placed at the filter's
-                    # poses: its registration to the frame has an error of its own, shared by
-                    # every later match against it (measured on park seed 0: ≈ 0.35° per frame).
-                    reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
                     j = self.ekf.augment(reg)
                 else:
                     j = self.ekf.augment()
@@ -1450,14 +1449,12 @@ class ScanSlam:
         scan's (revolution, world_from_radar where it was drawn)."""
         i_from_world = compose(np.array([0.0, 0.0, psi_k]), inverse(dr_end))
         scans = list(self._scans)[-n_scans:]
-        anchors = list(self._scan_anchors)[-n_scans:]
-        if self.ekf is not None and len(anchors) == len(scans):
-            # Anchored scans at their frame's current estimate (imaging.anchor_scans).
-            scans = [s if a is None else s.moved(compose(np.array(self.ekf.frame_pose(a[0])), a[1])) for s, a in zip(scans, anchors)]
-        clones = list(self._scan_clones)[-n_scans:]
-        if self.ekf is not None and len(clones) == len(scans):
-            # Cloned scans at their clone's current estimate (frames.clone_scan_poses).
-            scans = [s if cl is None else s.moved(compose(np.array(self.ekf.frame_pose(cl[0])), cl[1])) for s, cl in zip(scans, clones)]
+        if self.ekf is not None:
+            # Each scan at its clone's current estimate (frames.clone_scan_poses), else at its
+            # anchor frame's (imaging.anchor_scans), else where it was placed.
+            placements = [cl or a for cl, a in zip(list(self._scan_clones)[-n_scans:], list(self._scan_anchors)[-n_scans:])]
+            if len(placements) == len(scans):
+                scans = [s if p is None else s.moved(compose(np.array(self.ekf.frame_pose(p[0])), p[1])) for s, p in zip(scans, placements)]
         if placed is not None:
             revs = list(self._scan_revs)[-n_scans:]
             placed.extend((int(r), np.array(s.world_from_radar)) for r, s in zip(revs, scans))
