@@ -8,6 +8,7 @@
 //! input and checks the output).
 //!
 //! Quick run: `cargo bench --bench imaging -- --warm-up-time 1 --measurement-time 3`
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::Pose2;

@@ -10,6 +10,7 @@
 //!   per azimuth.
 //! - `range_fft/N=1024`: the WORKLOADS.md workload (360 × 1024 float32 single ramps, periodic
 //!   Hann, power dB, gate lo=12..hi=401) through `RangeProcessor::process_ramps`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::RadarConfig;
@@ -99,7 +100,8 @@ fn workload_input(n: usize) -> Vec<f32> {
 }
 
 fn range_fft_workload(c: &mut Criterion) {
-    for n in [1024usize] {
+    {
+        let n = 1024usize;
         let cfg = workload_config(n);
         let rp = RangeProcessor::new(&cfg, RangeOptions::default()).expect("plan");
         assert_eq!((rp.gate_lo(), rp.gate_hi()), (12, 401));

@@ -6,6 +6,7 @@
 //!   sensors), streamed into a reused `Revolution`. The target is ≤ 1 s (real time).
 //! - `sim/street_revolution`, `sim/field_revolution`: the same for the other scenes.
 //! - `sim/synthesize_azimuth_300`: the beat synthesis of one azimuth with 300 echoes.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use k2pi_core::RadarConfig;
@@ -46,7 +47,7 @@ fn synthesis(c: &mut Criterion) {
             amp_lsb: rng.uniform_range(1.0, 100.0),
             range_m: rng.uniform_range(3.0, 100.0),
             radial_velocity_mps: rng.uniform_range(-4.0, 4.0),
-            phase_rad: rng.uniform() * 6.283,
+            phase_rad: rng.uniform() * std::f64::consts::TAU,
         })
         .collect();
     let mut out = vec![0i16; 2 * cfg.samples_per_ramp];

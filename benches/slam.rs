@@ -6,6 +6,7 @@
 //!
 //! `cargo bench -p k2pi-core --bench slam -- --warm-up-time 1 --measurement-time 3`
 //! (times are the benchmark thread's CPU time, `benches/thread_cpu.rs`: the machine is shared)
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use std::hint::black_box;
 

@@ -24,6 +24,7 @@
 //! `cargo bench -p k2pi-core --bench slam_step -- --warm-up-time 1 --measurement-time 3`
 //! (times are the benchmark thread's CPU time, `benches/thread_cpu.rs`: the machine is shared)
 //! The Python peers of the same step, same inputs: `benches/peers/pipeline.py`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use std::hint::black_box;
 

@@ -9,6 +9,7 @@
 //! criterion's samples long (`sample_size(10)` in `slam_step`; `--sample-size 10` on the command
 //! line for `slam`, as `scripts/measure.sh` does): with 100 short samples some read zero and
 //! criterion stops with "took zero time per iteration".
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a benchmark with a broken setup should stop, loudly
 
 use criterion::Throughput;
 use criterion::measurement::{Measurement, ValueFormatter};

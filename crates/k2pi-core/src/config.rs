@@ -95,7 +95,7 @@ struct Key {
 enum Kind {
     Float,
     Int,
-    ReceiverKind,
+    Receiver,
 }
 
 const KEYS: &[Key] = &[
@@ -104,7 +104,7 @@ const KEYS: &[Key] = &[
     Key { name: "ramp_duration_s", kind: Kind::Float, min: 1e-6, max: 1.0, doc: "duration of one ramp (triangle period = 2x)" },
     Key { name: "sample_rate_hz", kind: Kind::Float, min: 1e3, max: 1e10, doc: "beat-signal sampling rate" },
     Key { name: "samples_per_ramp", kind: Kind::Int, min: 16.0, max: 65536.0, doc: "samples in the observation window of one ramp" },
-    Key { name: "receiver", kind: Kind::ReceiverKind, min: 0.0, max: 0.0, doc: "\"real\" (homodyne, one output) or \"iq\"" },
+    Key { name: "receiver", kind: Kind::Receiver, min: 0.0, max: 0.0, doc: "\"real\" (homodyne, one output) or \"iq\"" },
     Key { name: "transmit_power_dbm", kind: Kind::Float, min: -40.0, max: 50.0, doc: "transmitted power Pt" },
     Key { name: "antenna_gain_db", kind: Kind::Float, min: 0.0, max: 60.0, doc: "antenna gain G (monostatic)" },
     Key { name: "beamwidth_3db_deg", kind: Kind::Float, min: 0.1, max: 90.0, doc: "horizontal 3 dB beamwidth" },
@@ -226,7 +226,7 @@ impl RadarConfig {
     /// Checks every range and every cross-parameter constraint.
     pub fn validate(&self) -> Result<()> {
         for key in KEYS {
-            if key.kind == Kind::ReceiverKind {
+            if key.kind == Kind::Receiver {
                 continue;
             }
             let v = self.get(key.name);
@@ -343,7 +343,7 @@ impl RadarConfig {
             allowed: Self::key_names().join(", "),
         })?;
         match key.kind {
-            Kind::ReceiverKind => {
+            Kind::Receiver => {
                 return Err(K2piError::Parse {
                     what: "radar.receiver".into(),
                     message: "expected the string \"real\" or \"iq\"".into(),
@@ -437,7 +437,7 @@ impl RadarConfig {
         let mut out = String::from("[radar]\n");
         for key in KEYS {
             let value = match key.kind {
-                Kind::ReceiverKind => format!("\"{}\"", self.receiver.as_str()),
+                Kind::Receiver => format!("\"{}\"", self.receiver.as_str()),
                 Kind::Int => format!("{}", self.get(key.name) as i64),
                 Kind::Float => format_float(self.get(key.name)),
             };

@@ -30,6 +30,9 @@ use crate::error::{K2piError, Result};
 use crate::fft2::ROW_BLOCK;
 pub use crate::fft2::Fft2Plan;
 
+/// A joint (rotation, translation) Newton step: `(δ_rad, dy'_px, dx'_px, covariance of the three)`.
+type JointStep = (f64, f64, f64, Matrix3<f64>);
+
 /// Which correlation surface is searched for the peak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CorrelationMode {
@@ -617,10 +620,9 @@ impl Correlator {
         if !self.has_reference {
             return Err(K2piError::invalid("Correlator.match", "no reference image is set"));
         }
-        if let SearchRegion::Near { dy_px, dx_px, .. } = region {
-            if !(dy_px.is_finite() && dx_px.is_finite()) {
-                return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
-            }
+        if let SearchRegion::Near { dy_px, dx_px, .. } = region
+            && !(dy_px.is_finite() && dx_px.is_finite()) {
+            return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
         }
         let (e, v) = Self::load_rows(&mut self.plan, &self.win_rows, &self.win_cols, image, "current", &mut self.cur_spec)?;
         self.cur_energy = e;
@@ -660,10 +662,9 @@ impl Correlator {
             rotate_bilinear_with(image, h, w, theta_rad, &mut rotated, scratch)?;
             return self.match_internal(&rotated, region, full);
         }
-        if let SearchRegion::Near { dy_px, dx_px, .. } = region {
-            if !(dy_px.is_finite() && dx_px.is_finite()) {
-                return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
-            }
+        if let SearchRegion::Near { dy_px, dx_px, .. } = region
+            && !(dy_px.is_finite() && dx_px.is_finite()) {
+            return Err(K2piError::NonFinite { what: "prior shift".into(), index: 0 });
         }
         let mean = match image_mean {
             Some(m) => m,
@@ -859,8 +860,8 @@ impl Correlator {
         for &r in &self.rows {
             want[r] = true;
         }
-        for r in 0..h {
-            if self.row_valid[r] && !want[r] {
+        for (r, (&valid, &wanted)) in self.row_valid.iter().zip(&want).enumerate().take(h) {
+            if valid && !wanted {
                 self.surface[r * w..(r + 1) * w].fill(f32::NAN);
             }
         }
@@ -913,7 +914,7 @@ impl Correlator {
                 }
             }
         }
-        if !finite || !best_v.is_finite() || !(self.surface_sum.is_finite() && self.surface_sum2.is_finite()) {
+        if !(finite && best_v.is_finite() && self.surface_sum.is_finite() && self.surface_sum2.is_finite()) {
             return Err(K2piError::numerical("correlation", "the correlation surface is not finite"));
         }
         Ok((best.0, best.1, (rs, cs)))
@@ -1830,7 +1831,7 @@ impl RotationSearch {
         }
         let mut s = Self::new(height, width, cfg)?;
         if factor > 1 {
-            if height % factor != 0 || width % factor != 0 {
+            if !height.is_multiple_of(factor) || !width.is_multiple_of(factor) {
                 return Err(K2piError::invalid(
                     "downsample",
                     format!("the image size {height}×{width} must be divisible by the factor {factor}"),
@@ -2045,10 +2046,9 @@ impl RotationSearch {
             let fit = self.search_theta(image, candidates_rad)?;
             (fit.theta, fit.var_theta, fit.m)
         };
-        if self.rotation_newton {
-            if let Some(j) = self.joint_newton(&m)? {
-                return Ok(self.rigid(theta, j.0, j.1, j.2, j.3, &m));
-            }
+        if self.rotation_newton
+            && let Some(j) = self.joint_newton(&m)? {
+            return Ok(self.rigid(theta, j.0, j.1, j.2, j.3, &m));
         }
         // Translation measured after derotation: t' = R(−θ)·t  →  t = R(θ)·t'.
         let cp = Matrix2::new(
@@ -2089,7 +2089,7 @@ impl RotationSearch {
     /// `(δ, dy', dx', covariance of (δ, dy', dx'))`, or None when the joint information is
     /// not positive definite or the step is larger than two cells at the image's edge (the
     /// linearisation does not hold: the caller keeps the search's own estimate).
-    fn joint_newton(&mut self, m: &TranslationMatch) -> Result<Option<(f64, f64, f64, Matrix3<f64>)>> {
+    fn joint_newton(&mut self, m: &TranslationMatch) -> Result<Option<JointStep>> {
         if !(m.residual_var.is_finite() && m.information[0][0].is_finite()) {
             return Ok(None);
         }

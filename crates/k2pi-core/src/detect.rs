@@ -106,10 +106,9 @@ impl Cfar {
         if config.guard_cells > 1000 {
             return Err(K2piError::out_of_range("guard_cells", config.guard_cells, "must be in [0, 1000]"));
         }
-        if let CfarMethod::OrderedStatistic { rank } = config.method {
-            if !(rank > 0.0 && rank <= 1.0) {
-                return Err(K2piError::out_of_range("os_rank", rank, "must be in (0, 1]"));
-            }
+        if let CfarMethod::OrderedStatistic { rank } = config.method
+            && !(rank > 0.0 && rank <= 1.0) {
+            return Err(K2piError::out_of_range("os_rank", rank, "must be in (0, 1]"));
         }
         match config.threshold {
             Threshold::FalseAlarm(p) if !(p > 0.0 && p < 1.0) => {
@@ -431,6 +430,7 @@ impl Detector {
     }
 
     /// Targets of a revolution `(azimuths, 2, N)` appended to `out` (cleared first).
+    #[allow(clippy::too_many_arguments)] // inputs, the output and the hot path's two reused scratch buffers
     pub fn detect(
         &self,
         rp: &RangeProcessor,

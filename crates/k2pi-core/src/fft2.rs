@@ -65,7 +65,7 @@ impl std::fmt::Debug for Fft2Plan {
 impl Fft2Plan {
     /// Plans the FFTs; `height`, `width` ≥ 4 and `width` even.
     pub fn new(height: usize, width: usize) -> Result<Self> {
-        if height < 4 || width < 4 || width % 2 != 0 {
+        if height < 4 || width < 4 || !width.is_multiple_of(2) {
             return Err(K2piError::invalid(
                 "image size",
                 format!("height and width must be ≥ 4 and width even, got {height}×{width}"),
@@ -78,7 +78,7 @@ impl Fft2Plan {
         let col_inv = cp.plan_fft_inverse(height);
         let wc = width / 2 + 1;
         let mut bs = width.div_ceil(8) * 8;
-        if (bs / 8) % 2 == 0 {
+        if (bs / 8).is_multiple_of(2) {
             bs += 8;
         }
         let row_scratch_len = row_fwd.get_inplace_scratch_len().max(row_inv.get_inplace_scratch_len());

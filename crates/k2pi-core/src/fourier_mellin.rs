@@ -42,7 +42,7 @@ impl FourierMellinConfig {
     /// Defaults for an image `width` wide.
     pub fn for_width(width: usize) -> Self {
         let mut f = 1;
-        while width % (2 * f) == 0 && width / (2 * f) >= 256 && (width / (2 * f)) % 2 == 0 {
+        while width.is_multiple_of(2 * f) && width / (2 * f) >= 256 && (width / (2 * f)).is_multiple_of(2) {
             f *= 2;
         }
         Self {
@@ -103,14 +103,14 @@ impl FourierMellin {
         if height != width {
             return Err(K2piError::invalid("image size", format!("Fourier–Mellin needs square images, got {height}×{width}")));
         }
-        if cfg.n_angles < 8 || cfg.n_angles % 2 != 0 || cfg.n_radii < 8 || cfg.n_radii % 2 != 0 {
+        if cfg.n_angles < 8 || !cfg.n_angles.is_multiple_of(2) || cfg.n_radii < 8 || !cfg.n_radii.is_multiple_of(2) {
             return Err(K2piError::invalid("FourierMellinConfig", "n_angles and n_radii must be even and ≥ 8"));
         }
         if !(cfg.min_radius_frac > 0.0 && cfg.min_radius_frac < cfg.max_radius_frac && cfg.max_radius_frac <= 1.0) {
             return Err(K2piError::invalid("FourierMellinConfig", "need 0 < min_radius_frac < max_radius_frac ≤ 1"));
         }
         let f = cfg.downsample;
-        if f == 0 || width % f != 0 || (width / f) % 2 != 0 || width / f < 8 {
+        if f == 0 || !width.is_multiple_of(f) || !(width / f).is_multiple_of(2) || width / f < 8 {
             return Err(K2piError::invalid(
                 "FourierMellinConfig.downsample",
                 format!("{f} must divide the size {width} into an even side ≥ 8"),

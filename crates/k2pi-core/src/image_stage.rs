@@ -123,7 +123,7 @@ impl ImageStageConfig {
         if !(2..=100_000).contains(&self.azimuths) {
             return Err(K2piError::out_of_range("azimuths", self.azimuths, "2..=100000"));
         }
-        if self.width < 4 || self.width > 8192 || self.width % 2 != 0 {
+        if self.width < 4 || self.width > 8192 || !self.width.is_multiple_of(2) {
             return Err(K2piError::out_of_range("width", self.width, "an even number in 4..=8192"));
         }
         if !(self.cell_m.is_finite() && self.cell_m > 0.0) {
@@ -587,7 +587,7 @@ impl ImageStage {
         let g_hi = g_max as f32 + 1e-4;
         let (r0f, inv_drf, dh2f, inv_stepf) = (r0 as f32, inv_dr as f32, dh2 as f32, inv_step as f32);
         // Flat tap indices fit u32 (and the f32 floor trick's 2^22) for any practical grid.
-        let small_index = (n * bins) < (1usize << 31) && n < (1 << 22) && bins < (1 << 22) && bins >= 2 && !self.per_bin_gather;
+        let small_index = (n * bins) < (1usize << 31) && n < (1 << 22) && (2..(1 << 22)).contains(&bins) && !self.per_bin_gather;
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
             // radar_k_from_image = (image⁻¹ ∘ world_from_radar_k)⁻¹, k the row looking along θ_a.
             let k = if a >= shift { a - shift } else { a + n - shift };
@@ -1534,7 +1534,7 @@ impl Blur {
         let mut k = 1;
         if sigma_cells > EXACT_SIGMA_MAX {
             let kmax = (sigma_cells / SIGMA_PER_FACTOR).floor() as usize;
-            k = (1..=kmax.max(1)).rev().find(|d| width % d == 0).unwrap_or(1);
+            k = (1..=kmax.max(1)).rev().find(|d| width.is_multiple_of(*d)).unwrap_or(1);
         }
         // Variance the box (k²−1)/12 and the bilinear upsampling k²/6 add (fine cells²).
         let sigma_c = if k > 1 {
@@ -2478,7 +2478,7 @@ mod tests {
             let cfg = ImageStageConfig { highpass_sigma_m: sigma_m, ..*base.config() };
             let mut stage = ImageStage::new(&r, cfg).unwrap();
             let k = stage.blur.as_ref().unwrap().k;
-            assert!(k > 1 && stage.blur.as_ref().unwrap().band_rows() % k == 0, "σ {sigma_m}: k {k}");
+            assert!(k > 1 && stage.blur.as_ref().unwrap().band_rows().is_multiple_of(k), "σ {sigma_m}: k {k}");
             let mut plain = ImageStage::new(&r, ImageStageConfig { highpass_sigma_m: 0.0, ..cfg }).unwrap();
             let n = 360;
             let mut rng = Rng::new(41);

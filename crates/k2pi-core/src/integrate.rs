@@ -237,10 +237,9 @@ impl SlidingIntegrator {
         if power.len() != n * bins {
             return Err(K2piError::shape("power", format!("({n}, {bins}) as planned"), format!("{} values", power.len())));
         }
-        if let PowerScale::Log { db_per_unit } = scale {
-            if !(db_per_unit.is_finite() && db_per_unit > 0.0) {
-                return Err(K2piError::out_of_range("db_per_unit", db_per_unit, "> 0"));
-            }
+        if let PowerScale::Log { db_per_unit } = scale
+            && !(db_per_unit.is_finite() && db_per_unit > 0.0) {
+            return Err(K2piError::out_of_range("db_per_unit", db_per_unit, "> 0"));
         }
         // Everything is checked: from here on the push cannot fail.
         if self.len == self.window {

@@ -259,7 +259,7 @@ mod tests {
         let mut rng = Rng::new(7);
         let grid = MapGrid { width: 90, height: 70, cell_m: 0.5, x_left_m: -20.0, y_top_m: 15.0 };
         let mut images = Vec::new();
-        for (k, (rows, cols, cell, yaw)) in [(40usize, 40usize, 0.8, 0.3f64), (31, 45, 0.6, -2.0), (40, 40, 0.8, 0.0), (20, 20, 0.4, 1.5708)].into_iter().enumerate() {
+        for (k, (rows, cols, cell, yaw)) in [(40usize, 40usize, 0.8, 0.3f64), (31, 45, 0.6, -2.0), (40, 40, 0.8, 0.0), (20, 20, 0.4, std::f64::consts::FRAC_PI_2)].into_iter().enumerate() {
             let mut img: Vec<f32> = (0..rows * cols).map(|_| (rng.normal() * 5.0) as f32).collect();
             for (q, v) in img.iter_mut().enumerate() {
                 if (q * 7 + k) % 23 == 0 {
@@ -281,7 +281,7 @@ mod tests {
         }
         let (sum, cnt) = naive(&grid, &images);
         assert_eq!(m.counts(), &cnt[..]);
-        assert!(cnt.iter().any(|&c| c >= 3) && cnt.iter().any(|&c| c == 0));
+        assert!(cnt.iter().any(|&c| c >= 3) && cnt.contains(&0));
         for (a, b) in m.sum.iter().zip(&sum) {
             assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{a} vs {b}");
         }

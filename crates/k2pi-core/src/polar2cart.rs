@@ -1289,6 +1289,7 @@ mod tests {
 
     /// Naive f64 bilinear for rows `theta0 + dir·a·2π/n` (radar frame) at a grid-frame
     /// point seen from `pose`.
+    #[allow(clippy::too_many_arguments)] // the reference spells out every input of the formula
     fn naive_rows(power: &[f32], n: usize, bins: usize, theta0: f64, dir: f64, pose: &Pose2, x: f64, y: f64) -> Option<f64> {
         let (qx, qy) = pose.inverse().transform_point(x, y);
         let r = qx.hypot(qy);
@@ -1587,7 +1588,7 @@ mod tests {
                 let r = x.hypot(y);
                 let deg = y.atan2(x).rem_euclid(TAU).to_degrees();
                 let v = out[i * grid.width + j];
-                if r < 4.9 || r > 27.8 || (deg > 44.01 && deg < 45.99) {
+                if !(4.9..=27.8).contains(&r) || (deg > 44.01 && deg < 45.99) {
                     assert!(v.is_nan(), "{i},{j} r={r} deg={deg}");
                 } else if r > 5.1 && r < 27.6 && !(43.9..=46.1).contains(&deg) {
                     assert!((v - 1.0).abs() < 1e-5, "{i},{j} r={r} deg={deg} v={v}");

@@ -86,7 +86,7 @@ fn scan_pair() -> (Vec<f32>, Vec<f32>) {
         if k == 3 {
             continue;
         }
-        let v_r: Vec<f64> = rev.encoder_angle_rad.iter().map(|a| -1.0 * a.cos()).collect();
+        let v_r: Vec<f64> = rev.encoder_angle_rad.iter().map(|a| -a.cos()).collect();
         rp.process(Beats::I16(&rev.beats), rev.azimuths(), Some(&v_r), &mut power, &mut scratch).expect("range");
         row_times(&rev.t_s, &rev.encoder_angle_rad, &mut t_rows).expect("row times");
         let rows: Vec<Pose2> = rev.true_pose.iter().map(|p| p.compose(&mount)).collect();

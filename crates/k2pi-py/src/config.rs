@@ -10,7 +10,7 @@ use crate::errors::IntoPyResult;
 /// Sensor description with units in the names; `RadarConfig()` is the "k2pi" profile.
 /// `RadarConfig(profile="k2pi", **overrides)`; every key is validated.
 #[pyclass(name = "RadarConfig", module = "k2pi._core", frozen, from_py_object)]
-#[derive(Clone)]
+#[derive(Clone, Debug)]
 pub struct PyRadarConfig {
     pub inner: RadarConfig,
 }

@@ -1,6 +1,9 @@
 //! `k2pi._core`: the PyO3 bindings of `k2pi-core`. One file per core module; no
 //! algorithm lives here: convert arguments, release the interpreter around the core
 //! call, map the error (`errors.rs`).
+// The Python-facing signatures return tuples of numpy arrays: spelled out, they say what
+// Python receives.
+#![allow(clippy::type_complexity)]
 
 use pyo3::prelude::*;
 

@@ -26,6 +26,7 @@ fn structured<'py>(py: Python<'py>, fields: &[&str], data: Vec<f64>) -> PyResult
 
 /// One antenna revolution of simulated data (see `k2pi.Simulator`).
 #[pyclass(name = "Revolution", module = "k2pi._core", frozen)]
+#[derive(Debug)]
 pub struct PyRevolution {
     /// Revolution number, from 0.
     #[pyo3(get)]
@@ -107,6 +108,7 @@ impl PyRevolution {
 /// `next_revolution()` returns the next `Revolution`, or None when the drive is over;
 /// iterating over the simulator yields the revolutions.
 #[pyclass(name = "Simulator", module = "k2pi._core")]
+#[derive(Debug)]
 pub struct PySimulator {
     inner: Simulator,
 }

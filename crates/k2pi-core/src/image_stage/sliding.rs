@@ -1275,8 +1275,8 @@ mod tests {
         assert!(moved > 20, "the grid hardly moved ({moved} cells)");
         // After `window` pushes without a move the grid is the from-scratch mean again.
         let (cx, cy) = b.centre_m();
-        for k in 0..window {
-            b.push_at(&scans[k], cx, cy).unwrap();
+        for scan in &scans[..window] {
+            b.push_at(scan, cx, cy).unwrap();
         }
         let set: Vec<&ScanImage> = scans[..window].iter().collect();
         check(&mut b, &mut stage, &set, &|_| true, "settled");

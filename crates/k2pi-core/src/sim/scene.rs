@@ -411,7 +411,7 @@ impl Scene {
                 let m = (len / w.spacing_m).ceil().max(1.0) as usize;
                 let step = len / m as f64;
                 let (ux, uy) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
-                let zmax = w.height_m.min(5.0).max(0.3);
+                let zmax = w.height_m.clamp(0.3, 5.0);
                 for j in 0..m {
                     let along = (j as f64 + r.uniform()) * step;
                     let across = r.uniform_range(-0.03, 0.03);
