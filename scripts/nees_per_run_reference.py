@@ -23,6 +23,12 @@ outputs (``SCENARIO_seedN[_pε]_trajectory.npz``):
    ``z_t`` Gaussian, N(0, I) at every pose (that is consistency), each axis with the measured
    autocorrelation, the axes independent. Their per-run fractions inside the bounds give the
    probability that a consistent filter's run reaches 90 %, to set beside the observed count.
+4. The same for the textbook Monte-Carlo test (``scripts/nees_monte_carlo.py``): sets of M
+   synthetic runs (M = the seeds of one realization), their NEES averaged at each revolution
+   against the χ²₃ₘ/M bounds. The fraction of revolutions inside is 95 % on average for a
+   consistent filter, but the average of M runs is as correlated in time as one run, so that
+   fraction varies from one set of M runs to the next; the observed fraction of each
+   realization is set beside its distribution.
 
 The reference keeps the runs' time structure and replaces their per-pose statistics with the
 ideal ones, so an observed count far below the reference is the filter's inconsistency, and a
@@ -43,9 +49,14 @@ from typing import Any
 
 import numpy as np
 
-# χ²₃ two-sided 95 % bounds of one pose's NEES (scipy.stats.chi2.ppf(0.025 / 0.975, 3)).
-NEES_BOUNDS_3DOF = (0.2157952826, 9.3484036045)
 MEASURES = ("plain", "gauge-fixed")
+
+
+def _bounds(runs: int = 1) -> tuple[float, float]:
+    """The two-sided 95 % bounds of the 3-DoF NEES averaged over ``runs`` runs (χ²₃ₘ/M)."""
+    from k2pi.evaluation import nees_bounds
+
+    return nees_bounds(3, runs=runs)
 
 
 def log_name(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
@@ -125,29 +136,51 @@ def _factor(acf_axis: np.ndarray) -> np.ndarray:
     return v * np.sqrt(np.clip(w, 0.0, None))
 
 
-def consistent_fractions(acf: np.ndarray, draws: int, rng: np.random.Generator, bounds: tuple[float, float] = NEES_BOUNDS_3DOF) -> np.ndarray:
-    """Per-run fractions inside ``bounds`` of ``draws`` synthetic runs of a consistent filter
-    whose whitened errors have the autocorrelation ``acf`` (3, T): z_t ~ N(0, I) per pose."""
+def consistent_nees(acf: np.ndarray, draws: int, rng: np.random.Generator) -> np.ndarray:
+    """The NEES (draws, T) of ``draws`` synthetic runs of a consistent filter whose whitened
+    errors have the autocorrelation ``acf`` (3, T): z_t ~ N(0, I) at every pose."""
     d, t = acf.shape
     nees = np.zeros((draws, t))
     for a in range(d):
         b = _factor(acf[a])
         nees += (rng.standard_normal((draws, t)) @ b.T) ** 2
-    lo, hi = bounds
+    return nees
+
+
+def consistent_fractions(acf: np.ndarray, draws: int, rng: np.random.Generator, bounds: tuple[float, float] | None = None) -> np.ndarray:
+    """Per-run fractions inside ``bounds`` (default: one run's χ²₃ 95 %) of ``draws``
+    synthetic consistent runs with the autocorrelation ``acf``."""
+    lo, hi = bounds or _bounds()
+    nees = consistent_nees(acf, draws, rng)
     return np.mean((nees > lo) & (nees < hi), axis=1)
 
 
-def observed_fraction(z: np.ndarray, bounds: tuple[float, float] = NEES_BOUNDS_3DOF) -> float:
-    """One run's fraction of poses (with a finite ``z``) whose NEES ``|z|²`` is inside ``bounds``."""
+def consistent_monte_carlo_fractions(acf: np.ndarray, m: int, sets: int, rng: np.random.Generator) -> np.ndarray:
+    """The textbook test's fraction of revolutions inside the χ²₃ₘ/M bounds for ``sets``
+    sets of ``m`` synthetic consistent runs with the autocorrelation ``acf``."""
+    lo, hi = _bounds(m)
+    out = np.empty(sets)
+    chunk = max(1, 4000 // m)
+    for i in range(0, sets, chunk):
+        k = min(chunk, sets - i)
+        avg = consistent_nees(acf, k * m, rng).reshape(k, m, -1).mean(axis=1)
+        out[i : i + k] = np.mean((avg > lo) & (avg < hi), axis=1)
+    return out
+
+
+def observed_fraction(z: np.ndarray, bounds: tuple[float, float] | None = None) -> float:
+    """One run's fraction of poses (with a finite ``z``) whose NEES ``|z|²`` is inside
+    ``bounds`` (default: one run's χ²₃ 95 %)."""
     ok = np.all(np.isfinite(z), axis=1)
     q = np.sum(z[ok] ** 2, axis=1)
-    lo, hi = bounds
+    lo, hi = bounds or _bounds()
     return float(np.mean((q > lo) & (q < hi))) if len(q) else math.nan
 
 
 def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> tuple[list[str], dict[str, np.ndarray]]:
     """The runs' names and whitened errors per measure, (R, T, 3) each, every run cut to the
-    shortest. Raises FileNotFoundError naming the first missing log."""
+    shortest; realization by realization (``perturbs``), seed by seed within one. Raises
+    FileNotFoundError naming the first missing log."""
     names, per = [], {m: [] for m in MEASURES}
     for eps in perturbs:
         for s in seeds:
@@ -163,8 +196,21 @@ def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> 
     return names, {m: np.array([z[:t] for z in zs]) for m, zs in per.items()}
 
 
-def reference(z: np.ndarray, draws: int, seed: int, threshold: float = 0.9) -> dict[str, Any]:
-    """Observed against the consistent reference for one measure's runs ``z`` (R, T, 3)."""
+def observed_monte_carlo_fraction(z: np.ndarray) -> float:
+    """The textbook test on runs ``z`` (M, T, 3) of one realization: the fraction of
+    revolutions (where every run has a NEES) whose NEES averaged over the M runs is inside
+    the χ²₃ₘ/M bounds."""
+    ok = np.all(np.isfinite(z), axis=(0, 2))
+    avg = np.mean(np.sum(z[:, ok] ** 2, axis=2), axis=0)
+    lo, hi = _bounds(len(z))
+    return float(np.mean((avg > lo) & (avg < hi))) if len(avg) else math.nan
+
+
+def reference(
+    z: np.ndarray, draws: int, seed: int, threshold: float = 0.9, groups: list[np.ndarray] | None = None, mc_sets: int = 2000
+) -> dict[str, Any]:
+    """Observed against the consistent reference for one measure's runs ``z`` (R, T, 3); with
+    ``groups`` (the run indices of each realization, M runs each), the Monte-Carlo test too."""
     # Drop the leading poses where every run is undefined (the gauge frame's revolution).
     keep = np.any(np.all(np.isfinite(z), axis=2), axis=0)
     first = int(np.argmax(keep)) if keep.any() else 0
@@ -186,6 +232,20 @@ def reference(z: np.ndarray, draws: int, seed: int, threshold: float = 0.9) -> d
         "reference_mean_fraction": float(np.mean(sim)),
         "reference_p10_fraction": float(np.percentile(sim, 10)),
         "acf_lags": {str(k): [float(v) for v in acf[:, k]] for k in (1, 10, 30, 60, 120) if k < acf.shape[1]},
+    } | _monte_carlo(z, acf, groups, mc_sets, threshold, np.random.default_rng(seed + 1))
+
+
+def _monte_carlo(z: np.ndarray, acf: np.ndarray, groups: list[np.ndarray] | None, sets: int, threshold: float, rng: np.random.Generator) -> dict[str, Any]:
+    if not groups or min(len(g) for g in groups) < 2 or len({len(g) for g in groups}) != 1:
+        return {}
+    m = len(groups[0])
+    sim = consistent_monte_carlo_fractions(acf, m, sets, rng)
+    return {
+        "monte_carlo_runs_per_realization": m,
+        "monte_carlo_observed": [observed_monte_carlo_fraction(z[g]) for g in groups],
+        "monte_carlo_reference_mean": float(np.mean(sim)),
+        "monte_carlo_reference_p10": float(np.percentile(sim, 10)),
+        "monte_carlo_reference_p_pass": float(np.mean(sim >= threshold)),
     }
 
 
@@ -203,6 +263,19 @@ def report(names: list[str], rows: dict[str, dict[str, Any]], threshold: float) 
             f"{r['reference_p_pass']:.3f}, {r['reference_expected_passing']:.1f} (± {r['reference_sd_passing']:.1f}), "
             f"{100 * r['reference_mean_fraction']:.1f} %, {100 * r['reference_p10_fraction']:.1f} % | {lags} |"
         )
+    mc = {m: r for m, r in rows.items() if "monte_carlo_observed" in r}
+    if mc:
+        r0 = next(iter(mc.values()))
+        lines += [
+            "",
+            f"The textbook Monte-Carlo test (the NEES averaged over the {r0['monte_carlo_runs_per_realization']} runs of each realization at every revolution, χ²₃ₘ/M 95 % bounds):",
+            "",
+            "| measure | observed % of revolutions inside, per realization | consistent filter, same time correlation: mean, 10th percentile, P(≥ threshold) |",
+            "|---|---|---|",
+        ]
+        for m, r in mc.items():
+            obs = " / ".join(f"{100 * v:.1f}" for v in r["monte_carlo_observed"])
+            lines.append(f"| {m} | {obs} | {100 * r['monte_carlo_reference_mean']:.1f} %, {100 * r['monte_carlo_reference_p10']:.1f} %, {r['monte_carlo_reference_p_pass']:.3f} |")
     return "\n".join(lines)
 
 
@@ -215,8 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=20000, help="synthetic consistent runs")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic runs")
     ap.add_argument("--threshold", type=float, default=0.9, help="the fraction of poses a run must have inside")
+    ap.add_argument("--mc-sets", type=int, default=2000, help="synthetic sets of M runs for the Monte-Carlo test's reference")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     a = ap.parse_args(argv)
+    if a.mc_sets < 100:
+        print(f"--mc-sets {a.mc_sets}: at least 100 synthetic sets are needed", file=sys.stderr)
+        return 2
     if a.draws < 100:
         print(f"--draws {a.draws}: at least 100 synthetic runs are needed", file=sys.stderr)
         return 2
@@ -228,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(str(exc), file=sys.stderr)
         return 2
-    rows = {m: reference(z[m], a.draws, a.seed, a.threshold) for m in MEASURES}
+    n = len(a.seeds)
+    groups = [np.arange(i * n, (i + 1) * n) for i in range(len(a.perturb))]
+    rows = {m: reference(z[m], a.draws, a.seed, a.threshold, groups, a.mc_sets) for m in MEASURES}
     print(report(names, rows, a.threshold))
     if a.json:
         a.json.write_text(json.dumps({"runs": names, "threshold": a.threshold, "measures": rows}, indent=1))

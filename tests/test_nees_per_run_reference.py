@@ -2,7 +2,8 @@
 time structure: independent errors (a consistent run almost never falls under 90 %), one error
 shared by each whole run (a run is all in or all out: it passes with the per-pose 95 %), and a
 first-order autoregressive error, checked against a direct simulation of that process (the
-naive reference). Plus the CLI: its table, its JSON, and the error for a missing log."""
+naive reference), for one run and for the Monte-Carlo test's sets of runs. Plus the CLI: its
+tables, its JSON, and the errors for a missing log and bad arguments."""
 
 from __future__ import annotations
 
@@ -127,9 +128,48 @@ def test_cli_prints_the_table_and_json_and_names_a_missing_log(tmp_path: Path, c
     out = capsys.readouterr().out
     assert "8 runs (park_seed0 … park_seed3_p1e-06)" in out
     assert "| plain |" in out and "| gauge-fixed |" in out
+    assert "The textbook Monte-Carlo test (the NEES averaged over the 4 runs of each realization" in out
     doc = json.loads(out_json.read_text())
+    assert len(doc["measures"]["gauge-fixed"]["monte_carlo_observed"]) == 2
     assert doc["measures"]["plain"]["runs"] == 8 and len(doc["runs"]) == 8
     assert mod.main(["--logs", str(tmp_path), "--seeds", "0", "9"]) == 2
     assert "park_seed9_trajectory.npz is missing" in capsys.readouterr().err
     assert mod.main(["--logs", str(tmp_path), "--seeds", "0", "--draws", "5"]) == 2
     assert "--draws 5" in capsys.readouterr().err
+    assert mod.main(["--logs", str(tmp_path), "--seeds", "0", "--mc-sets", "5"]) == 2
+    assert "--mc-sets 5" in capsys.readouterr().err
+
+
+def test_monte_carlo_part_matches_the_library_test_and_a_direct_simulation(tmp_path: Path) -> None:
+    """The observed fraction of each realization is k2pi.evaluation.monte_carlo_nees's; the
+    reference's distribution of that fraction for M consistent AR(1) runs matches sets of M
+    runs of the process simulated directly; a filter reporting twice its covariance lies far
+    under the reference."""
+    from k2pi.evaluation import monte_carlo_nees
+
+    mod = _module()
+    rng = np.random.default_rng(19)
+    m, rho = 8, 0.97
+    for s in range(m):
+        _write(tmp_path, s, _ar1(rng, N_REV, rho))
+        _write(tmp_path, s, _ar1(rng, N_REV, rho) / math.sqrt(2.0), suffix="_p1e-06")  # errors half the variance reported
+    _, z = mod.load(tmp_path, "park", list(range(m)), [0.0, 1e-6])
+    groups = [np.arange(0, m), np.arange(m, 2 * m)]
+    r = mod.reference(z["plain"], draws=2000, seed=4, groups=groups, mc_sets=3000)
+    for g, obs in zip(groups, r["monte_carlo_observed"]):
+        assert obs == pytest.approx(monte_carlo_nees(np.sum(z["plain"][g] ** 2, axis=2), dof=3)["within"], abs=1e-12)
+    assert r["monte_carlo_runs_per_realization"] == m
+    assert abs(r["monte_carlo_reference_mean"] - 0.95) < 0.01
+    # The naive reference: sets of M directly simulated runs, the same test.
+    from k2pi.evaluation import nees_bounds
+
+    lo, hi = nees_bounds(3, runs=m)
+    drng = np.random.default_rng(23)
+    fr = []
+    for _ in range(400):
+        zz = np.stack([_ar1(drng, N_REV, rho) for _ in range(m)])
+        avg = np.mean(np.sum(zz**2, axis=2), axis=0)
+        fr.append(np.mean((avg > lo) & (avg < hi)))
+    assert abs(np.percentile(fr, 10) - r["monte_carlo_reference_p10"]) < 0.04, (np.percentile(fr, 10), r["monte_carlo_reference_p10"])
+    # The realization with a doubled covariance: mean NEES 1.5, far under the χ²₂₄/8 bound 1.73.
+    assert r["monte_carlo_observed"][1] < r["monte_carlo_reference_p10"] - 0.3
