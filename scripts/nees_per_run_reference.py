@@ -29,6 +29,11 @@ outputs (``SCENARIO_seedN[_pε]_trajectory.npz``):
    consistent filter, but the average of M runs is as correlated in time as one run, so that
    fraction varies from one set of M runs to the next; the observed fraction of each
    realization is set beside its distribution.
+5. Whether the M runs are Monte-Carlo runs of the filter's error model at all: at every
+   revolution, ``M·|z̄_t|² / mean(z_t²)`` per axis summed (z̄_t the mean over the M runs of a
+   realization), by tenth of the drive. It is ≈ 3 when the runs' errors are independent and
+   zero-mean; an error the runs share (a sensor bias the simulator fixed for every seed, a
+   manoeuvre the filter gets wrong the same way each time) makes it larger.
 
 The reference keeps the runs' time structure and replaces their per-pose statistics with the
 ideal ones, so an observed count far below the reference is the filter's inconsistency, and a
@@ -235,6 +240,22 @@ def reference(
     } | _monte_carlo(z, acf, groups, mc_sets, threshold, np.random.default_rng(seed + 1))
 
 
+def seed_mean_statistic(z: np.ndarray, groups: list[np.ndarray], parts: int = 10) -> list[float]:
+    """Per ``parts`` of the drive, the mean over its revolutions (and the realizations
+    ``groups``) of ``Σ_axes M·z̄² / mean(z²)`` — 3 for independent zero-mean errors."""
+    stats = []
+    for g in groups:
+        zz = z[g]
+        m = len(zz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zbar = np.nanmean(zz, axis=0)
+            var = np.nanmean(zz**2, axis=0)
+            stats.append(np.sum(m * zbar**2 / var, axis=1))
+    st = np.nanmean(np.array(stats), axis=0)
+    edges = np.linspace(0, len(st), parts + 1).astype(int)
+    return [float(np.nanmean(st[a:b])) if np.any(np.isfinite(st[a:b])) else math.nan for a, b in zip(edges[:-1], edges[1:])]
+
+
 def _monte_carlo(z: np.ndarray, acf: np.ndarray, groups: list[np.ndarray] | None, sets: int, threshold: float, rng: np.random.Generator) -> dict[str, Any]:
     if not groups or min(len(g) for g in groups) < 2 or len({len(g) for g in groups}) != 1:
         return {}
@@ -246,6 +267,7 @@ def _monte_carlo(z: np.ndarray, acf: np.ndarray, groups: list[np.ndarray] | None
         "monte_carlo_reference_mean": float(np.mean(sim)),
         "monte_carlo_reference_p10": float(np.percentile(sim, 10)),
         "monte_carlo_reference_p_pass": float(np.mean(sim >= threshold)),
+        "seed_mean_statistic_by_tenth": seed_mean_statistic(z, groups),
     }
 
 
@@ -276,6 +298,15 @@ def report(names: list[str], rows: dict[str, dict[str, Any]], threshold: float) 
         for m, r in mc.items():
             obs = " / ".join(f"{100 * v:.1f}" for v in r["monte_carlo_observed"])
             lines.append(f"| {m} | {obs} | {100 * r['monte_carlo_reference_mean']:.1f} %, {100 * r['monte_carlo_reference_p10']:.1f} %, {r['monte_carlo_reference_p_pass']:.3f} |")
+        lines += [
+            "",
+            "Are the runs of a realization independent zero-mean draws? M·|z̄|²/mean(z²), axes summed, by tenth of the drive (≈ 3 if so):",
+            "",
+            "| measure | " + " | ".join(f"{10 * i}–{10 * (i + 1)} %" for i in range(10)) + " |",
+            "|---|" + "---|" * 10,
+        ]
+        for m, r in mc.items():
+            lines.append(f"| {m} | " + " | ".join(f"{v:.1f}" for v in r["seed_mean_statistic_by_tenth"]) + " |")
     return "\n".join(lines)
 
 

@@ -173,3 +173,20 @@ def test_monte_carlo_part_matches_the_library_test_and_a_direct_simulation(tmp_p
     assert abs(np.percentile(fr, 10) - r["monte_carlo_reference_p10"]) < 0.04, (np.percentile(fr, 10), r["monte_carlo_reference_p10"])
     # The realization with a doubled covariance: mean NEES 1.5, far under the χ²₂₄/8 bound 1.73.
     assert r["monte_carlo_observed"][1] < r["monte_carlo_reference_p10"] - 0.3
+
+
+def test_seed_mean_statistic_finds_an_error_every_run_shares(tmp_path: Path) -> None:
+    mod = _module()
+    rng = np.random.default_rng(29)
+    m = 12
+    shared = np.zeros((N_REV, 3))
+    shared[N_REV // 2 :, 0] = 1.5  # the second half: every run off by 1.5 σ in x
+    for s in range(m):
+        _write(tmp_path, s, rng.standard_normal((N_REV, 3)) + shared)
+    _, z = mod.load(tmp_path, "park", list(range(m)), [0.0])
+    st = mod.seed_mean_statistic(z["plain"], [np.arange(m)])
+    assert len(st) == 10
+    # Each tenth is 24 revolutions of a χ²₃-like statistic: noisy one by one, 3 on average.
+    assert all(1.8 < v < 4.5 for v in st[:5]) and abs(np.mean(st[:5]) - 3.0) < 0.4, st
+    # M·1.5²/(1 + 1.5²) ≈ 8.3 from x, plus ≈ 2 from y and yaw.
+    assert all(v > 7.5 for v in st[5:]), st
