@@ -16,6 +16,11 @@
    straight accelerating or braking (true speed change > 0.1 m per revolution between the
    revolutions either side), turn.
 
+5. **The stored images' offsets** (``match_error_structure.image_offset``: where each frame's
+   image truly has its origin, from the scans it was drawn from), RMS per axis, for frames whose
+   integration window was straight (every true step < 3° per revolution) and for those with a
+   turn in it, beside ``frames.registration_*``.
+
 Motion classes come from the true poses at the filter's times.
 
     python scripts/error_time_structure.py --logs L --seeds 0 … 15 --perturb 0 1e-6 2e-6
@@ -51,7 +56,9 @@ def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> 
             with np.load(traj) as f:
                 run = {k: f[k] for k in f.files}
             run["name"] = stem
-            run["matches"] = [m for m in json.loads(mat.read_text())["matches"] if m.get("accepted")]
+            log = json.loads(mat.read_text())
+            run["matches"] = [m for m in log["matches"] if m.get("accepted")]
+            run["frames"] = log.get("frames", [])
             runs.append(run)
     return runs
 
@@ -139,6 +146,30 @@ def shared_image_error(runs: list[dict[str, Any]], accel_m_per_rev: float = 0.1)
     return out
 
 
+def image_offsets(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from match_error_structure import image_offset
+
+    from k2pi.pipeline import wrap
+
+    groups: dict[str, list[np.ndarray]] = {}
+    for r in runs:
+        truth = {int(k): t for k, t in zip(r["revolution"], r["truth"])}
+        frames = r.get("frames") or []
+        first = min((f["index"] for f in frames), default=None)
+        for f in frames:
+            if f["index"] == first or not f.get("scans"):
+                continue
+            d = image_offset(f, truth)
+            if d is None:
+                continue
+            revs = [s["revolution"] for s in f["scans"]]
+            p = np.array([truth[k] for k in range(min(revs), max(revs) + 1) if k in truth])
+            turned = len(p) > 1 and float(np.max(np.degrees(np.abs(wrap(np.diff(p[:, 2])))))) >= 3.0
+            groups.setdefault("window with a turn" if turned else "straight window", []).append(d)
+    return {k: {"frames": len(v), "rms": np.sqrt(np.mean(np.array(v) ** 2, axis=0)).tolist()} for k, v in sorted(groups.items())}
+
+
 def report(runs: list[dict[str, Any]], res: dict[str, Any], yaw_std_deg: float) -> str:
     lines = [f"{len(runs)} runs ({runs[0]['name']} … {runs[-1]['name']})", "", "1. Mean NEES by tenth of the drive (3 if consistent):", ""]
     lines += ["| measure | " + " | ".join(f"{10 * i}–{10 * (i + 1)} %" for i in range(10)) + " |", "|---|" + "---|" * 10]
@@ -154,6 +185,10 @@ def report(runs: list[dict[str, Any]], res: dict[str, Any], yaw_std_deg: float) 
     for k, v in sorted(res["shared_image_error"].items()):
         s = v["signed_root_cross_moment"]
         lines.append(f"| {k} | {v['revolutions']} | {v['pairs']} | {s[0]:.3f} / {s[1]:.3f} m / {s[2]:.3f}° |")
+    if res.get("image_offsets"):
+        lines += ["", "5. The stored images' offsets (frame 0 excluded):", "", "| window | frames | RMS x / y / yaw |", "|---|---|---|"]
+        for k, v in res["image_offsets"].items():
+            lines.append(f"| {k} | {v['frames']} | {v['rms'][0]:.3f} / {v['rms'][1]:.3f} m / {math.degrees(v['rms'][2]):.3f}° |")
     return "\n".join(lines)
 
 
@@ -180,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         "yaw_increments": yaw_increments(runs),
         "matches_by_frame": matches_by_frame(runs),
         "shared_image_error": shared_image_error(runs),
+        "image_offsets": image_offsets(runs),
     }
     print(report(runs, res, a.yaw_std_deg))
     if a.json:

@@ -1,7 +1,8 @@
 """scripts/error_time_structure.py on synthetic logs with a planted structure: a drive that is
 straight, then turns at 10° per revolution; predicted yaw increments off by a known amount on
 each part; matches against frame 0 twice as noisy as against the later frames; a current-image
-error shared by a revolution's matches only in the turn. Plus the CLI and its missing-file error."""
+error shared by a revolution's matches only in the turn; stored images offset 5× more when their
+window saw the turn. Plus the CLI and its missing-file error."""
 
 from __future__ import annotations
 
@@ -49,7 +50,19 @@ def _write(logs: Path, seed: int, rng: np.random.Generator) -> None:
         for frame, sd in ((0, 0.10), (k // 10 + 1, 0.05)):
             e = np.array([shared + rng.normal(0.0, sd), rng.normal(0.0, sd), rng.normal(0.0, 0.004)])
             matches.append({"revolution": k, "frame": frame, "accepted": True, "error": e.tolist(), "std": [0.1, 0.1, 0.008], "z_true": [0.0, 0.0, 0.0]})
-    (logs / f"park_seed{seed}_matches.json").write_text(json.dumps({"frames": [], "matches": matches}))
+    # Frames every 10 revolutions, their images drawn from the 5 scans before them at the true
+    # poses, the frame's estimate off by δ: 0.02 m / 0.1° when made on the straight, 0.1 m /
+    # 0.5° when its window saw the turn (frame 0, the gauge, is left out by the script).
+    from k2pi.pipeline import compose
+
+    frames = []
+    for j, k in enumerate(range(10, N, 10)):
+        turned = k >= 120  # its window 116-120 holds the first turning step
+        sd = np.array([0.1, 0.1, math.radians(0.5)]) if turned else np.array([0.02, 0.02, math.radians(0.1)])
+        delta = rng.normal(0.0, sd)
+        frames.append({"index": j, "revolution": k, "pose": compose(truth[k], delta).tolist(),
+                       "scans": [{"revolution": i, "pose": truth[i].tolist()} for i in range(k - 4, k + 1)]})
+    (logs / f"park_seed{seed}_matches.json").write_text(json.dumps({"frames": frames, "matches": matches}))
 
 
 def test_the_planted_structure_is_found(tmp_path: Path) -> None:
@@ -73,6 +86,11 @@ def test_the_planted_structure_is_found(tmp_path: Path) -> None:
     shared = mod.shared_image_error(runs)
     assert shared["turn"]["signed_root_cross_moment"][0] == pytest.approx(0.2, rel=0.15)
     assert abs(shared["straight, steady"]["signed_root_cross_moment"][0]) < 0.03
+    off = mod.image_offsets(runs)
+    assert off["straight window"]["frames"] == 4 * 10  # frames at 20 … 110 (frame 0 at 10 left out)
+    assert off["straight window"]["rms"][0] == pytest.approx(0.02, rel=0.35)
+    assert off["window with a turn"]["rms"][0] == pytest.approx(0.1, rel=0.35)
+    assert math.degrees(off["window with a turn"]["rms"][2]) == pytest.approx(0.5, rel=0.35)
 
 
 def test_cli_prints_its_tables_and_names_a_missing_file(tmp_path: Path, capsys) -> None:
@@ -82,6 +100,6 @@ def test_cli_prints_its_tables_and_names_a_missing_file(tmp_path: Path, capsys) 
     assert mod.main(["--logs", str(tmp_path), "--seeds", "0", "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
     assert "1. Mean NEES by tenth of the drive" in out and "| straight |" in out and "| frame 0 |" in out
-    assert set(json.loads(out_json.read_text())) == {"nees_by_tenth", "yaw_increments", "matches_by_frame", "shared_image_error"}
+    assert set(json.loads(out_json.read_text())) == {"nees_by_tenth", "yaw_increments", "matches_by_frame", "shared_image_error", "image_offsets"}
     assert mod.main(["--logs", str(tmp_path), "--seeds", "0", "1"]) == 2
     assert "park_seed1_trajectory.npz is missing" in capsys.readouterr().err
