@@ -35,6 +35,10 @@ outputs (``SCENARIO_seedN[_pε]_trajectory.npz``):
    zero-mean; an error the runs share (a sensor bias the simulator fixed for every seed, a
    manoeuvre the filter gets wrong the same way each time) makes it larger.
 
+``--remove-seed-mean`` measures the autocorrelation after subtracting each realization's mean
+over its runs (item 5's shared part, which a consistent filter would not have), to see whether
+that part makes the reference more lenient.
+
 The reference keeps the runs' time structure and replaces their per-pose statistics with the
 ideal ones, so an observed count far below the reference is the filter's inconsistency, and a
 count at the reference is what any consistent filter would show on this drive.
@@ -212,16 +216,25 @@ def observed_monte_carlo_fraction(z: np.ndarray) -> float:
 
 
 def reference(
-    z: np.ndarray, draws: int, seed: int, threshold: float = 0.9, groups: list[np.ndarray] | None = None, mc_sets: int = 2000
+    z: np.ndarray, draws: int, seed: int, threshold: float = 0.9, groups: list[np.ndarray] | None = None, mc_sets: int = 2000,
+    remove_seed_mean: bool = False,
 ) -> dict[str, Any]:
     """Observed against the consistent reference for one measure's runs ``z`` (R, T, 3); with
-    ``groups`` (the run indices of each realization, M runs each), the Monte-Carlo test too."""
+    ``groups`` (the run indices of each realization, M runs each), the Monte-Carlo test too;
+    ``remove_seed_mean``: the autocorrelation of the errors less each group's mean."""
     # Drop the leading poses where every run is undefined (the gauge frame's revolution).
     keep = np.any(np.all(np.isfinite(z), axis=2), axis=0)
     first = int(np.argmax(keep)) if keep.any() else 0
     z = z[:, first:]
     obs = np.array([observed_fraction(r) for r in z])
-    acf = autocorrelation(z)
+    if remove_seed_mean and groups:
+        d = z.copy()
+        for g in groups:
+            with np.errstate(invalid="ignore"):
+                d[g] = z[g] - np.nanmean(z[g], axis=0)
+        acf = autocorrelation(d)
+    else:
+        acf = autocorrelation(z)
     sim = consistent_fractions(acf, draws, np.random.default_rng(seed))
     p = float(np.mean(sim >= threshold))
     n = len(obs)
@@ -320,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic runs")
     ap.add_argument("--threshold", type=float, default=0.9, help="the fraction of poses a run must have inside")
     ap.add_argument("--mc-sets", type=int, default=2000, help="synthetic sets of M runs for the Monte-Carlo test's reference")
+    ap.add_argument("--remove-seed-mean", action="store_true", help="measure the time correlation after subtracting each realization's mean error over its runs")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     a = ap.parse_args(argv)
     if a.mc_sets < 100:
@@ -338,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     n = len(a.seeds)
     groups = [np.arange(i * n, (i + 1) * n) for i in range(len(a.perturb))]
-    rows = {m: reference(z[m], a.draws, a.seed, a.threshold, groups, a.mc_sets) for m in MEASURES}
+    rows = {m: reference(z[m], a.draws, a.seed, a.threshold, groups, a.mc_sets, a.remove_seed_mean) for m in MEASURES}
     print(report(names, rows, a.threshold))
     if a.json:
         a.json.write_text(json.dumps({"runs": names, "threshold": a.threshold, "measures": rows}, indent=1))

@@ -190,3 +190,20 @@ def test_seed_mean_statistic_finds_an_error_every_run_shares(tmp_path: Path) -> 
     assert all(1.8 < v < 4.5 for v in st[:5]) and abs(np.mean(st[:5]) - 3.0) < 0.4, st
     # M·1.5²/(1 + 1.5²) ≈ 8.3 from x, plus ≈ 2 from y and yaw.
     assert all(v > 7.5 for v in st[5:]), st
+
+
+def test_removing_the_seed_mean_takes_out_a_shared_error_s_correlation(tmp_path: Path) -> None:
+    """Independent errors plus one error every run shares over the whole drive: the shared part
+    is perfectly correlated in time; removed, what is left is white."""
+    mod = _module()
+    rng = np.random.default_rng(31)
+    m = 10
+    shared = np.repeat(np.array([[1.0, -1.0, 1.0]]), N_REV, axis=0)  # half of each axis' variance
+    for s in range(m):
+        _write(tmp_path, s, (rng.standard_normal((N_REV, 3)) + shared) / math.sqrt(2.0))
+    _, z = mod.load(tmp_path, "park", list(range(m)), [0.0])
+    groups = [np.arange(m)]
+    kept = mod.reference(z["plain"], draws=500, seed=1, groups=groups, mc_sets=200)
+    removed = mod.reference(z["plain"], draws=500, seed=1, groups=groups, mc_sets=200, remove_seed_mean=True)
+    assert all(0.35 < v < 0.65 for v in kept["acf_lags"]["60"])
+    assert all(abs(v) < 0.1 for v in removed["acf_lags"]["60"])
