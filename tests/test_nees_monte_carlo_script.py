@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from _scripts import load_script
+from _synthetic_logs import write_straight_run
 
 
 def _module():
@@ -23,22 +24,10 @@ def _write(logs: Path, seed: int, suffix: str, rng: np.random.Generator, reporte
     revolution 0 with EKF index ``gauge_index``; errors N(0, C) with C = diag(0.04², 0.03², 0.5°²),
     the covariance reported as ``reported_over_true`` · C (world and gauge-relative alike)."""
     n = 200
-    truth = np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)])
     c = np.diag([0.04**2, 0.03**2, math.radians(0.5) ** 2])
     err = rng.multivariate_normal(np.zeros(3), c, size=n)
     err[0] = 0.0
-    cov = np.repeat((reported_over_true * c)[None], n, axis=0)
-    new_frame = np.full(n, -1)
-    new_frame[0] = gauge_index
-    # frame 0 is at the true pose of revolution 0, known exactly: the relative pose's error is
-    # the pose's error (truth yaw 0), its covariance the pose's.
-    gauge_rel = truth - truth[0] + err
-    gauge_rel[0] = np.nan
-    np.savez(
-        logs / f"park_seed{seed}{suffix}_trajectory.npz",
-        revolution=np.arange(n), t_s=np.arange(n, dtype=float), pose=truth + err, truth=truth, covariance=cov,
-        new_frame=new_frame, gauge_relative=gauge_rel, gauge_covariance=cov,
-    )
+    write_straight_run(logs, f"park_seed{seed}{suffix}", err, reported_over_true * c, gauge_index)
 
 
 def test_each_realization_is_tested_and_a_doubled_covariance_is_caught(tmp_path: Path, capsys) -> None:

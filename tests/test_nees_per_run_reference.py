@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from _scripts import load_script
+from _synthetic_logs import write_straight_run
 
 N_REV = 240
 COV = np.diag([0.05**2, 0.03**2, math.radians(0.4) ** 2])
@@ -37,19 +38,7 @@ def _write(logs: Path, seed: int, z: np.ndarray, suffix: str = "") -> None:
     """A straight drive (1 m per revolution) whose errors are ``L z_t`` with ``L Lᵀ`` the
     reported covariance (world and gauge-relative alike); frame 0 made at revolution 0, at its
     true pose exactly."""
-    n = len(z)
-    truth = np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)])
-    err = z @ np.linalg.cholesky(COV).T
-    cov = np.repeat(COV[None], n, axis=0)
-    new_frame = np.full(n, -1)
-    new_frame[0] = 0
-    gauge_rel = truth - truth[0] + err
-    gauge_rel[0] = np.nan
-    np.savez(
-        logs / f"park_seed{seed}{suffix}_trajectory.npz",
-        revolution=np.arange(n), t_s=np.arange(n, dtype=float), pose=truth + err, truth=truth, covariance=cov,
-        new_frame=new_frame, gauge_relative=gauge_rel, gauge_covariance=cov,
-    )
+    write_straight_run(logs, f"park_seed{seed}{suffix}", z @ np.linalg.cholesky(COV).T, COV)
 
 
 def _pass_rate_direct(rho: float, runs: int, n: int, rng: np.random.Generator) -> float:
