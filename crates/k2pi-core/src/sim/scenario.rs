@@ -137,6 +137,9 @@ pub struct OdometerSpec {
 pub struct CompassSpec {
     pub rate_hz: f64,
     pub bias_deg: f64,
+    /// Standard deviation of a per-seed draw added to `bias_deg` (degrees; 0 = the same bias in
+    /// every seed): seeds then sample the bias as a filter's prior describes it.
+    pub bias_std_deg: f64,
     pub noise_std_deg: f64,
     /// Standard deviation of the local magnetic disturbance (a smooth random field of
     /// position), degrees.
@@ -440,6 +443,7 @@ impl Scenario {
                 let c = CompassSpec {
                     rate_hz: r.f64("rate_hz", Some(d.rate_hz), 0.1, 1000.0)?,
                     bias_deg: r.f64("bias_deg", Some(d.bias_deg), -180.0, 180.0)?,
+                    bias_std_deg: r.f64("bias_std_deg", Some(d.bias_std_deg), 0.0, 45.0)?,
                     noise_std_deg: r.f64("noise_std_deg", Some(d.noise_std_deg), 0.0, 45.0)?,
                     disturbance_std_deg: r.f64("disturbance_std_deg", Some(d.disturbance_std_deg), 0.0, 45.0)?,
                     disturbance_length_m: r.f64("disturbance_length_m", Some(d.disturbance_length_m), 0.1, 1.0e4)?,
@@ -512,6 +516,7 @@ impl Default for CompassSpec {
         Self {
             rate_hz: 10.0,
             bias_deg: 1.0,
+            bias_std_deg: 0.0,
             noise_std_deg: 0.5,
             disturbance_std_deg: 1.0,
             disturbance_length_m: 20.0,
@@ -793,6 +798,15 @@ mod tests {
         let text = "[trajectory]\nwaypoints = [[0, 0], [10, 0]]\nspeed_kmh = 40\n";
         let msg = Scenario::from_toml_str(text).unwrap_err().to_string();
         assert!(msg.contains("scenario.trajectory.speed_kmh") && msg.contains("[0.01, 15]"), "{msg}");
+    }
+
+    #[test]
+    fn compass_bias_spread_defaults_to_zero_and_is_range_checked() {
+        assert_eq!(Scenario::from_toml_str(MINIMAL).unwrap().compass.bias_std_deg, 0.0);
+        let s = Scenario::from_toml_str(&format!("{MINIMAL}[compass]\nbias_std_deg = 2.0\n")).unwrap();
+        assert_eq!(s.compass.bias_std_deg, 2.0);
+        let msg = Scenario::from_toml_str(&format!("{MINIMAL}[compass]\nbias_std_deg = -1\n")).unwrap_err().to_string();
+        assert!(msg.contains("scenario.compass.bias_std_deg"), "{msg}");
     }
 
     #[test]

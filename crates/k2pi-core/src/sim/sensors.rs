@@ -122,6 +122,8 @@ pub struct Compass {
     next: u64,
     /// Plane waves of the disturbance field: (kx, ky, phase).
     waves: Vec<(f64, f64, f64)>,
+    /// This seed's constant bias (rad): `bias_deg` plus the `bias_std_deg` draw.
+    bias_rad: f64,
 }
 
 impl Compass {
@@ -136,7 +138,15 @@ impl Compass {
             })
             .collect();
         let _ = rng.next_u64();
-        Self { spec, rng, next: 0, waves }
+        // Its own stream: the noise and the field are the same whatever bias_std_deg is.
+        let draw = if spec.bias_std_deg > 0.0 { rng.fork(2).normal() * spec.bias_std_deg } else { 0.0 };
+        let bias_rad = (spec.bias_deg + draw).to_radians();
+        Self { spec, rng, next: 0, waves, bias_rad }
+    }
+
+    /// This seed's constant bias (rad), heading clockwise from north like the readings.
+    pub fn bias_rad(&self) -> f64 {
+        self.bias_rad
     }
 
     /// The local disturbance at a world position (rad).
@@ -156,7 +166,7 @@ impl Compass {
             let s = traj.state(t);
             let heading_true = FRAC_PI_2 - s.pose.yaw_rad;
             let h = heading_true
-                + self.spec.bias_deg.to_radians()
+                + self.bias_rad
                 + self.disturbance_rad(s.pose.x_m, s.pose.y_m)
                 + self.spec.noise_std_deg.to_radians() * self.rng.normal();
             out.push(CompassMsg { t_s: t, heading_rad: wrap_angle(h).rem_euclid(TAU) });
@@ -218,13 +228,43 @@ mod tests {
     #[test]
     fn compass_heading_is_clockwise_from_north() {
         let traj = straight(); // drives east: heading π/2
-        let spec = CompassSpec { rate_hz: 10.0, bias_deg: 0.0, noise_std_deg: 0.0, disturbance_std_deg: 0.0, disturbance_length_m: 10.0 };
+        let spec = CompassSpec { rate_hz: 10.0, bias_deg: 0.0, bias_std_deg: 0.0, noise_std_deg: 0.0, disturbance_std_deg: 0.0, disturbance_length_m: 10.0 };
         let mut c = Compass::new(spec, Rng::new(1));
         let mut out = Vec::new();
         c.emit(&traj, 5.0, &mut out);
         assert_eq!(out.len(), 50);
         for m in &out {
             assert!((m.heading_rad - FRAC_PI_2).abs() < 1e-9, "{}", m.heading_rad);
+        }
+    }
+
+    #[test]
+    fn compass_bias_is_drawn_per_seed_only_when_asked() {
+        let traj = straight();
+        let spec = |std: f64| CompassSpec { rate_hz: 10.0, bias_deg: 1.5, bias_std_deg: std, noise_std_deg: 0.5, disturbance_std_deg: 2.0, disturbance_length_m: 25.0 };
+        let readings = |c: &mut Compass| {
+            let mut out = Vec::new();
+            c.emit(&traj, 3.0, &mut out);
+            out.iter().map(|m| m.heading_rad).collect::<Vec<_>>()
+        };
+        // Without a spread every seed has bias_deg.
+        for seed in 0..5 {
+            assert_eq!(Compass::new(spec(0.0), Rng::new(seed)).bias_rad(), 1.5f64.to_radians());
+        }
+        // With one, the draws have the asked mean and spread over many seeds …
+        let b: Vec<f64> = (0..4000).map(|s| Compass::new(spec(2.0), Rng::new(s)).bias_rad().to_degrees()).collect();
+        let mean = b.iter().sum::<f64>() / b.len() as f64;
+        let sd = (b.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (b.len() - 1) as f64).sqrt();
+        assert!((mean - 1.5).abs() < 0.1, "mean {mean}");
+        assert!((sd - 2.0).abs() < 0.1, "sd {sd}");
+        // … and the noise and the disturbance field are the ones of the same seed without it:
+        // the readings differ by the bias difference alone.
+        let mut a = Compass::new(spec(0.0), Rng::new(7));
+        let mut c = Compass::new(spec(2.0), Rng::new(7));
+        let shift = c.bias_rad() - a.bias_rad();
+        assert!(shift.abs() > 1e-6);
+        for (x, y) in readings(&mut a).iter().zip(readings(&mut c)) {
+            assert!((wrap_angle(y - x) - shift).abs() < 1e-12);
         }
     }
 }
