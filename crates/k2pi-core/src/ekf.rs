@@ -432,27 +432,37 @@ impl TrajectoryEkf {
     /// Adds a landmark frame at the current vehicle pose (fully correlated with it) and
     /// returns its index. This is the state augmentation of eq. 5 (or, every scan, eq. 4).
     pub fn augment(&mut self) -> usize {
+        // The new frame's rows are the vehicle's: Cov(frame_k, ·) = Cov(vehicle_k, ·).
+        let cross: Vec<[f64; 3]> = (0..self.dim()).map(|c| [self.sym(c, 0), self.sym(c, 1), self.sym(c, 2)]).collect();
+        let own = Matrix3::from_fn(|r, k| self.sym(r, k));
+        let pose = [self.x[0], self.x[1], self.x[2]];
+        self.append_frame(&cross, &own, pose)
+    }
+
+    /// Grows the state by one frame: `cross[c][k]` = Cov(new_k, state_c) for the `n` current
+    /// entries, `own` its 3×3 block (lower triangle used), `pose` its estimate. Returns its index.
+    fn append_frame(&mut self, cross: &[[f64; 3]], own: &Matrix3<f64>, pose: [f64; 3]) -> usize {
         let n = self.dim();
+        debug_assert_eq!(cross.len(), n);
         let m = n + 3;
         let mut p = DMatrix::zeros(m, m);
         p.view_mut((0, 0), (n, n)).copy_from(&self.p);
-        // The new frame's rows (lower triangle: columns 0..n, then its own block) are the
-        // vehicle's: Cov(frame_k, ·) = Cov(vehicle_k, ·).
-        for r in 0..n {
+        // Lower-triangle storage: the new rows hold columns 0..n, then the own block.
+        for (c, row) in cross.iter().enumerate() {
             for k in 0..3 {
-                p[(n + k, r)] = self.sym(r, k);
+                p[(n + k, c)] = row[k];
             }
         }
-        for r in 0..3 {
-            for k in 0..3 {
-                p[(n + r, n + k)] = self.sym(r, k);
+        for a in 0..3 {
+            for b in 0..=a {
+                p[(n + a, n + b)] = own[(a, b)];
             }
         }
         self.p = p;
         let mut x = DVector::zeros(m);
         x.rows_mut(0, n).copy_from(&self.x);
         for k in 0..3 {
-            x[n + k] = self.x[k];
+            x[n + k] = pose[k];
         }
         self.x = x;
         self.num_frames() - 1
@@ -548,30 +558,10 @@ impl TrajectoryEkf {
             hph += hp_j * mat3(jac).transpose();
         }
         let pff = (hph + hph.transpose()) * 0.5 + q;
-        let m = n + 3;
-        let mut p = DMatrix::zeros(m, m);
-        p.view_mut((0, 0), (n, n)).copy_from(&self.p);
-        for (c, row) in hp.iter().enumerate() {
-            for k in 0..3 {
-                p[(n + k, c)] = row[k];
-            }
-        }
-        for a in 0..3 {
-            for b in 0..=a {
-                p[(n + a, n + b)] = pff[(a, b)];
-            }
-        }
-        if !p.iter().all(|v| v.is_finite()) {
+        if !(hp.iter().flatten().all(|v| v.is_finite()) && pff.iter().all(|v| v.is_finite())) {
             return Err(K2piError::numerical("augment_combination", "the new covariance is not finite"));
         }
-        self.p = p;
-        let mut x = DVector::zeros(m);
-        x.rows_mut(0, n).copy_from(&self.x);
-        x[n] = pose.x_m;
-        x[n + 1] = pose.y_m;
-        x[n + 2] = wrap_angle(pose.yaw_rad);
-        self.x = x;
-        Ok(self.num_frames() - 1)
+        Ok(self.append_frame(&hp, &pff, [pose.x_m, pose.y_m, wrap_angle(pose.yaw_rad)]))
     }
 
     /// The predicted measurement `frame_from_vehicle` of frame `j` and its Jacobians
