@@ -37,9 +37,8 @@ from typing import Any
 
 import numpy as np
 
-
-def _name(scenario: str, seed: int, eps: float) -> str:
-    return f"{scenario}_seed{seed}{'_p%g' % eps if eps else ''}"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from park_sweep import log_stem  # noqa: E402  (the scripts' folder, for the logs' names)
 
 
 def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> list[dict[str, Any]]:
@@ -48,7 +47,7 @@ def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> 
     runs = []
     for eps in perturbs:
         for s in seeds:
-            stem = _name(scenario, s, eps)
+            stem = log_stem(scenario, s, eps)
             traj, mat = logs / f"{stem}_trajectory.npz", logs / f"{stem}_matches.json"
             for p in (traj, mat):
                 if not p.exists():
@@ -147,7 +146,6 @@ def shared_image_error(runs: list[dict[str, Any]], accel_m_per_rev: float = 0.1)
 
 
 def image_offsets(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from match_error_structure import image_offset
 
     from k2pi.pipeline import wrap

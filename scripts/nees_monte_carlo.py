@@ -44,7 +44,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 def log_name(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
     """The trajectory log ``park_sweep.py --log`` writes for one run (``--perturb`` ε ≠ 0 adds
     ``_pε``)."""
-    return f"{scenario}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_trajectory.npz"
+    from park_sweep import log_stem
+
+    return f"{log_stem(scenario, seed, perturb_rad)}_trajectory.npz"
 
 
 def load_runs(logs: Path, scenario: str, seeds: list[int], perturb_rad: float = 0.0) -> list[dict[str, np.ndarray]]:

@@ -58,6 +58,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from park_sweep import log_stem  # noqa: E402  (the scripts' folder, for the logs' names)
+
 MEASURES = ("plain", "gauge-fixed")
 
 
@@ -66,11 +69,6 @@ def _bounds(runs: int = 1) -> tuple[float, float]:
     from k2pi.evaluation import nees_bounds
 
     return nees_bounds(3, runs=runs)
-
-
-def log_name(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
-    """The trajectory log ``park_sweep.py --log`` writes for one run (``--perturb`` ε ≠ 0 adds ``_pε``)."""
-    return f"{scenario}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_trajectory.npz"
 
 
 def _whiten(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -92,21 +90,20 @@ def whitened_errors(run: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """One run's whitened errors ``z_t`` (T, 3) for both measures. Gauge-fixed: relative to
     the run's first landmark frame (the first revolution with a ``new_frame``), against the
     truth relative to the true pose of that revolution; NaN up to and including it."""
-    from k2pi.cli.process import gauge_truth_relative
+    from park_sweep import gauge_truth
+
     from k2pi.pipeline import wrap
 
     e = np.asarray(run["pose"], dtype=np.float64) - np.asarray(run["truth"], dtype=np.float64)
     e[:, 2] = wrap(e[:, 2])
     out = {"plain": _whiten(e, np.asarray(run["covariance"], dtype=np.float64))}
     g = np.full(e.shape, math.nan)
-    made = np.nonzero(np.asarray(run["new_frame"]) >= 0)[0]
-    if len(made):
-        i0 = int(made[0])
-        k = np.all(np.isfinite(run["gauge_relative"]), axis=1) & (np.arange(len(e)) > i0)
-        if k.any():
-            eg = np.asarray(run["gauge_relative"], dtype=np.float64)[k] - gauge_truth_relative(run["truth"][i0], run["truth"][k])
-            eg[:, 2] = wrap(eg[:, 2])
-            g[k] = _whiten(eg, np.asarray(run["gauge_covariance"], dtype=np.float64)[k])
+    rel = np.asarray(run["gauge_relative"], dtype=np.float64)
+    k, rel_true = gauge_truth(np.asarray(run["truth"], dtype=np.float64), run["new_frame"], rel)
+    if k.any():
+        eg = rel[k] - rel_true
+        eg[:, 2] = wrap(eg[:, 2])
+        g[k] = _whiten(eg, np.asarray(run["gauge_covariance"], dtype=np.float64)[k])
     out["gauge-fixed"] = g
     return out
 
@@ -193,7 +190,7 @@ def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> 
     names, per = [], {m: [] for m in MEASURES}
     for eps in perturbs:
         for s in seeds:
-            path = logs / log_name(scenario, s, eps)
+            path = logs / f"{log_stem(scenario, s, eps)}_trajectory.npz"
             if not path.exists():
                 raise FileNotFoundError(f"{path} is missing: run scripts/park_sweep.py --scenario {scenario} --seeds {s}{f' --perturb {eps:g}' if eps else ''} --log {logs}")
             with np.load(path) as f:

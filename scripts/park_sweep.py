@@ -165,6 +165,29 @@ def _smoothed_ate(slam: Any, anchors: list[tuple[int, int, np.ndarray]]) -> floa
     return float(evaluate(t, to3(est), t, to3(gt), align_mode="se2")["ate"]["rmse_m"])
 
 
+def log_stem(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
+    """The file-name stem of one run's ``--log`` files: ``SCENARIO_seedN`` (SCENARIO the
+    scenario's name or its file's stem), plus ``_pε`` for ``--perturb`` ε ≠ 0."""
+    return f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}"
+
+
+def gauge_truth(truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the gauge-fixed measure counts and what it compares with: the revolutions after
+    the run's first landmark frame (the first with a ``new_frame``, whatever its EKF index)
+    that have a relative pose (bool mask), and there the true ``frame0_from_vehicle`` (the
+    truth relative to the true pose at frame 0's revolution)."""
+    from k2pi.cli.process import gauge_truth_relative
+
+    k = np.zeros(len(truth), dtype=bool)
+    made = np.nonzero(np.asarray(new_frame) >= 0)[0]
+    if len(made):
+        i0 = int(made[0])
+        k = np.all(np.isfinite(gauge_relative), axis=1) & (np.arange(len(truth)) > i0)
+        if k.any():
+            return k, gauge_truth_relative(truth[i0], truth[k])
+    return k, np.zeros((0, 3))
+
+
 def nees_series(
     pose: np.ndarray, cov: np.ndarray, truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray, gauge_covariance: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -172,16 +195,13 @@ def nees_series(
     gauge-fixed (relative to landmark frame 0 — the run's first, whatever its EKF index —
     against the truth relative to the true pose at frame 0's revolution; NaN up to and including that revolution and where the filter has no
     relative pose): the values ``report.json``'s ``nees`` and ``nees_gauge_fixed`` count."""
-    from k2pi.cli.process import gauge_truth_relative, pose_nees
+    from k2pi.cli.process import pose_nees
 
     plain = pose_nees(pose, cov, truth)[0]
     gauge = np.full(len(pose), math.nan)
-    made = np.nonzero(new_frame >= 0)[0]
-    if len(made):
-        i0 = int(made[0])
-        k = np.all(np.isfinite(gauge_relative), axis=1) & (np.arange(len(pose)) > i0)
-        if k.any():
-            gauge[k] = pose_nees(gauge_relative[k], gauge_covariance[k], gauge_truth_relative(truth[i0], truth[k]))[0]
+    k, rel_true = gauge_truth(truth, new_frame, gauge_relative)
+    if k.any():
+        gauge[k] = pose_nees(gauge_relative[k], gauge_covariance[k], rel_true)[0]
     return plain, gauge
 
 
@@ -231,23 +251,23 @@ def run_one(scenario: str, seed: int, overrides: dict[str, dict[str, Any]], cach
             }
             for f in slam.frames
         ]
-        Path(log_dir, f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_matches.json").write_text(json.dumps({"frames": frames, "matches": log, "counts": slam.counts}))
+        stem = log_stem(scenario, seed, perturb_rad)
+        Path(log_dir, f"{stem}_matches.json").write_text(json.dumps({"frames": frames, "matches": log, "counts": slam.counts}))
         rs = [r for r in slam.results if r.true_pose is not None]
-        nees_plain, nees_gauge = nees_series(
-            np.array([r.pose for r in rs]), np.array([r.covariance for r in rs]), np.array([r.true_pose for r in rs]),
-            np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
-            np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
-            np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
-        )
+        cols = {
+            "pose": np.array([r.pose for r in rs]), "covariance": np.array([r.covariance for r in rs]),
+            "truth": np.array([r.true_pose for r in rs]),
+            "new_frame": np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
+            "gauge_relative": np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
+            "gauge_covariance": np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
+        }
+        nees_plain, nees_gauge = nees_series(*(cols[k] for k in ("pose", "covariance", "truth", "new_frame", "gauge_relative", "gauge_covariance")))
         np.savez(
-            Path(log_dir, f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}_trajectory.npz"),
+            Path(log_dir, f"{stem}_trajectory.npz"),
             revolution=np.array([r.revolution for r in rs]), t_s=np.array([r.t_s for r in rs]),
-            pose=np.array([r.pose for r in rs]), truth=np.array([r.true_pose for r in rs]),
-            dead_reckoning=np.array([r.dead_reckoning for r in rs]), covariance=np.array([r.covariance for r in rs]),
+            dead_reckoning=np.array([r.dead_reckoning for r in rs]),
             prior=np.array([priors.get(r.revolution, [math.nan] * 3) for r in rs]),
-            gauge_relative=np.array([np.full(3, math.nan) if r.gauge_relative is None else r.gauge_relative for r in rs]),
-            gauge_covariance=np.array([np.full((3, 3), math.nan) if r.gauge_covariance is None else r.gauge_covariance for r in rs]),
-            new_frame=np.array([-1 if r.new_frame is None else r.new_frame for r in rs]),
+            **cols,
             nees_plain=nees_plain, nees_gauge_fixed=nees_gauge,
         )
     assert m is not None
