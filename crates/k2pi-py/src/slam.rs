@@ -22,7 +22,7 @@ fn array2<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, dtype: &str) -> 
             Ok(a) => format!("a {}-D {dtype} array", a.ndim()),
             Err(_) => match obj.getattr("dtype") {
                 Ok(d) => format!("dtype {}", d.str().map(|s| s.to_string()).unwrap_or_default()),
-                Err(_) => obj.get_type().name().map(|s| s.to_string()).unwrap_or_default().to_string(),
+                Err(_) => obj.get_type().name().map(|s| s.to_string()).unwrap_or_default(),
             },
         };
         return Err(PyTypeError::new_err(format!("{name} must be a 2-D {dtype} numpy array, got {got}")));
