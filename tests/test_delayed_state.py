@@ -30,7 +30,7 @@ def test_delayed_state_form_keeps_one_frame_per_revolution_and_the_trajectory_in
     moved = np.hypot(*np.diff(truth_end[:, :2], axis=0).T) >= 0.1
     ekf = slam.ekf
     assert ekf is not None and ekf.is_positive_definite()
-    assert len(slam.frames) == ekf.num_frames == 1 + int(moved.sum()) >= 25
+    assert len(slam.frames) == ekf.num_frames - 1 == 1 + int(moved.sum()) >= 25  # - the gauge
     assert ekf.dim == 3 + ekf.num_params + 3 * ekf.num_frames
     # The frames are the trajectory: the frames' final estimates (read from the state) against
     # the true pose at each frame's time, as an ATE after SE(2) alignment (the world-frame

@@ -149,11 +149,14 @@ def test_short_park_run_beats_dead_reckoning_and_stays_consistent() -> None:
     # One pose per revolution, the EKF covariance stays SPD.
     assert len(slam.results) == 45
     # The gauge-fixed NEES covers every pose after frame 0's revolution; each is the pose
-    # relative to frame 0 as the filter held it then (the last one: the final state's).
+    # relative to the gauge (the vehicle's pose at that revolution, a clone in the state) as
+    # the filter held it then (the last one: the final state's).
     g = m["nees_gauge_fixed"]
     assert g is not None and g["n"] == 44 and g["gauge"].startswith("landmark frame 0")
     last = slam.results[-1]
-    assert np.allclose(last.gauge_relative, compose(inverse(np.array(slam.ekf.frame_pose(0))), np.array(slam.ekf.vehicle_pose)), atol=1e-12)
+    g0 = slam.gauge_index
+    assert g0 is not None and g0 not in [f.index for f in slam.frames]
+    assert np.allclose(last.gauge_relative, compose(inverse(np.array(slam.ekf.frame_pose(g0))), np.array(slam.ekf.vehicle_pose)), atol=1e-12)
     assert slam.ekf is not None and slam.ekf.is_positive_definite()
     gm = slam.global_map()
     assert np.isfinite(gm["mean_db"]).mean() > 0.2
@@ -376,8 +379,8 @@ def test_cloned_scan_poses_keep_one_slot_per_scan_and_move_with_the_state() -> N
     slots = [c[0] for c in slam._scan_clones if c is not None]
     assert len(slots) == n and len(set(slots)) == n
     landmarks = {f.index for f in slam.frames}
-    assert not landmarks & set(slots)
-    assert slam.ekf.num_frames == len(slam.frames) + n
+    assert not landmarks & set(slots) and slam.gauge_index not in landmarks | set(slots)
+    assert slam.ekf.num_frames == len(slam.frames) + n + 1  # + the gauge
     # The newest clone is the vehicle after its update: zero relative covariance.
     _, cov = slam.ekf.relative_pose(slots[-1])
     assert np.max(np.abs(cov)) < 1e-12

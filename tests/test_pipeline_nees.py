@@ -304,3 +304,31 @@ def test_shared_image_error_counted_once_by_sequential_updates() -> None:
     default = ScanSlam(k2pi.RadarConfig(), PipelineConfig())
     default._rate_radps = math.radians(20.0)
     assert np.allclose(default._turn_image_covariance(), np.diag([0.12**2, 0.0, math.radians(0.25) ** 2]))
+
+
+def test_gauge_is_the_vehicle_pose_at_frame_0_not_its_image() -> None:
+    """(5) The gauge is an exact clone of the vehicle's pose at frame 0's revolution: there the
+    gauge-fixed covariance is zero, while frame 0 itself (its image's pose) sits off the vehicle
+    by the single-scan registration error, the σ's asked for, in the vehicle's axes."""
+    from k2pi.pipeline import FramesStage, PipelineConfig, ScanSlam
+
+    sim = k2pi.Simulator("park", seed=23)
+    f, l, y = 0.21, 0.07, 0.4
+    cfg = PipelineConfig(frames=FramesStage(
+        single_scan_registration_forward_std_m=f, single_scan_registration_lateral_std_m=l, single_scan_registration_yaw_std_deg=y,
+    ))
+    slam = ScanSlam(sim.config, config=cfg)
+    for rev in sim:
+        if rev.t_s[0] >= 4.0:
+            break
+        slam.step(rev)
+    f0 = slam.frames[0]
+    assert slam.frames[0].scan_poses.shape[0] == 1  # frame 0's image is one scan
+    g0 = slam.gauge_index
+    assert g0 is not None and g0 != f0.index
+    at = next(r for r in slam.results if r.new_frame == f0.index)
+    np.testing.assert_allclose(at.gauge_relative, 0.0, atol=1e-12)
+    np.testing.assert_allclose(at.gauge_covariance, 0.0, atol=1e-15)
+    # Frame 0 = vehicle ∘ registration error: relative to it, the vehicle has exactly that
+    # covariance, diagonal in the frame's (= the vehicle's) axes.
+    np.testing.assert_allclose(at.relative_covariance, np.diag([f**2, l**2, math.radians(y) ** 2]), rtol=1e-9, atol=1e-15)

@@ -146,6 +146,11 @@ class FramesStage:
     require_match: bool = True  # only after a revolution whose match was accepted (or the first)
     registration_std_m: float = 0.05  # σ of the stored image's registration to its frame, per axis (shared by all matches against it)
     registration_yaw_std_deg: float = 0.3  # the same for its rotation
+    # An image of a single scan (frame 0, drawn at the first revolution) is not integrated: no
+    # placement error, but none of its noise averaged. σ of its registration, vehicle axes.
+    single_scan_registration_forward_std_m: float = 0.05
+    single_scan_registration_lateral_std_m: float = 0.05
+    single_scan_registration_yaw_std_deg: float = 0.3
     clone_scan_poses: bool = False  # keep the poses of the scans in the integration window in the EKF (stochastic clones): a stored image is drawn with its scans at their clones' estimates and its frame is their mean, correlated with the filter (measured: lower ATE, worse NEES; docs/pipeline.md, Session 9)
 
 
@@ -242,6 +247,9 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("frames", "new_frame_distance_m"): (0.1, 1e4),
     ("frames", "registration_std_m"): (0.0, 100.0),
     ("frames", "registration_yaw_std_deg"): (0.0, 90.0),
+    ("frames", "single_scan_registration_forward_std_m"): (0.0, 100.0),
+    ("frames", "single_scan_registration_lateral_std_m"): (0.0, 100.0),
+    ("frames", "single_scan_registration_yaw_std_deg"): (0.0, 90.0),
     ("ekf", "gate_mahalanobis2"): (0.0, 1e9),
     ("ekf", "odometer_noise_frac"): (0.0, 1.0),
     ("ekf", "odometer_noise_m"): (0.0, 10.0),
@@ -572,10 +580,12 @@ class StepResult:
     anchor: int | None = None
     relative: np.ndarray | None = None
     relative_covariance: np.ndarray | None = None
-    # The same relative to landmark frame 0 (the gauge: the run's first frame, made at its
-    # first imaged revolution), for the gauge-fixed NEES (``report.json`` ``metrics.nees_gauge_fixed``):
-    # ``gauge_relative`` = frame0_from_vehicle, ``gauge_covariance`` its 3×3 from the joint
-    # (vehicle, frame 0) block. None before frame 0 exists.
+    # The same relative to the gauge, the vehicle's pose at the revolution that made landmark
+    # frame 0 (the run's first frame; ``ScanSlam.gauge_index``: an exact clone of that pose in
+    # the state, since frame 0 itself is its image's pose, off the vehicle's by the image's
+    # registration error), for the gauge-fixed NEES (``report.json`` ``metrics.nees_gauge_fixed``):
+    # ``gauge_relative`` = gauge_from_vehicle, ``gauge_covariance`` its 3×3 from the joint
+    # (vehicle, gauge) block. None before frame 0 exists.
     gauge_relative: np.ndarray | None = None
     gauge_covariance: np.ndarray | None = None
 
@@ -621,6 +631,12 @@ class ScanSlam:
         self.ekf: TrajectoryEkf | None = None
         self.dr: DeadReckoner | None = None
         self.frames: list[LandmarkFrame] = []
+        # EKF index of the gauge: an exact clone of the vehicle pose at frame 0's revolution,
+        # made with frame 0 and never measured. Frame 0 itself is its image's pose, which the
+        # registration error (frames.registration_*) moves off the vehicle's; the gauge-fixed
+        # NEES compares with the true pose of that revolution, so it must be taken against the
+        # vehicle's pose there, not the image's (docs/pipeline.md, "Session 11").
+        self._gauge_index: int | None = None
         self.results: list[StepResult] | deque[StepResult] = [] if keep_results is None else deque(maxlen=keep_results)
         self.n_results = 0  # every result produced (results may hold only the last ones)
         self._recent: deque[StepResult] = deque(maxlen=2)  # what the pipeline itself reads back
@@ -1097,21 +1113,20 @@ class ScanSlam:
                     psi_j = float(x_post[2]) if c.imaging.register_with_estimate else psi_k
                     stored, valid = self._integrated_image(img_ref, psi_j, c.imaging.integrate_scans, placed)
                 fc = c.frames
-                # The stored image is integrated over several scans placed at the filter's
-                # poses: its registration to the frame has an error of its own, shared by
-                # every later match against it (measured on park seed 0: ≈ 0.35° per frame).
-                reg = np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
-                clones = [cl[0] for cl in list(self._scan_clones)[-c.imaging.integrate_scans:] if cl is not None] if fc.clone_scan_poses else []
-                if clones:
-                    j = self._augment_from_clones(clones, x_post, reg)
-                elif fc.registration_std_m > 0 or fc.registration_yaw_std_deg > 0:
-                    j = self.ekf.augment(reg)
-                else:
-                    j = self.ekf.augment()
                 if not placed:
                     # The matched image was stored as it is: its scans are where they were drawn.
                     n_m = c.imaging.match_scans
                     placed = [(int(r), np.array(sc.world_from_radar)) for r, sc in zip(list(self._scan_revs)[-n_m:], list(self._scans)[-n_m:])]
+                reg = self._registration_covariance(len(placed), float(x_post[2]))
+                clones = [cl[0] for cl in list(self._scan_clones)[-c.imaging.integrate_scans:] if cl is not None] if fc.clone_scan_poses else []
+                if clones:
+                    j = self._augment_from_clones(clones, x_post, reg)
+                elif np.any(np.diag(reg) > 0):
+                    j = self.ekf.augment(reg)
+                else:
+                    j = self.ekf.augment()
+                if self._gauge_index is None:
+                    self._gauge_index = int(self.ekf.augment())
                 self.frames.append(LandmarkFrame(
                     j, stored, psi_j, t_ref, index, valid, pose_at_creation=np.array(self.ekf.frame_pose(j)),
                     scan_revolutions=tuple(r for r, _ in placed), scan_poses=np.array([q for _, q in placed]),
@@ -1141,7 +1156,7 @@ class ScanSlam:
         if self.frames:
             anchor = int(self.frames[-1].index)
             rel, rel_cov = relative_pose(self.ekf, anchor)
-            g0 = int(self.frames[0].index)
+            g0 = int(self.frames[0].index if self._gauge_index is None else self._gauge_index)
             g_rel, g_cov = (rel, rel_cov) if anchor == g0 else relative_pose(self.ekf, g0)
         r = StepResult(
             revolution=index,
@@ -1620,6 +1635,24 @@ class ScanSlam:
             return None
         return np.diag([m.turn_image_std_m**2, 0.0, math.radians(m.turn_image_yaw_std_deg) ** 2])
 
+    def _registration_covariance(self, n_scans: int, yaw_rad: float) -> np.ndarray:
+        """The stored image's registration error to its frame (world x, y, yaw), shared by
+        every later match against it. An image integrated over several scans placed at the
+        filter's poses: ``frames.registration_*`` (measured on park seed 0: ≈ 0.35° per frame).
+        An image of one scan has no placement error, only its own noise, which the integration
+        would have averaged: ``frames.single_scan_registration_*`` (forward, lateral of the
+        vehicle at ``yaw_rad``; measured on park: docs/pipeline.md, "Session 11")."""
+        fc = self.config.frames
+        if n_scans == 1:
+            f2, l2 = fc.single_scan_registration_forward_std_m**2, fc.single_scan_registration_lateral_std_m**2
+            out = np.diag([f2, l2, math.radians(fc.single_scan_registration_yaw_std_deg) ** 2])
+            if f2 != l2:  # (isotropic: the same in any axes, to the bit)
+                cs, sn = math.cos(yaw_rad), math.sin(yaw_rad)
+                rot = np.array([[cs, -sn], [sn, cs]])
+                out[:2, :2] = rot @ np.diag([f2, l2]) @ rot.T
+            return 0.5 * (out + out.T)
+        return np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
+
     def _needs_frame(self) -> bool:
         assert self.ekf is not None
         if not self.frames:
@@ -1643,6 +1676,14 @@ class ScanSlam:
     def results_complete(self) -> bool:
         """True when :attr:`results` holds every result of the run (no window)."""
         return len(self.results) == self.n_results
+
+    @property
+    def gauge_index(self) -> int | None:
+        """EKF frame index of the gauge (None before frame 0): the vehicle's pose at frame 0's
+        revolution, cloned exactly and never measured, against which ``gauge_relative`` and
+        ``gauge_covariance`` are taken. It is not a landmark frame (no image, not in
+        :attr:`frames`)."""
+        return self._gauge_index
 
     @property
     def step_log_path(self) -> Any:

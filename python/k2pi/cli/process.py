@@ -246,11 +246,13 @@ def nees_stats(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str,
 def gauge_fixed_nees_stats(
     rel: np.ndarray, rel_cov: np.ndarray, gauge_truth: np.ndarray, truth: np.ndarray
 ) -> dict[str, Any]:
-    """The gauge-fixed NEES: :func:`nees_stats` of each pose *relative to the gauge frame*
-    (landmark frame 0). ``rel`` (N, 3): the estimated ``frame0_from_vehicle``; ``rel_cov``
-    (N, 3, 3): its covariance J P Jᵀ over the joint (vehicle, frame 0) block, cross-covariances
-    included; ``gauge_truth`` (3,) or (N, 3): the true ``world_from_frame0`` (the true vehicle
-    pose at the revolution that made the frame); ``truth`` (N, 3): the true ``world_from_vehicle``. The
+    """The gauge-fixed NEES: :func:`nees_stats` of each pose *relative to the gauge*, the
+    vehicle's pose at the revolution that made landmark frame 0 (``ScanSlam.gauge_index``: a
+    clone of it in the state; not frame 0 itself, whose pose is its image's and carries the
+    image's registration error). ``rel`` (N, 3): the estimated ``gauge_from_vehicle``; ``rel_cov``
+    (N, 3, 3): its covariance J P Jᵀ over the joint (vehicle, gauge) block, cross-covariances
+    included; ``gauge_truth`` (3,) or (N, 3): the true ``world_from_gauge`` (the true vehicle
+    pose at the revolution that made frame 0); ``truth`` (N, 3): the true ``world_from_vehicle``. The
     error is ``rel − inverse(gauge_truth) ∘ truth`` (yaw wrapped). Nothing here depends on where
     the filter's world frame is: a rigid motion of the whole estimate (the unobservable
     rotation about the start that the compass's bias and first reading cause) changes neither
@@ -284,7 +286,7 @@ def _gauge_fixed_nees(a: Any) -> dict[str, Any] | None:
     if not k.any():
         return None
     out = gauge_fixed_nees_stats(a.gauge_relative[k], a.gauge_covariance[k], a.true_pose[i0], a.true_pose[k])
-    out["gauge"] = f"landmark frame 0 (made at revolution {int(a.revolution[i0])})"
+    out["gauge"] = f"landmark frame 0's revolution {int(a.revolution[i0])}: the vehicle's pose there"
     return out
 
 
@@ -323,8 +325,8 @@ def metrics(slam: Any, arrays: Any = None) -> dict[str, Any] | None:
         "dead_reckoning": m_dr,
         "ate_ratio_dead_reckoning_over_slam": float(m_dr["ate"]["rmse_m"] / max(m_slam["ate"]["rmse_m"], 1e-12)),
         # Plain NEES: world-frame error against the reported covariance (with the compass's
-        # consider rotation about the start). Gauge-fixed NEES: relative to landmark frame 0,
-        # invariant to that rotation — the issue's consistency target is judged on it
+        # consider rotation about the start). Gauge-fixed NEES: relative to the vehicle's pose at
+        # landmark frame 0's revolution, invariant to that rotation — the issue's consistency target is judged on it
         # (docs/pipeline.md, "NEES: which one, and why").
         "nees": nees_stats(est, cov, gt),
         "nees_gauge_fixed": _gauge_fixed_nees(a),
