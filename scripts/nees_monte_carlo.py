@@ -8,7 +8,7 @@ at each revolution k the NEES averaged over the M runs, ε̄_k = (1/M) Σ_i ε_k
 [χ²_{3M}(0.025)/M, χ²_{3M}(0.975)/M] (``k2pi.evaluation.monte_carlo_nees``). This script checks
 that the runs really line up (same revolutions, times and true poses, same gauge revolution),
 then prints for both measures — plain (world frame, the reported covariance with the compass's
-consider rotation) and gauge-fixed (relative to landmark frame 0) — the per-run single-run
+consider rotation) and gauge-fixed (relative to the vehicle's pose at landmark frame 0's revolution) — the per-run single-run
 fractions, the Monte-Carlo fraction of revolutions in bounds, and where it fails: which side,
 which revolutions, which part of the drive (from the true motion: straight / turn / turn onset /
 braking / stopped).

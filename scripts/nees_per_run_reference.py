@@ -14,7 +14,8 @@ outputs (``SCENARIO_seedN[_pε]_trajectory.npz``):
 
 1. For each run and each pose, the whitened error ``z_t = L_t⁻¹ e_t`` (``L_t L_tᵀ`` the reported
    covariance, Cholesky; ``|z_t|²`` is the NEES), for both measures: plain (world frame) and
-   gauge-fixed (relative to landmark frame 0, as ``park_sweep.py`` and ``report.json`` count it).
+   gauge-fixed (relative to the gauge, the vehicle's pose at landmark frame 0's revolution, as
+   ``park_sweep.py`` and ``report.json`` count it).
 2. The autocorrelation of each whitened axis over lags of 0 … T−1 revolutions, pooled over the
    runs and over time (a stationary model): the mean product of the pairs ``k`` apart over the
    mean square (the unbiased form: an error shared by a whole run keeps correlation 1 at every

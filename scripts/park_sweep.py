@@ -174,7 +174,7 @@ def log_stem(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
 def gauge_truth(truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where the gauge-fixed measure counts and what it compares with: the revolutions after
     the run's first landmark frame (the first with a ``new_frame``, whatever its EKF index)
-    that have a relative pose (bool mask), and there the true ``frame0_from_vehicle`` (the
+    that have a relative pose (bool mask), and there the true ``gauge_from_vehicle`` (the
     truth relative to the true pose at frame 0's revolution)."""
     from k2pi.cli.process import gauge_truth_relative
 
@@ -192,8 +192,8 @@ def nees_series(
     pose: np.ndarray, cov: np.ndarray, truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray, gauge_covariance: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """One run's per-revolution 3-DoF NEES, plain (world frame, reported covariance) and
-    gauge-fixed (relative to landmark frame 0 — the run's first, whatever its EKF index —
-    against the truth relative to the true pose at frame 0's revolution; NaN up to and including that revolution and where the filter has no
+    gauge-fixed (relative to the gauge, the vehicle's pose at the revolution that made landmark
+    frame 0 — the run's first, whatever its EKF index — against the truth relative to the true pose at frame 0's revolution; NaN up to and including that revolution and where the filter has no
     relative pose): the values ``report.json``'s ``nees`` and ``nees_gauge_fixed`` count."""
     from k2pi.cli.process import pose_nees
 

@@ -18,8 +18,9 @@ flushed to the OS as each revolution completes)::
 step and the pose relative to it (``frame_from_vehicle``) with its covariance — what the
 frame-smoothed trajectory is made of. Logs written before these fields existed read back with
 them None: those poses are unanchored (the smoothed trajectory keeps the filter's pose).
-``gauge_relative`` / ``gauge_covariance``: the same relative to landmark frame 0 (the gauge
-of the gauge-fixed NEES); None before frame 0 and in older logs.
+``gauge_relative`` / ``gauge_covariance``: the same relative to the gauge of the gauge-fixed NEES,
+the vehicle's pose at the revolution that made landmark frame 0 (``ScanSlam.gauge_index``; logs
+written before session 11 hold it relative to frame 0 itself); None before frame 0 and in older logs.
 
 Floats are written with Python's shortest round-trip repr, so reading a line back gives the
 bit-identical values (non-finite values appear as ``NaN`` / ``Infinity``, as Python's
@@ -189,7 +190,7 @@ class StepArrays:
     anchor: np.ndarray           # int64 (n,): newest landmark frame at that step, -1 where none
     relative: np.ndarray         # float64 (n, 3): frame_from_vehicle, NaN where unanchored
     relative_covariance: np.ndarray  # float64 (n, 3, 3), NaN where unanchored
-    gauge_relative: np.ndarray   # float64 (n, 3): frame0_from_vehicle, NaN before frame 0 (or old logs)
+    gauge_relative: np.ndarray   # float64 (n, 3): gauge_from_vehicle, NaN before frame 0 (or old logs)
     gauge_covariance: np.ndarray  # float64 (n, 3, 3), NaN where gauge_relative is
 
     def __len__(self) -> int:

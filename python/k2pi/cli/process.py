@@ -263,7 +263,7 @@ def gauge_fixed_nees_stats(
 
 
 def gauge_truth_relative(gauge_truth: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """The true ``frame0_from_vehicle`` = ``inverse(gauge_truth) ∘ truth`` of each pose:
+    """The true ``gauge_from_vehicle`` = ``inverse(gauge_truth) ∘ truth`` of each pose:
     ``gauge_truth`` (3,) or (N, 3), ``truth`` (N, 3) → (N, 3)."""
     from k2pi.pipeline import compose, inverse
 
@@ -563,7 +563,7 @@ def print_summary(report: dict[str, Any], out: Path) -> None:
         print(
             f"end point {m['final_position_error_m']:.3f} m = {m['final_position_error_pct_of_distance']:.3f} % of "
             f"{m['path_length_m']:.0f} m;  NEES within 95 % bounds on {100 * m['nees']['within_95_3dof']:.1f} % of poses"
-            + (f" (gauge-fixed, relative to frame 0: {100 * m['nees_gauge_fixed']['within_95_3dof']:.1f} %)" if m.get("nees_gauge_fixed") else "")
+            + (f" (gauge-fixed, relative to the start: {100 * m['nees_gauge_fixed']['within_95_3dof']:.1f} %)" if m.get("nees_gauge_fixed") else "")
         )
         sm = m.get("smoothed")
         if sm:
