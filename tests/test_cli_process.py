@@ -27,22 +27,24 @@ def test_process_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert rep["timings_ms_per_revolution"][stage] > 0
     printed = capsys.readouterr().out
     assert "ATE RMSE" in printed and "written to" in printed
-    assert rep["odometer_scale"] is None  # not estimated by default
+    # The odometer's scale is a state by default: park's odometer reads 1 % long, so the
+    # correction (true = κ · odometer distance) is 1/1.01, learnt within its σ in 12 s.
+    k = rep["odometer_scale"]
+    assert k is not None and 0 < k["correction_std"] < 0.01
+    assert abs(k["correction"] - 1 / 1.01) < 3 * k["correction_std"]
     # --duration processes a prefix only.
     out2 = tmp_path / "out2"
     assert main(["process", str(rec), "--out", str(out2), "--quiet", "--duration", "5"]) == 0
     assert json.loads((out2 / "report.json").read_text())["revolutions"] == 5
-    # With ekf.estimate_odometer_scale the report carries the learnt scale: park's odometer
-    # reads 1 % long (κ = 1/1.01), the prior is 1 ± 3 %.
-    cfg = tmp_path / "scale.toml"
-    cfg.write_text("[ekf]\nestimate_odometer_scale = true\n")
+    # The default's check of the ratio of the scale in the report.
+    assert k["reads_long_pct"] == pytest.approx(100 * (1 / k["correction"] - 1))
+    # --config can turn it off (the default before session 11): the report then says null.
+    cfg = tmp_path / "noscale.toml"
+    cfg.write_text("[ekf]\nestimate_odometer_scale = false\nodometer_noise_frac = 0.02\nodometer_noise_m_per_sqrt_m = 0.0\n")
     out3 = tmp_path / "out3"
     assert main(["process", str(rec), "--out", str(out3), "--quiet", "--config", str(cfg)]) == 0
-    sc = check_outputs(out3, revolutions_expected=12)["odometer_scale"]
-    assert 0 < sc["correction_std"] < 0.03
-    assert abs(sc["correction"] - 1 / 1.01) <= 3 * sc["correction_std"]
-    assert sc["reads_long_pct"] == pytest.approx(100 * (1 / sc["correction"] - 1))
-
+    rep3 = check_outputs(out3, revolutions_expected=12)
+    assert rep3["odometer_scale"] is None and rep3["config"]["ekf"]["estimate_odometer_scale"] is False
 
 def test_demo_short(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "demo"

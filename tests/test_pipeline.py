@@ -306,13 +306,13 @@ def test_scans_waiting_to_be_integrated_follow_their_frame(anchored: bool) -> No
 
 def test_the_odometer_scale_is_learnt_from_the_radar_matches() -> None:
     """park's odometer reads 1 % long (scenario ``odometer.scale_error`` 0.01, the truth
-    here): with ``ekf.estimate_odometer_scale`` the filter's scale correction κ starts at
-    1 ± 3 % and, after 40 s of matches, is within 3σ of 1/1.01 with σ below 1 %; without it
-    (the default) the state has no parameter."""
+    here): with ``ekf.estimate_odometer_scale`` (the default since session 11) the filter's
+    scale correction κ starts at 1 ± 3 % and, after 40 s of matches, is within 3σ of 1/1.01
+    with σ below 1 %; without it the state has no parameter."""
     sim = k2pi.Simulator("park", seed=31)
     truth = 1.0 / (1.0 + 0.01)
-    slam = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"estimate_odometer_scale": True}))
-    off = ScanSlam(sim.config)
+    slam = ScanSlam(sim.config)
+    off = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"estimate_odometer_scale": False, "odometer_noise_frac": 0.02, "odometer_noise_m_per_sqrt_m": 0.0}))
     for rev in sim:
         if rev.t_s[0] >= 40.0:
             break
@@ -388,8 +388,10 @@ def test_cloned_scan_poses_keep_one_slot_per_scan_and_move_with_the_state() -> N
     before, valid0 = slam._integrated_image(v, float(v[2]), n)
     t = np.array([2.0, -1.0, math.radians(0.5)])
     state = np.array(slam.ekf.state)
-    moved = compose(t[None, :], state.reshape(-1, 3)).reshape(-1)
-    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance))
+    m = int(slam.ekf.num_params)  # the odometer's scale: not a pose, it does not move
+    poses = compose(t[None, :], np.concatenate([state[:3], state[3 + m:]]).reshape(-1, 3))
+    moved = np.concatenate([poses[0], state[3:3 + m], poses[1:].reshape(-1)])
+    slam.ekf = k2pi.TrajectoryEkf.from_state(moved, np.array(slam.ekf.covariance), num_params=m)
     after, valid1 = slam._integrated_image(compose(t, v), float(v[2]), n)
     both = np.isfinite(before) & np.isfinite(after)
     assert valid1 == pytest.approx(valid0, abs=1e-3)

@@ -163,10 +163,16 @@ class EkfStage:
     odometry_min_yaw_std_deg: float = 0.1  # floor added to the scan-to-scan match's yaw σ
     odometry_min_translation_std_m: float = 0.05  # floor added to its translation σ
     state_time: str = "mid"  # the filter's time in a revolution: "mid" (its middle) or "end" (last azimuth)
-    odometer_noise_frac: float = 0.02  # σ of a distance increment, fraction of it (it also covers the odometer's uncalibrated scale error); also the dead reckoning's
-    odometer_noise_m_per_sqrt_m: float = 0.0  # a random-walk part of that σ: this·√distance (added in variance)
+    # The odometer's error: its scale (a calibration constant: tyre radius, load, slip) is a
+    # state of the filter, learnt from the radar matches (estimate_odometer_scale, on by default
+    # since session 11: docs/pipeline.md, "Session 11"); what is left is a random walk in the
+    # distance (odometer_noise_m_per_sqrt_m) and a floor (odometer_noise_m). Without the scale
+    # state, odometer_noise_frac (e.g. 0.02) is a white σ per increment that also has to cover
+    # the uncalibrated scale (the default before session 11).
+    odometer_noise_frac: float = 0.0  # σ of a distance increment, fraction of it; also the dead reckoning's
+    odometer_noise_m_per_sqrt_m: float = 0.01  # a random-walk part of that σ: this·√distance (added in variance)
     odometer_noise_m: float = 0.01  # σ floor of a distance increment (encoder ticks, timing)
-    estimate_odometer_scale: bool = False  # the odometer's scale correction as a state of the filter, learnt from the radar matches (docs/pipeline.md, "Session 8": measured no better on park, off by default); the 2 % odometer_noise_frac then no longer has a scale error to cover: pair it with odometer_noise_frac = 0 and the odometer's random walk in odometer_noise_m_per_sqrt_m
+    estimate_odometer_scale: bool = True  # the odometer's scale correction κ as a state of the filter (true distance = κ · odometer distance)
     odometer_scale_std: float = 0.03  # prior σ of that correction (a wheel odometer's calibration, tyre radius and load: ±3 %)
     odometer_scale_drift_per_sqrt_m: float = 1e-4  # random walk of the correction (tyre pressure and wear): 0.3 % per km
     lateral_noise_frac: float = 0.01  # σ across the motion, fraction of the distance
