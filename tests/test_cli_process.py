@@ -28,7 +28,7 @@ def test_process_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     printed = capsys.readouterr().out
     assert "ATE RMSE" in printed and "written to" in printed
     # The odometer's scale is a state by default: park's odometer reads 1 % long, so the
-    # correction (true = κ · odometer distance) is 1/1.01, learnt within its σ in 12 s.
+    # correction (true = κ · odometer distance) is 1/1.01, learnt to within 3σ in 12 s.
     k = rep["odometer_scale"]
     assert k is not None and 0 < k["correction_std"] < 0.01
     assert abs(k["correction"] - 1 / 1.01) < 3 * k["correction_std"]
@@ -36,7 +36,7 @@ def test_process_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     out2 = tmp_path / "out2"
     assert main(["process", str(rec), "--out", str(out2), "--quiet", "--duration", "5"]) == 0
     assert json.loads((out2 / "report.json").read_text())["revolutions"] == 5
-    # The default's check of the ratio of the scale in the report.
+    # The report also gives it as how long the odometer reads.
     assert k["reads_long_pct"] == pytest.approx(100 * (1 / k["correction"] - 1))
     # --config can turn it off (the default before session 11): the report then says null.
     cfg = tmp_path / "noscale.toml"
@@ -45,6 +45,7 @@ def test_process_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["process", str(rec), "--out", str(out3), "--quiet", "--config", str(cfg)]) == 0
     rep3 = check_outputs(out3, revolutions_expected=12)
     assert rep3["odometer_scale"] is None and rep3["config"]["ekf"]["estimate_odometer_scale"] is False
+
 
 def test_demo_short(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "demo"

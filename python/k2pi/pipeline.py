@@ -1162,7 +1162,8 @@ class ScanSlam:
         if self.frames:
             anchor = int(self.frames[-1].index)
             rel, rel_cov = relative_pose(self.ekf, anchor)
-            g0 = int(self.frames[0].index if self._gauge_index is None else self._gauge_index)
+            assert self._gauge_index is not None  # made with frame 0
+            g0 = self._gauge_index
             g_rel, g_cov = (rel, rel_cov) if anchor == g0 else relative_pose(self.ekf, g0)
         r = StepResult(
             revolution=index,
@@ -1650,13 +1651,13 @@ class ScanSlam:
         vehicle at ``yaw_rad``; measured on park: docs/pipeline.md, "Session 11")."""
         fc = self.config.frames
         if n_scans == 1:
+            # l²·I + (f² − l²)·d dᵀ, d the forward axis: exactly symmetric, and exactly l²·I
+            # when the two σ are equal.
             f2, l2 = fc.single_scan_registration_forward_std_m**2, fc.single_scan_registration_lateral_std_m**2
-            out = np.diag([f2, l2, math.radians(fc.single_scan_registration_yaw_std_deg) ** 2])
-            if f2 != l2:  # (isotropic: the same in any axes, to the bit)
-                cs, sn = math.cos(yaw_rad), math.sin(yaw_rad)
-                rot = np.array([[cs, -sn], [sn, cs]])
-                out[:2, :2] = rot @ np.diag([f2, l2]) @ rot.T
-            return 0.5 * (out + out.T)
+            d = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+            out = np.diag([l2, l2, math.radians(fc.single_scan_registration_yaw_std_deg) ** 2])
+            out[:2, :2] += (f2 - l2) * np.outer(d, d)
+            return out
         return np.diag([fc.registration_std_m**2, fc.registration_std_m**2, math.radians(fc.registration_yaw_std_deg) ** 2])
 
     def _needs_frame(self) -> bool:
