@@ -2,8 +2,11 @@
 # The test command of the README: Rust core tests, the wheel built and installed, pytest.
 # Run from the repository root: `bash scripts/test.sh`.
 set -euo pipefail
-cd "$(dirname "$0")/.."
 PY="${PYTHON:-python3}"
+# A PYTHON given as a path (e.g. venv/bin/python) is relative to where the command was run;
+# make it absolute before the script changes directory (it runs pytest from tests/).
+case "$PY" in */*) PY="$(cd "$(dirname "$PY")" && pwd)/$(basename "$PY")" ;; esac
+cd "$(dirname "$0")/.."
 
 echo "== cargo test (k2pi-core)"
 cargo test --release --locked
