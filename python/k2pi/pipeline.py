@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from k2pi import small_linalg
 from k2pi._core import (
     CartesianPlan,
     DeadReckoner,
@@ -471,7 +472,7 @@ def ridge_covariance(r: np.ndarray, r_peak: np.ndarray, along_std_m: float, min_
     t = 0.5 * (np.asarray(r_peak, dtype=np.float64)[:2, :2] + np.asarray(r_peak, dtype=np.float64)[:2, :2].T)
     if not np.all(np.isfinite(t)):
         return None
-    w, v = np.linalg.eigh(t)
+    w, v = small_linalg.eigh2(t)
     if not w[0] > 0 or w[1] < min_anisotropy * w[0]:
         return None
     d = v[:, 1]
@@ -489,7 +490,7 @@ def shared_error_covariance(z: np.ndarray, shared_vehicle: np.ndarray, n: int) -
     the ``n`` inflated measurements, n (R + nΣ)⁻¹ = (R/n + Σ)⁻¹, is exactly that of the ``n``
     correlated ones (tests/test_pipeline_nees.py)."""
     a = _rot3(float(z[2]))
-    return n * (a @ np.asarray(shared_vehicle, dtype=np.float64) @ a.T)
+    return n * small_linalg.sandwich(a, shared_vehicle)
 
 
 def _line_fit(t: np.ndarray, y: np.ndarray, min_points: int = 3) -> tuple[float, float] | None:
@@ -497,9 +498,8 @@ def _line_fit(t: np.ndarray, y: np.ndarray, min_points: int = 3) -> tuple[float,
     of freedom), or None with fewer than ``min_points`` points."""
     if len(t) < max(3, min_points) or not np.ptp(t) > 0:
         return None
-    coef, res, *_ = np.polyfit(t, y, 1, full=True)
-    rss = float(res[0]) if len(res) else 0.0
-    return float(coef[1]), rss / (len(t) - 2)
+    a, _, rss = small_linalg.line_fit(t, y)
+    return a, rss / (len(t) - 2)
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -1076,7 +1076,7 @@ class ScanSlam:
         if c.ekf.radar_odometry and self._prev_image is not None and valid >= 0.05:
             u, q, gain = self._radar_increment(image, psi_k, u, q, index, t_end)
             if u_jac is not None:
-                u_jac = np.array([[*(gain @ u_jac[0, :2]), 0.0]])
+                u_jac = np.array([[*small_linalg.matmul(gain, u_jac[0, :2]), 0.0]])
         self._prev_image = (image, psi_k)
         self._predict(u, q, u_jac, dr_end, has_compass, index, t_end)
         if c.imaging.register_with_estimate:
@@ -1295,7 +1295,7 @@ class ScanSlam:
             return keep
         z = compose(compose(np.array([0.0, 0.0, -psi_p]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
         j = _rot3(-psi_p)
-        r = j @ np.asarray(mcov, dtype=np.float64) @ j.T
+        r = small_linalg.sandwich(j, mcov)
         e = self.config.ekf
         sy = math.radians(e.odometry_min_yaw_std_deg)
         r[:2, :2] += np.eye(2) * e.odometry_min_translation_std_m**2
@@ -1304,7 +1304,7 @@ class ScanSlam:
         nu = z - u_dr
         nu[2] = float(wrap(nu[2]))
         try:
-            d2 = float(nu @ np.linalg.solve(r + q_dr, nu))
+            d2 = float(small_linalg.matmul(nu, small_linalg.solve(r + q_dr, nu)))
         except np.linalg.LinAlgError:
             d2 = math.inf
         if not math.isfinite(d2) or d2 > e.gate_mahalanobis2:
@@ -1312,19 +1312,24 @@ class ScanSlam:
             return keep
         # Fuse: the odometer constrains the translation (the DR yaw, a compass increment, is
         # dropped): information-weighted mean of the two translations.
-        wr = np.linalg.inv(r[:2, :2])
-        wd = np.linalg.inv(q_dr[:2, :2])
-        qt = np.linalg.inv(wr + wd)
-        t = qt @ (wr @ z[:2] + wd @ u_dr[:2])
+        mm = small_linalg.matmul
+        try:
+            wr = small_linalg.inv2(r[:2, :2])
+            wd = small_linalg.inv2(q_dr[:2, :2])
+            qt = small_linalg.inv2(wr + wd)
+        except np.linalg.LinAlgError as exc:
+            self._event("odometry_match_failed", index, t_end, f"singular fusion: {exc}")
+            return keep
+        t = mm(qt, mm(wr, z[:2]) + mm(wd, u_dr[:2]))
         u = np.array([t[0], t[1], z[2]])
         q = np.zeros((3, 3))
         q[:2, :2] = qt
         q[2, 2] = r[2, 2]
         # The radar's yaw/translation correlation, scaled onto the fused translation.
-        q[:2, 2] = q[2, :2] = qt @ wr @ r[:2, 2]
+        q[:2, 2] = q[2, :2] = mm(mm(qt, wr), r[:2, 2])
         q = 0.5 * (q + q.T) + np.eye(3) * 1e-12
         self._count("odometry_radar")
-        return u, q, qt @ wd
+        return u, q, mm(qt, wd)
 
     def _reported_covariance(self) -> np.ndarray:
         """The vehicle's 3×3 covariance in the world frame: the filter's (in the compass's
@@ -1583,7 +1588,7 @@ class ScanSlam:
             # frame_from_vehicle = (0,0,-psi_j) ∘ M ∘ (0,0,psi_k)
             z = compose(compose(np.array([0.0, 0.0, -f.psi_rad]), np.array([mx, my, myaw])), np.array([0.0, 0.0, psi_k]))
             j = _rot3(-f.psi_rad)
-            r_peak = j @ np.asarray(mcov, dtype=np.float64) @ j.T
+            r_peak = small_linalg.sandwich(j, mcov)
             # Floors: the peak shape knows nothing of the compass error inside each image; a
             # rotation error σ_ψ of the image moves the shift τ sideways by |τ|·σ_ψ.
             r = r_peak + _rotation_floor(z, math.radians(m.min_yaw_std_deg))
@@ -1611,7 +1616,7 @@ class ScanSlam:
             r = 0.5 * (r + r.T)
             rec["r"] = [[float(v) for v in row] for row in r]
             try:
-                if not np.all(np.isfinite(r)) or np.min(np.linalg.eigvalsh(r)) <= 0:
+                if not small_linalg.is_positive_definite(r):
                     raise InvalidInputError(f"match covariance not positive definite: eigenvalues {np.linalg.eigvalsh(r) if np.all(np.isfinite(r)) else 'non-finite'}")
                 outcome = self.ekf.update_relative(f.index, tuple(float(v) for v in z), r)
             except (K2piError, ValueError) as exc:
