@@ -106,8 +106,12 @@ def _run(env: dict[str, str], revolutions: int) -> dict[str, object]:
     assert out.returncode == 0, out.stderr
     rec = json.loads(out.stdout.strip().splitlines()[-1])
     core = env.get("OPENBLAS_CORETYPE")
-    # OPENBLAS_VERBOSE=2 makes OpenBLAS name the kernel set it chose: check it took the one asked.
-    assert core is None or f"core: {core.lower()}" in out.stderr.lower(), f"OpenBLAS did not report core {core}: {out.stderr[-500:]}"
+    # OPENBLAS_VERBOSE=2 makes a DYNAMIC_ARCH OpenBLAS (numpy's wheels) name the kernel set it
+    # chose: check it took the one asked. An OpenBLAS built for one CPU names none and cannot
+    # switch, so there is nothing to compare.
+    if core is not None and "core:" not in out.stderr.lower():
+        pytest.skip(f"this OpenBLAS does not report a kernel set (not DYNAMIC_ARCH?): cannot force {core}")
+    assert core is None or f"core: {core.lower()}" in out.stderr.lower(), f"OpenBLAS did not take core {core}: {out.stderr[-500:]}"
     return rec
 
 
