@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from k2pi import small_linalg
+from k2pi import K2piError, TrajectoryEkf, small_linalg
 
 # The child: simulate and process the first revolutions of park seed 1, print a digest of every
 # number the pipeline produced (the bytes of the float64 arrays, so a last-bit change shows)
@@ -127,6 +127,10 @@ def test_results_do_not_depend_on_the_machine() -> None:
     if _cpu_has("avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512cd"):
         stacks["openblas skylakex"] = {"OPENBLAS_CORETYPE": "SkylakeX"}
     runs = {name: _run(env, 40) for name, env in stacks.items()}
+    for rec in runs.values():
+        # A child that printed no digest or a non-finite pose cannot pass.
+        assert len(rec["digest"]) == 64 and all(np.isfinite(rec["pose"]))
+        assert rec["digest"] != hashlib.sha256().hexdigest()
     v2 = runs["x86-64-v2 stack"]
     assert v2["numpy_dispatch"] == [] and v2["k2pi_simd"] == "baseline", v2
     assert runs["openblas haswell"]["numpy_dispatch"] != [], runs["openblas haswell"]
@@ -163,12 +167,26 @@ def test_inverse_and_solve_agree_with_numpy() -> None:
         v = rng.normal(size=3)
         np.testing.assert_allclose(small_linalg.solve(spd, v), np.linalg.solve(spd, v), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(small_linalg.inv2(spd[:2, :2]), np.linalg.inv(spd[:2, :2]), rtol=1e-10, atol=1e-12)
-        assert small_linalg.is_positive_definite(spd)
-        assert not small_linalg.is_positive_definite(spd - (np.linalg.eigvalsh(spd)[0] + 1e-3) * np.eye(3))
+        # The pipeline leaves the positive-definite test of a match covariance to the EKF:
+        # it takes this one and refuses it shifted below zero (an error value).
+        assert _ekf_takes(spd)
+        assert not _ekf_takes(spd - (np.linalg.eigvalsh(spd)[0] + 1e-3) * np.eye(3))
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
         small_linalg.solve(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2))
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
         small_linalg.inv2(np.array([[1.0, 2.0], [2.0, 4.0]]))
+
+
+def _ekf_takes(r: np.ndarray) -> bool:
+    """Whether a trajectory EKF with one frame takes ``r`` as a relative update's covariance."""
+    ekf = TrajectoryEkf((0.0, 0.0, 0.0), np.eye(3) * 0.01)
+    j = ekf.augment()
+    ekf.predict((1.0, 0.0, 0.0), np.eye(3) * 0.01)
+    try:
+        ekf.update_relative(j, (1.0, 0.0, 0.0), 0.5 * (r + r.T))
+    except K2piError:
+        return False
+    return True
 
 
 def test_eigh2_agrees_with_numpy() -> None:
@@ -198,12 +216,3 @@ def test_line_fit_agrees_with_polyfit() -> None:
         small_linalg.line_fit(np.array([1.0]), np.array([1.0]))
     with pytest.raises(ValueError, match="same time"):
         small_linalg.line_fit(np.ones(3), np.arange(3.0))
-
-
-def test_the_digest_child_reports_a_json_line() -> None:
-    # The helper the main test relies on, run once here without forcing a core: it must print
-    # a digest and a finite pose (so a child that silently printed nothing cannot pass).
-    out = subprocess.run([sys.executable, "-c", _CHILD, "3"], capture_output=True, text=True, timeout=600, check=True)
-    rec = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(rec["digest"]) == 64 and all(np.isfinite(rec["pose"]))
-    assert rec["digest"] != hashlib.sha256().hexdigest()

@@ -1616,8 +1616,8 @@ class ScanSlam:
             r = 0.5 * (r + r.T)
             rec["r"] = [[float(v) for v in row] for row in r]
             try:
-                if not small_linalg.is_positive_definite(r):
-                    raise InvalidInputError(f"match covariance not positive definite: eigenvalues {np.linalg.eigvalsh(r) if np.all(np.isfinite(r)) else 'non-finite'}")
+                # The EKF refuses a covariance that is not finite, symmetric and positive
+                # definite (an error value naming it; the state is left as it was).
                 outcome = self.ekf.update_relative(f.index, tuple(float(v) for v in z), r)
             except (K2piError, ValueError) as exc:
                 self._event("update_failed", index, t_s, f"frame {f.index}: {exc}")

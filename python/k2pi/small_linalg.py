@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-__all__ = ["matmul", "sandwich", "solve", "inv2", "is_positive_definite", "eigh2", "line_fit"]
+__all__ = ["matmul", "sandwich", "solve", "inv2", "eigh2", "line_fit"]
 
 
 def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -99,28 +99,6 @@ def inv2(m: np.ndarray) -> np.ndarray:
     if not (math.isfinite(det) and det != 0.0):
         raise np.linalg.LinAlgError(f"inv2: singular matrix (determinant {det})")
     return np.array([[d / det, -b / det], [-c / det, a / det]])
-
-
-def is_positive_definite(m: np.ndarray) -> bool:
-    """Whether a small symmetric matrix is positive definite: a Cholesky factorisation whose
-    every pivot is finite and > 0."""
-    m = np.asarray(m, dtype=np.float64)
-    n = m.shape[0]
-    if m.shape != (n, n) or not np.all(np.isfinite(m)):
-        return False
-    low = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = float(m[i, j])
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            if i == j:
-                if not acc > 0.0:
-                    return False
-                low[i, i] = math.sqrt(acc)
-            else:
-                low[i, j] = acc / low[j, j]
-    return True
 
 
 def eigh2(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
