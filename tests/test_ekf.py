@@ -168,6 +168,54 @@ def test_motion_model_parameters_match_a_dense_numpy_reference() -> None:
     assert g2.num_frames == 1 and g2.frame_pose(0) == f.frame_pose(0)
 
 
+def test_gauss_markov_parameter_matches_a_dense_numpy_reference() -> None:
+    """A parameter that relaxes towards 0 (``params_decay`` a: b' = a·b + w, a first-order
+    Gauss–Markov process), here a yaw-rate bias b with ∂u/∂b = (0, 0, −d): with a frame in the
+    state, the prediction is the dense x' = f(x), P' = F P Fᵀ + Q with a on b's diagonal,
+    so b's cross-covariance with the frame shrinks by a; a = 1 is the random walk exactly."""
+    x0 = np.array([1.0, 2.0, -0.3, 0.002])  # pose, b (rad/m)
+    p0 = np.diag([0.01, 0.02, 1e-4, 1e-6])
+    f = k2pi.TrajectoryEkf(tuple(x0[:3]), p0[:3, :3].copy(), params=[0.002], params_covariance=np.array([[1e-6]]))
+    q = np.diag([0.02**2, 0.01**2, np.radians(0.3) ** 2])
+    f.predict((3.0, 0.0, 0.05), q, np.array([[0.0, 0.0, -3.0]]), [1e-8])  # b now moves the pose …
+    f.augment()  # … and the frame made here is correlated with b
+    x1, p1 = f.state.copy(), f.covariance.copy()
+    twin = k2pi.TrajectoryEkf.from_state(x1, p1, num_params=1)
+    d, a, w = 2.5, 0.9, 3e-7
+    u = np.array([d, 0.0, 0.01 - x1[3] * d])
+    f.predict(tuple(u), q, np.array([[0.0, 0.0, -d]]), [w], [a])
+    c, s = np.cos(x1[2]), np.sin(x1[2])
+    n = len(x1)
+    fm = np.eye(n)
+    fm[0, 2], fm[1, 2] = -s * u[0] - c * u[1], c * u[0] - s * u[1]
+    fm[2, 3] = -d
+    fm[3, 3] = a
+    g = np.zeros((n, 3))
+    g[:2, :2], g[2, 2] = np.array([[c, -s], [s, c]]), 1.0
+    p2 = fm @ p1 @ fm.T + g @ q @ g.T
+    p2[3, 3] += w
+    x2 = x1.copy()
+    x2[0] += c * u[0] - s * u[1]
+    x2[1] += s * u[0] + c * u[1]
+    x2[2] += u[2]
+    x2[3] *= a
+    np.testing.assert_allclose(f.state, x2, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(f.covariance, p2, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(f.covariance[3, 4:], a * p1[3, 4:], rtol=1e-12)
+    assert p1[3, 6] != 0.0  # b and the frame's yaw
+    # a = 1 is predict without params_decay, to the bit.
+    t1, t2 = k2pi.TrajectoryEkf.from_state(x1, p1, num_params=1), twin
+    t1.predict(tuple(u), q, np.array([[0.0, 0.0, -d]]), [w], [1.0])
+    t2.predict(tuple(u), q, np.array([[0.0, 0.0, -d]]), [w])
+    np.testing.assert_array_equal(t1.covariance, t2.covariance)
+    np.testing.assert_array_equal(t1.state, t2.state)
+    with pytest.raises(k2pi.InvalidInputError, match="decay"):
+        t1.predict(tuple(u), q, np.array([[0.0, 0.0, -d]]), [w], [1.2])
+    with pytest.raises(k2pi.InvalidInputError, match="decay"):
+        t1.predict(tuple(u), q, np.array([[0.0, 0.0, -d]]), [w], [0.5, 0.5])
+    np.testing.assert_array_equal(t1.state, t2.state)
+
+
 def test_bad_motion_model_parameters_are_clear_errors() -> None:
     c = np.eye(3) * 0.01
     with pytest.raises(ValueError, match="give both"):

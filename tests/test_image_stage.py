@@ -38,10 +38,19 @@ def ref_scan_image(slam: ScanSlam, t_s: np.ndarray, az: np.ndarray, power: np.nd
     ref = wfr[0]
     if slam._image_stage_plan().north_up:
         frame = np.array([ref[0], ref[1], 0.0])  # world_from_image: north-up at the mid position
-        # Output row a (world direction a·step) is seen by the radar row nearest a·step − yaw_mid.
+        # Output row a (world direction a·step) is seen first-guess by the radar row nearest a·step − yaw_mid.
         k_rows = (np.arange(n_az) - int(np.round(ref[2] / step))) % n_az
     else:
         frame, k_rows = ref, np.arange(n_az)
+    if slam.config.imaging.motion_compensation:
+        # … and truly by the row k whose own yaw turns it that way: k = row(φ_a − yaw_k),
+        # iterated from the first guess (at most 4 times, stopping where it is fixed).
+        phi = np.arange(n_az) * step + frame[2]
+        for _ in range(4):
+            nxt = np.round(np.mod(phi - wfr[1:][k_rows, 2], 2 * math.pi) / step).astype(np.int64) % n_az
+            if np.array_equal(nxt, k_rows):
+                break
+            k_rows = nxt
     row_poses = wfr[1:][k_rows] if slam.config.imaging.motion_compensation else np.repeat(ref[None, :], n_az, axis=0)
     k_from_ref = inverse(compose(inverse(frame)[None, :], row_poses))
     theta = np.arange(n_az) * step

@@ -310,6 +310,16 @@ impl TrajectoryEkf {
     /// `[[F, J], [0, I]]` on the vehicle block (pose and parameters) and every frame's cross
     /// block: `P_vv ← F_v P_vv F_vᵀ + diag(G Q Gᵀ, params_noise)`, `P_vj ← F_v P_vj`.
     pub fn predict_with_params(&mut self, u: Pose2, q_vehicle: [[f64; 3]; 3], du_dparams: &[[f64; 3]], params_noise: &[f64]) -> Result<()> {
+        self.predict_with_param_dynamics(u, q_vehicle, du_dparams, &[1.0; MAX_PARAMS][..self.num_params()], params_noise)
+    }
+
+    /// [`Self::predict_with_params`] with parameters that relax towards 0: each parameter
+    /// becomes `a_i · a_i⁻ + w_i` (`params_decay[i] = a_i`, |a_i| ≤ 1; `w_i` of variance
+    /// `params_noise[i]`), a first-order Gauss–Markov process when `params_noise[i] =
+    /// σ²(1 − a_i²)` (stationary variance σ²). The increment `u` and its Jacobian are taken at
+    /// the parameters *before* the step. `a_i = 1` is the random walk of
+    /// [`Self::predict_with_params`], to the bit.
+    pub fn predict_with_param_dynamics(&mut self, u: Pose2, q_vehicle: [[f64; 3]; 3], du_dparams: &[[f64; 3]], params_decay: &[f64], params_noise: &[f64]) -> Result<()> {
         check_finite_f64("odometry increment", &[u.x_m, u.y_m, u.yaw_rad])?;
         let q = mat3(&q_vehicle);
         check_psd3("odometry covariance", &q)?;
@@ -326,6 +336,12 @@ impl TrajectoryEkf {
         check_finite_f64("parameter drift variances", params_noise)?;
         if let Some(v) = params_noise.iter().find(|v| **v < 0.0) {
             return Err(K2piError::out_of_range("parameter drift variance", v, ">= 0"));
+        }
+        if params_decay.len() != m {
+            return Err(K2piError::shape("parameter decay factors", format!("{m} values"), params_decay.len().to_string()));
+        }
+        if let Some(v) = params_decay.iter().find(|v| !(v.abs() <= 1.0)) {
+            return Err(K2piError::out_of_range("parameter decay factor", v, "finite, in [-1, 1]"));
         }
         let th = self.x[2];
         let (s, c) = th.sin_cos();
@@ -373,6 +389,14 @@ impl TrajectoryEkf {
                     }
                 },
             );
+            // P_aj ← a·P_aj, after the pose rows have read the old parameter rows.
+            for (i, &a) in params_decay.iter().enumerate() {
+                if a != 1.0 {
+                    for v in &mut params_cols[i * n + nv..(i + 1) * n] {
+                        *v *= a;
+                    }
+                }
+            }
         }
         // Without parameters the 3×3 product is kept as it was: the general form below adds
         // zero terms in another order, which changes last bits, and a park run is chaotic in
@@ -391,7 +415,7 @@ impl TrajectoryEkf {
             // F_v = [[F, J], [0, I]] on the nv × nv vehicle block.
             let mut fv = [[0.0; 3 + MAX_PARAMS]; 3 + MAX_PARAMS];
             for (r, row) in fv.iter_mut().enumerate().take(nv) {
-                row[r] = 1.0;
+                row[r] = if r >= 3 { params_decay[r - 3] } else { 1.0 };
             }
             fv[0][2] = f02;
             fv[1][2] = f12;
@@ -426,6 +450,9 @@ impl TrajectoryEkf {
         self.x[0] += c * dx - s * dy;
         self.x[1] += s * dx + c * dy;
         self.x[2] = wrap_angle(th + u.yaw_rad);
+        for (i, &a) in params_decay.iter().enumerate() {
+            self.x[3 + i] *= a;
+        }
         Ok(())
     }
 
@@ -1085,6 +1112,69 @@ mod tests {
             // A heading update leaves every yaw wrapped, no parameter "wrapped".
             f.update_heading(f.vehicle_pose().yaw_rad + 0.01, 1e-4).unwrap();
             assert!(f.params().iter().all(|v| (v - 1.0).abs() < 0.5));
+        }
+    }
+
+    /// Parameters that relax (a first-order Gauss–Markov process): the prediction is the
+    /// dense `F_v P F_vᵀ + Q` with `a_i` on the parameter diagonal of `F_v`, every parameter
+    /// scaled by its `a_i`; with every `a_i = 1` it is `predict_with_params` to the bit.
+    #[test]
+    fn decaying_parameters_predict_like_the_dense_textbook() {
+        let mut rng = Rng::new(91);
+        let q = [[0.03f64.powi(2), 0.0004, 0.0], [0.0004, 0.02f64.powi(2), 0.0], [0.0, 0.0, 0.4f64.to_radians().powi(2)]];
+        let u = Pose2 { x_m: 1.3, y_m: 0.2, yaw_rad: -0.04 };
+        for m in 1..=MAX_PARAMS {
+            let f0 = random_filter_p(&mut rng, 5, m);
+            let jac: Vec<[f64; 3]> = (0..m).map(|i| [0.4 * (i + 1) as f64, 0.1, -1.3 * (i + 1) as f64]).collect();
+            let drift: Vec<f64> = (0..m).map(|i| 2e-6 * (i + 1) as f64).collect();
+            let mut a = f0.clone();
+            let mut b = f0.clone();
+            a.predict_with_params(u, q, &jac, &drift).unwrap();
+            b.predict_with_param_dynamics(u, q, &jac, &vec![1.0; m], &drift).unwrap();
+            assert_eq!((a.state(), &a.covariance()), (b.state(), &b.covariance()), "m {m}: a = 1 is the random walk");
+            let decay: Vec<f64> = (0..m).map(|i| [0.8, -0.3, 0.0][i]).collect();
+            let (x0, p0) = (f0.state().clone(), f0.covariance().clone());
+            let n = x0.len();
+            let mut f = f0.clone();
+            f.predict_with_param_dynamics(u, q, &jac, &decay, &drift).unwrap();
+            let (s, c) = x0[2].sin_cos();
+            let gm = DMatrix::from_row_slice(3, 3, &[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
+            let mut fm = DMatrix::identity(n, n);
+            fm[(0, 2)] = -s * u.x_m - c * u.y_m;
+            fm[(1, 2)] = c * u.x_m - s * u.y_m;
+            for (i, d) in jac.iter().enumerate() {
+                let jw = &gm * DVector::from_column_slice(d);
+                for r in 0..3 {
+                    fm[(r, 3 + i)] = jw[r];
+                }
+                fm[(3 + i, 3 + i)] = decay[i];
+            }
+            let qm = DMatrix::from_fn(3, 3, |r, k| q[r][k]);
+            let mut pd = &fm * &p0 * fm.transpose();
+            let gqg = &gm * qm * gm.transpose();
+            for r in 0..3 {
+                for k in 0..3 {
+                    pd[(r, k)] += gqg[(r, k)];
+                }
+            }
+            for i in 0..m {
+                pd[(3 + i, 3 + i)] += drift[i];
+            }
+            assert!((f.covariance() - &pd).abs().max() < 1e-14, "m {m}: covariance");
+            for i in 0..m {
+                assert_eq!(f.params()[i], decay[i] * x0[3 + i], "m {m}: parameter {i} decays");
+            }
+            assert!((f.state()[1] - (x0[1] + s * u.x_m + c * u.y_m)).abs() < 1e-14);
+            assert!(f.is_positive_definite());
+            // Bad decay factors: an error naming them, the filter unchanged.
+            let mut g = f0.clone();
+            for bad in [1.5, -1.01, f64::NAN] {
+                let mut d = vec![1.0; m];
+                d[m - 1] = bad;
+                assert!(g.predict_with_param_dynamics(u, q, &jac, &d, &drift).unwrap_err().to_string().contains("decay"));
+            }
+            assert!(g.predict_with_param_dynamics(u, q, &jac, &vec![1.0; m + 1], &drift).is_err(), "one factor per parameter");
+            assert_eq!((g.state(), &g.covariance()), (f0.state(), &f0.covariance()));
         }
     }
 

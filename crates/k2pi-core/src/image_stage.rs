@@ -29,9 +29,14 @@
 //!   x = east, up = north), so that integrating scans into a north-up frame needs no
 //!   rotation, only a translation (plus the small yaw corrections of re-registered scans).
 //!   Row `a` of the compensated polar grid is the direction `θ_a = a·2π/n` in the image
-//!   frame; north-up, it is looked up with the pose of the measured row nearest to the radar
-//!   azimuth `θ_a − yaw_mid` (at most half a row step of time, ≈ 1.4 ms at 1 rev/s, 6 mm at
-//!   15 km/h), in the radar frame with the pose of row `a`. Then one fixed [`CartesianPlan`]
+//!   frame, the world direction `φ_a = θ_a + yaw(world_from_image)`. It is looked up with the
+//!   pose of the row `k` that looks along it, the fixed point of `k = row(φ_a − yaw_k)` (`yaw_k`
+//!   the yaw of row `k`'s pose; from `k = row(φ_a − yaw_mid)`, each step ω/Ω closer, ≤ 4
+//!   steps): in a turn at ω the row of `φ_a − yaw_mid` is up to ω/2Ω of a revolution away
+//!   (12 rows at 24°/s), and its pose would place the data it looks up that far off in time
+//!   (0.8 m at 17 m in `turning_radar_places_a_late_target`). What is left is the rounding to
+//!   a row (half a row of time, ≈ 1.4 ms at 1 rev/s) and the parallax of near targets (the
+//!   row is chosen for the direction, not for each range bin). Then one fixed [`CartesianPlan`]
 //!   (world layout, radar at the centre, identity pose): row 0 is the top, cell `(i, j)` is at
 //!   `x = (j − (W−1)/2)·c`, `y = ((W−1)/2 − i)·c` in the image frame.
 //! - Stored in linear power, `10^(dB/10)`, with 0 marking an empty cell (a valid cell's
@@ -572,7 +577,7 @@ impl ImageStage {
         }
         // Motion-compensated polar resampling into the north-up image frame at the mid position.
         let (world_from_image, shift) = if self.cfg.north_up {
-            // Output row a (world direction θ_a) is seen by the radar row nearest θ_a − yaw_mid.
+            // First guess: output row a (world direction θ_a) is seen by the row nearest θ_a − yaw_mid.
             let shift = ((world_from_radar_mid.yaw_rad / step).round() as i64).rem_euclid(n as i64) as usize;
             (Pose2::new(world_from_radar_mid.x_m, world_from_radar_mid.y_m, 0.0), shift)
         } else {
@@ -590,7 +595,20 @@ impl ImageStage {
         let small_index = (n * bins) < (1usize << 31) && n < (1 << 22) && (2..(1 << 22)).contains(&bins) && !self.per_bin_gather;
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
             // radar_k_from_image = (image⁻¹ ∘ world_from_radar_k)⁻¹, k the row looking along θ_a.
-            let k = if a >= shift { a - shift } else { a + n - shift };
+            let mut k = if a >= shift { a - shift } else { a + n - shift };
+            if self.cfg.motion_compensation && world_from_radar_rows.len() == n {
+                // The radar looks along world direction φ at the row whose encoder azimuth is
+                // φ − yaw(row): in a turn that is not the row of φ − yaw_mid (24°/s shifts it by
+                // up to 12 rows at the ends of a revolution). Fixed point, each step ω/Ω closer.
+                let phi = a as f64 * step + world_from_image.yaw_rad;
+                for _ in 0..4 {
+                    let next = row_of(phi - world_from_radar_rows[k].yaw_rad, step, n);
+                    if next == k {
+                        break;
+                    }
+                    k = next;
+                }
+            }
             let world_from_radar_k = match world_from_radar_rows.get(k) {
                 Some(p) if self.cfg.motion_compensation => *p,
                 _ => world_from_radar_mid,
@@ -2183,6 +2201,60 @@ mod tests {
         stage2.scan_image_into(&az, &power, mid, &rows, &mut img2).unwrap();
         let peak2 = (0..128 * 128).max_by(|&a, &b| img2.linear[a].total_cmp(&img2.linear[b])).unwrap();
         assert_ne!(peak, peak2);
+    }
+
+    /// Power-weighted centroid (image x, y in m) of the cells within 3 dB of the peak.
+    fn peak_centroid(img: &ScanImage, w: usize, cell: f64) -> (f64, f64) {
+        let peak = img.linear.iter().cloned().fold(0.0f32, f32::max);
+        let c = (w as f64 - 1.0) / 2.0;
+        let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+        for (idx, &v) in img.linear.iter().enumerate() {
+            if v >= 0.5 * peak {
+                let (i, j) = (idx / w, idx % w);
+                sx += v as f64 * (j as f64 - c) * cell;
+                sy += v as f64 * (c - i as f64) * cell;
+                sw += v as f64;
+            }
+        }
+        (sx / sw, sy / sw)
+    }
+
+    /// In a fast turn the row that looks along a world direction is not the row of that
+    /// direction minus the *mid* yaw: at ω rad per revolution it is ω/2π of the way to the
+    /// next one per row of time from mid. A target seen a quarter revolution after mid
+    /// (turning 1 rad per revolution) lands where it is, both north-up and in the radar frame;
+    /// looked up with the pose of the row of `θ − yaw_mid` it would sit ≈ 1 m off.
+    #[test]
+    fn turning_radar_places_a_late_target() {
+        let (w, cell) = (400, 0.1);
+        let (stage, r) = stage_for_tests(w, cell);
+        let n = 360;
+        let step = TAU / n as f64;
+        let omega = 1.0; // rad per revolution
+        for north_up in [true, false] {
+            let mut stage = ImageStage::new(&r, ImageStageConfig { north_up, ..*stage.config() }).unwrap();
+            for yaw0 in [0.3f64, -2.0] {
+                // Rows in time order, slow drive (0.2 m per revolution) so the parallax is small.
+                let pose = |a: usize| {
+                    let u = a as f64 / n as f64 - 0.5;
+                    Pose2::new(0.2 * u, 0.0, yaw0 + omega * u)
+                };
+                let rows: Vec<Pose2> = (0..n).map(pose).collect();
+                let mid = pose(n / 2);
+                // Seen by row 3n/4 (a quarter revolution after mid) along its encoder angle, 17 m away.
+                let seen_by = pose(3 * n / 4);
+                let look = (3 * n / 4) as f64 * step;
+                let target = seen_by.transform_point(17.0 * look.cos(), 17.0 * look.sin());
+                let power = point_target_power(&rows, &r, target);
+                let az: Vec<f64> = (0..n).map(|a| a as f64 * step).collect();
+                let mut img = ScanImage::new(w);
+                stage.scan_image_into(&az, &power, mid, &rows, &mut img).unwrap();
+                let (x, y) = peak_centroid(&img, w, cell);
+                let want = img.world_from_image().inverse().transform_point(target.0, target.1);
+                let err = (x - want.0).hypot(y - want.1);
+                assert!(err <= 0.12, "north_up {north_up}, yaw0 {yaw0}: centroid ({x:.3}, {y:.3}), target ({:.3}, {:.3}), {err:.3} m off", want.0, want.1);
+            }
+        }
     }
 
     /// The image is north-up at the radar's mid position whatever the radar's yaw: a target

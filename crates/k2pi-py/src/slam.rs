@@ -506,12 +506,17 @@ impl PyTrajectoryEkf {
     /// Predict with a vehicle-frame increment (dx_m, dy_m, dyaw_rad) and its 3×3 covariance.
     /// With parameters: the increment is the motion model at the current `params`,
     /// `params_jacobian` ((m, 3) float64) row i its derivative w.r.t. parameter i, and
-    /// `params_drift` (m floats ≥ 0) each parameter's random-walk variance over the increment.
-    #[pyo3(signature = (increment, covariance, params_jacobian=None, params_drift=None))]
-    fn predict(&mut self, increment: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>, params_jacobian: Option<&Bound<'_, PyAny>>, params_drift: Option<Vec<f64>>) -> PyResult<()> {
+    /// `params_drift` (m floats ≥ 0) each parameter's random-walk variance over the increment,
+    /// and `params_decay` (m floats in [-1, 1], default 1) each parameter's factor: `a·p + w`
+    /// (a first-order Gauss–Markov process with `drift = σ²(1 − a²)`).
+    #[pyo3(signature = (increment, covariance, params_jacobian=None, params_drift=None, params_decay=None))]
+    fn predict(
+        &mut self, increment: &Bound<'_, PyAny>, covariance: &Bound<'_, PyAny>, params_jacobian: Option<&Bound<'_, PyAny>>, params_drift: Option<Vec<f64>>,
+        params_decay: Option<Vec<f64>>,
+    ) -> PyResult<()> {
         let u = pose_arg(increment, "increment")?;
         let q = mat3_arg(covariance, "covariance")?;
-        if params_jacobian.is_none() && params_drift.is_none() {
+        if params_jacobian.is_none() && params_drift.is_none() && params_decay.is_none() {
             return self.inner.predict(u, q).py();
         }
         let m = self.inner.num_params();
@@ -527,7 +532,10 @@ impl PyTrajectoryEkf {
             }
         };
         let drift = params_drift.unwrap_or_else(|| vec![0.0; m]);
-        self.inner.predict_with_params(u, q, &jac, &drift).py()
+        match params_decay {
+            None => self.inner.predict_with_params(u, q, &jac, &drift).py(),
+            Some(decay) => self.inner.predict_with_param_dynamics(u, q, &jac, &decay, &drift).py(),
+        }
     }
     /// Adds a landmark frame at the current pose; returns its index. With
     /// `registration_covariance` (3×3), that covariance is added to the new frame's own block
