@@ -1040,6 +1040,37 @@ mod tests {
         assert_eq!((f.state(), &f.covariance()), (&before.0, &before.1));
     }
 
+    /// The textbook prediction of the covariance, dense: `F P Fᵀ + G Q Gᵀ + diag(drift)` with
+    /// `F` the identity but for ∂(x ∘ u)/∂θ, `G·∂u/∂a_i` in parameter i's column and `decay[i]`
+    /// on its diagonal.
+    fn dense_predict_covariance(x0: &DVector<f64>, p0: &DMatrix<f64>, u: Pose2, q: [[f64; 3]; 3], jac: &[[f64; 3]], decay: &[f64], drift: &[f64]) -> DMatrix<f64> {
+        let n = x0.len();
+        let (s, c) = x0[2].sin_cos();
+        let gm = DMatrix::from_row_slice(3, 3, &[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
+        let mut fm = DMatrix::identity(n, n);
+        fm[(0, 2)] = -s * u.x_m - c * u.y_m;
+        fm[(1, 2)] = c * u.x_m - s * u.y_m;
+        for (i, d) in jac.iter().enumerate() {
+            let jw = &gm * DVector::from_column_slice(d);
+            for r in 0..3 {
+                fm[(r, 3 + i)] = jw[r];
+            }
+            fm[(3 + i, 3 + i)] = decay[i];
+        }
+        let qm = DMatrix::from_fn(3, 3, |r, k| q[r][k]);
+        let mut pd = &fm * p0 * fm.transpose();
+        let gqg = &gm * qm * gm.transpose();
+        for r in 0..3 {
+            for k in 0..3 {
+                pd[(r, k)] += gqg[(r, k)];
+            }
+        }
+        for (i, d) in drift.iter().enumerate() {
+            pd[(3 + i, 3 + i)] += d;
+        }
+        pd
+    }
+
     /// With parameters, the prediction is the dense `F_v P F_vᵀ + Q` with the extended
     /// Jacobian, the update the dense textbook one with zero parameter columns in `H`; the
     /// frame accessors, `relative_pose` and `augment` see the shifted layout.
@@ -1050,34 +1081,13 @@ mod tests {
             let mut f = random_filter_p(&mut rng, 7, m);
             assert_eq!((f.num_params(), f.num_frames(), f.dim()), (m, 7, 3 + m + 21));
             let (x0, p0) = (f.state().clone(), f.covariance().clone());
-            let n = x0.len();
             let q = [[0.03f64.powi(2), 0.0004, 0.0], [0.0004, 0.02f64.powi(2), 0.0], [0.0, 0.0, 0.4f64.to_radians().powi(2)]];
             let u = Pose2 { x_m: 1.7, y_m: -0.1, yaw_rad: 0.03 };
             let jac: Vec<[f64; 3]> = (0..m).map(|i| [1.7 * (i + 1) as f64, -0.1 * (i + 1) as f64, 0.002 * i as f64]).collect();
             let drift: Vec<f64> = (0..m).map(|i| 1e-6 * (i + 1) as f64).collect();
             f.predict_with_params(u, q, &jac, &drift).unwrap();
             let (s, c) = x0[2].sin_cos();
-            let gm = DMatrix::from_row_slice(3, 3, &[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
-            let mut fm = DMatrix::identity(n, n);
-            fm[(0, 2)] = -s * u.x_m - c * u.y_m;
-            fm[(1, 2)] = c * u.x_m - s * u.y_m;
-            for (i, d) in jac.iter().enumerate() {
-                let jw = &gm * DVector::from_column_slice(d);
-                for a in 0..3 {
-                    fm[(a, 3 + i)] = jw[a];
-                }
-            }
-            let qm = DMatrix::from_fn(3, 3, |r, k| q[r][k]);
-            let mut pd = &fm * &p0 * fm.transpose();
-            let gqg = &gm * qm * gm.transpose();
-            for r in 0..3 {
-                for k in 0..3 {
-                    pd[(r, k)] += gqg[(r, k)];
-                }
-            }
-            for i in 0..m {
-                pd[(3 + i, 3 + i)] += drift[i];
-            }
+            let pd = dense_predict_covariance(&x0, &p0, u, q, &jac, &vec![1.0; m], &drift);
             assert!((f.covariance() - &pd).abs().max() < 1e-14, "m {m}: predict");
             assert!((f.state()[0] - (x0[0] + c * u.x_m - s * u.y_m)).abs() < 1e-14);
             assert_eq!(&f.state().as_slice()[3..3 + m], &x0.as_slice()[3..3 + m], "the prediction moves no parameter");
@@ -1134,32 +1144,10 @@ mod tests {
             assert_eq!((a.state(), &a.covariance()), (b.state(), &b.covariance()), "m {m}: a = 1 is the random walk");
             let decay: Vec<f64> = (0..m).map(|i| [0.8, -0.3, 0.0][i]).collect();
             let (x0, p0) = (f0.state().clone(), f0.covariance().clone());
-            let n = x0.len();
             let mut f = f0.clone();
             f.predict_with_param_dynamics(u, q, &jac, &decay, &drift).unwrap();
             let (s, c) = x0[2].sin_cos();
-            let gm = DMatrix::from_row_slice(3, 3, &[c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]);
-            let mut fm = DMatrix::identity(n, n);
-            fm[(0, 2)] = -s * u.x_m - c * u.y_m;
-            fm[(1, 2)] = c * u.x_m - s * u.y_m;
-            for (i, d) in jac.iter().enumerate() {
-                let jw = &gm * DVector::from_column_slice(d);
-                for r in 0..3 {
-                    fm[(r, 3 + i)] = jw[r];
-                }
-                fm[(3 + i, 3 + i)] = decay[i];
-            }
-            let qm = DMatrix::from_fn(3, 3, |r, k| q[r][k]);
-            let mut pd = &fm * &p0 * fm.transpose();
-            let gqg = &gm * qm * gm.transpose();
-            for r in 0..3 {
-                for k in 0..3 {
-                    pd[(r, k)] += gqg[(r, k)];
-                }
-            }
-            for i in 0..m {
-                pd[(3 + i, 3 + i)] += drift[i];
-            }
+            let pd = dense_predict_covariance(&x0, &p0, u, q, &jac, &decay, &drift);
             assert!((f.covariance() - &pd).abs().max() < 1e-14, "m {m}: covariance");
             for i in 0..m {
                 assert_eq!(f.params()[i], decay[i] * x0[3 + i], "m {m}: parameter {i} decays");
