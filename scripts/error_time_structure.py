@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from park_sweep import log_stem  # noqa: E402  (the scripts' folder, for the logs' names)
+from park_sweep import add_log_arguments, load_logged_runs, log_stem  # noqa: E402  (the scripts' folder, for the logs' names and arguments)
 
 
 def load(logs: Path, scenario: str, seeds: list[int], perturbs: list[float]) -> list[dict[str, Any]]:
@@ -192,17 +192,12 @@ def report(runs: list[dict[str, Any]], res: dict[str, Any], yaw_std_deg: float) 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--logs", type=Path, required=True, help="park_sweep.py --log directory")
-    ap.add_argument("--seeds", type=int, nargs="+", required=True)
-    ap.add_argument("--scenario", default="park")
-    ap.add_argument("--perturb", type=float, nargs="+", default=[0.0])
+    add_log_arguments(ap)
     ap.add_argument("--yaw-std-deg", type=float, default=None, help="the model's yaw increment σ to print beside (default: the pipeline's default)")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     a = ap.parse_args(argv)
-    try:
-        runs = load(a.logs, a.scenario, a.seeds, a.perturb)
-    except FileNotFoundError as exc:
-        print(str(exc), file=sys.stderr)
+    runs = load_logged_runs(load, a)
+    if runs is None:
         return 2
     if a.yaw_std_deg is None:
         from k2pi.pipeline import PipelineConfig

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from park_sweep import gauge_truth, log_stem  # noqa: E402  (the scripts' folder)
+from park_sweep import add_log_arguments, load_logged_runs, gauge_truth, log_stem  # noqa: E402  (the scripts' folder)
 
 CHI2_3_95 = (0.2158, 9.3484)  # two-sided 95 % bounds of χ²₃
 
@@ -135,18 +135,13 @@ def report(res: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--logs", type=Path, required=True, help="park_sweep.py --log directory")
-    ap.add_argument("--seeds", type=int, nargs="+", required=True)
-    ap.add_argument("--scenario", default="park")
-    ap.add_argument("--perturb", type=float, nargs="+", default=[0.0], help="the realizations to pool (park_sweep.py --perturb); 0 = unperturbed")
+    add_log_arguments(ap)
     ap.add_argument("--revolutions", type=int, nargs="+", default=[1, 2, 5, 10, 20, 40, 80, 120, 160, 200, 240, 280, 300])
     ap.add_argument("--threshold", type=float, default=0.9, help="the fraction of poses a run must have inside")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     a = ap.parse_args(argv)
-    try:
-        runs = load(a.logs, a.scenario, a.seeds, a.perturb)
-    except FileNotFoundError as exc:
-        print(str(exc), file=sys.stderr)
+    runs = load_logged_runs(load, a)
+    if runs is None:
         return 2
     runs = [r for r in runs if r["err_deg"].size]
     if not runs:

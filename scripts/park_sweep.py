@@ -171,6 +171,25 @@ def log_stem(scenario: str, seed: int, perturb_rad: float = 0.0) -> str:
     return f"{Path(scenario).stem}_seed{seed}{'_p%g' % perturb_rad if perturb_rad else ''}"
 
 
+def add_log_arguments(ap: argparse.ArgumentParser) -> None:
+    """The arguments by which the analysis scripts find this script's ``--log`` outputs:
+    ``--logs``, ``--seeds``, ``--scenario`` and ``--perturb`` (the realizations to pool)."""
+    ap.add_argument("--logs", type=Path, required=True, help="park_sweep.py --log directory")
+    ap.add_argument("--seeds", type=int, nargs="+", required=True)
+    ap.add_argument("--scenario", default="park")
+    ap.add_argument("--perturb", type=float, nargs="+", default=[0.0], help="the realizations to pool (park_sweep.py --perturb); 0 = unperturbed")
+
+
+def load_logged_runs(load: Any, a: argparse.Namespace) -> list[Any] | None:
+    """``load(a.logs, a.scenario, a.seeds, a.perturb)`` (an analysis script's loader), or None
+    after printing which file is missing."""
+    try:
+        return load(a.logs, a.scenario, a.seeds, a.perturb)
+    except FileNotFoundError as exc:
+        print(str(exc), file=sys.stderr)
+        return None
+
+
 def gauge_truth(truth: np.ndarray, new_frame: np.ndarray, gauge_relative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where the gauge-fixed measure counts and what it compares with: the revolutions after
     the run's first landmark frame (the first with a ``new_frame``, whatever its EKF index)
