@@ -596,7 +596,8 @@ impl ImageStage {
         for (a, &(ca, sa)) in self.row_dir.iter().enumerate() {
             // radar_k_from_image = (image⁻¹ ∘ world_from_radar_k)⁻¹, k the row looking along θ_a.
             let mut k = if a >= shift { a - shift } else { a + n - shift };
-            if self.cfg.motion_compensation && world_from_radar_rows.len() == n {
+            if self.cfg.motion_compensation {
+                // (world_from_radar_rows has n poses: checked above.)
                 // The radar looks along world direction φ at the row whose encoder azimuth is
                 // φ − yaw(row): in a turn that is not the row of φ − yaw_mid (24°/s shifts it by
                 // up to 12 rows at the ends of a revolution). Fixed point, each step ω/Ω closer.
