@@ -226,3 +226,28 @@ def test_coarse_to_fine_rotation_newton_is_accurate_and_consistent() -> None:
     assert np.sqrt(np.mean(np.square(err_px))) < 0.015, err_px
     assert np.mean(nees <= CHI2_3_95) >= 0.8, (np.mean(nees <= CHI2_3_95), np.median(nees))
     assert 0.5 < np.median(nees) < 5.0, np.median(nees)
+
+
+def test_joint_step_variance_factors_scale_only_its_covariance() -> None:
+    # `newton_rotation_variance_scale` multiplies the θ variance of the joint step and
+    # `newton_translation_scale` its translation block (their product's root the θ–t terms);
+    # the estimate is the same.
+    a, b, th, t = si.rotsearch_pair(256, theta_deg=0.4, t=(3.3, -7.6), offset=7)
+    cands = [np.deg2rad(0.3) + np.deg2rad(0.5) * (i - 2) for i in range(5)]
+    res = []
+    for scales in ({}, {"newton_rotation_variance_scale": 6.0, "newton_translation_scale": 5.0}):
+        rs = k2pi.RotationSearch(256, 256, rotation_newton=True, **scales)
+        rs.set_reference(a)
+        res.append(rs.match(b, cands))
+    m0, m1 = res
+    assert (m1.theta_rad, m1.dy_px, m1.dx_px) == (m0.theta_rad, m0.dy_px, m0.dx_px)
+    c0, c1 = np.array(m0.covariance), np.array(m1.covariance)
+    assert c0[0, 1] != 0.0  # the joint step was made
+    assert c1[0, 0] == pytest.approx(c0[0, 0] * 6.0 / 60.0, rel=1e-12)
+    assert np.allclose(c1[1:, 1:], c0[1:, 1:] * 5.0 / 1.5, rtol=1e-12, atol=0)
+    assert np.allclose(c1[0, 1:], c0[0, 1:] * np.sqrt(6.0 * 5.0 / (60.0 * 1.5)), rtol=1e-12, atol=0)
+    assert abs(np.rad2deg(m1.theta_rad) - th) < 0.05 and m1.accepted
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        for key in ("newton_rotation_variance_scale", "newton_translation_scale"):
+            with pytest.raises(k2pi.InvalidInputError, match=key):
+                k2pi.RotationSearch(64, 64, **{key: bad})

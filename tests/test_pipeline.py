@@ -43,6 +43,8 @@ def test_config_round_trip_and_defaults() -> None:
         ("[ekf]\ncompass_update = 1\n", "must be true or false"),
         ("[frames]\nnew_frame_distance_m = 'far'\n", "must be a number"),
         ("[frames]\nnew_frame_distance_m = nan\n", "must be finite"),
+        ("[ekf]\ncompass_offset_deg = 200.0\n", "ekf.compass_offset_deg = 200.0 is out of range"),
+        ("[matching]\nnewton_yaw_variance_scale = 0.0\n", "matching.newton_yaw_variance_scale = 0.0 is out of range"),
         ("[frames\n", "not valid TOML"),
     ],
 )
@@ -245,6 +247,30 @@ def test_reported_covariance_adds_the_initial_yaw_error_as_a_rotation_about_the_
     assert np.allclose(got, want, rtol=0.02, atol=1e-4)
     # The rotation dominates far from the start: σ_y ≈ 120 m · σ_φ.
     assert math.sqrt(got[1, 1]) == pytest.approx(math.hypot(0.1414, 120 * sig), rel=0.02)
+
+
+def test_compass_offset_turns_every_heading_by_that_angle() -> None:
+    """``ekf.compass_offset_deg = δ`` (declination, mounting) adds δ to every heading: the
+    start's yaw is δ less (yaw is counter-clockwise, heading clockwise) and dead reckoning is
+    the same path turned by −δ about the start, from the same readings."""
+    delta_deg = 3.0
+    runs = []
+    for offset in (0.0, delta_deg):
+        sim = k2pi.Simulator("park", seed=3)
+        slam = ScanSlam(sim.config, PipelineConfig().with_overrides(ekf={"compass_offset_deg": offset}))
+        for rev, _ in zip(sim, range(4)):
+            slam.step(rev)
+        runs.append((slam._start_xy.copy(), np.array([r.dead_reckoning for r in slam.results]), slam.results[0].pose))
+    (start, dr0, first0), (start_off, dr1, first1) = runs
+    assert np.array_equal(start, start_off)
+    d = -math.radians(delta_deg)
+    # The filter starts from the same reading (its first revolution has nothing to match yet).
+    assert abs(wrap(first1[2] - first0[2] - d)) < 1e-9
+    assert np.abs(wrap(dr1[:, 2] - dr0[:, 2] - d)).max() < 1e-9
+    rel = dr0[:, :2] - start
+    turned = start + rel @ np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
+    assert np.abs(dr1[:, :2] - turned).max() < 1e-6
+    assert np.abs(rel).max() > 3.0  # the vehicle moved, so the check sees the turn
 
 
 def test_radar_odometry_option_predicts_with_the_scan_to_scan_increment() -> None:

@@ -112,6 +112,11 @@ class MatchingStage:
     rotation_range_deg: float = 1.0  # search ± this around the predicted rotation
     rotation_step_deg: float = 0.5
     refine_steps: int = 2
+    # One joint (θ, t) Newton step on the exact cross-correlation after the angle search
+    # (docs/slam.md); its θ and t variance factors (on top of covariance_scale).
+    rotation_newton: bool = False
+    newton_yaw_variance_scale: float = 60.0
+    newton_translation_variance_scale: float = 1.5
     downsample: int = 1  # >1: angle search on f×f block averages, then one full-resolution joint (θ, t) Newton step (docs/slam.md)
     min_psr: float = 25.0
     # A match under min_psr: "reject" it, or "ridge": if its peak is elongated (eigenvalue
@@ -183,6 +188,10 @@ class EkfStage:
     compass_update: bool = False  # also use the compass as an absolute heading observation (see docs/pipeline.md: off by default)
     compass_std_deg: float = 2.0  # σ of one heading observation: the local disturbance (+ smoothed noise), bias excluded
     compass_update_distance_m: float = 50.0  # travel between heading observations, so that their disturbances are ~independent
+    # Added to every compass heading (deg, clockwise like the heading) before anything uses
+    # it: the magnetic declination and the compass's mounting offset, which are known (what
+    # compass_bias_std_deg covers is the rest). 0 = the readings as they are.
+    compass_offset_deg: float = 0.0
     compass_bias_std_deg: float = 2.0  # prior σ of the compass's constant bias: unobservable, reported as a rotation of the whole estimate about the start
     compass_smoothing: int = 6  # readings on each side in the heading's local linear fit (0 = raw)
     compass_kink_ratio: float = 0.0  # > 0: one-sided fit where the centred one's residual variance is this many times a side's (turn onsets); 0 = off
@@ -244,6 +253,8 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("matching", "ridge_along_std_m"): (0.0, 1e4),
     ("matching", "ridge_min_anisotropy"): (1.0, 1e6),
     ("matching", "max_frames"): (1, 64),
+    ("matching", "newton_yaw_variance_scale"): (1e-3, 1e4),
+    ("matching", "newton_translation_variance_scale"): (1e-3, 1e4),
     ("matching", "turn_image_std_m"): (0.0, 100.0),
     ("matching", "turn_image_yaw_std_deg"): (0.0, 90.0),
     ("matching", "turn_rate_deg_s"): (0.0, 1e4),
@@ -273,6 +284,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("ekf", "odometry_min_yaw_std_deg"): (0.0, 90.0),
     ("ekf", "odometry_min_translation_std_m"): (0.0, 100.0),
     ("ekf", "compass_jump_deg"): (1.0, 180.0),
+    ("ekf", "compass_offset_deg"): (-180.0, 180.0),
     ("ekf", "compass_smoothing"): (0, 50),
     ("ekf", "compass_kink_ratio"): (0.0, 1e6),
     ("ekf", "kink_inflation_ratio"): (0.0, 1e6),
@@ -728,7 +740,7 @@ class ScanSlam:
                 pose = np.zeros(3)
             comp = _structured(rev, "compass")
             if len(comp):
-                pose[2] = wrap(np.pi / 2 - float(comp["heading_rad"][0]))
+                pose[2] = wrap(np.pi / 2 - (float(comp["heading_rad"][0]) + math.radians(c.compass_offset_deg)))
         cov = np.diag([c.initial_position_std_m**2, c.initial_position_std_m**2, math.radians(c.initial_yaw_std_deg) ** 2])
         cov = cov + np.eye(3) * 1e-12
         self._start_xy = np.array(pose[:2], dtype=np.float64)
@@ -782,7 +794,7 @@ class ScanSlam:
             t = d = np.zeros(0)
         if len(comp):
             tc = np.asarray(comp["t_s"], dtype=np.float64)
-            h = np.asarray(comp["heading_rad"], dtype=np.float64)
+            h = np.asarray(comp["heading_rad"], dtype=np.float64) + math.radians(self.config.ekf.compass_offset_deg)
             ok = np.isfinite(tc) & np.isfinite(h) & (tc >= span1)
             tc, h = tc[ok], h[ok]
             order = np.argsort(tc, kind="stable")
@@ -1276,6 +1288,7 @@ class ScanSlam:
             self._odo_searcher = RotationSearch(
                 prev.shape[0], prev.shape[1], mode=m.mode, window=m.window, min_psr=m.min_psr,
                 covariance_scale=m.covariance_scale, refine_steps=m.refine_steps, downsample=m.downsample,
+                **self._newton_options(),
             )
         s = self._odo_searcher
         rho_pred = float(wrap(psi_p + u_dr[2] - psi_k))
@@ -1510,6 +1523,16 @@ class ScanSlam:
             jac[i] = np.array([[1.0, 0.0, -sn * b[0] - cs * b[1]], [0.0, 1.0, cs * b[0] - sn * b[1]], [0.0, 0.0, 1.0]]) / len(slots)
         return int(self.ekf.augment_combination(slots, jac, tuple(float(v) for v in x_ref), reg))
 
+    def _newton_options(self) -> dict[str, Any]:
+        """``RotationSearch``'s joint-step settings from ``[matching]``: the step on with
+        ``rotation_newton`` (also always with ``downsample`` > 1, as the search itself does)."""
+        m = self.config.matching
+        return {
+            "rotation_newton": bool(m.rotation_newton or m.downsample > 1),
+            "newton_rotation_variance_scale": m.newton_yaw_variance_scale,
+            "newton_translation_scale": m.newton_translation_variance_scale,
+        }
+
     def _searcher(self, frame: LandmarkFrame) -> Any:
         s = self._searchers.get(frame.index)
         if s is not None:
@@ -1522,6 +1545,7 @@ class ScanSlam:
             s = RotationSearch(
                 w, w, mode=m.mode, window=m.window, min_psr=m.min_psr, covariance_scale=m.covariance_scale,
                 refine_steps=m.refine_steps, downsample=m.downsample,
+                **self._newton_options(),
             )
         s.set_reference(frame.image)
         self._searchers[frame.index] = s

@@ -1847,6 +1847,20 @@ impl RotationSearch {
         Ok(s)
     }
 
+    /// Sets the joint Newton step's variance factors ([`Self::newton_rotation_variance_scale`],
+    /// [`Self::newton_translation_scale`]); each must be finite and > 0 (an error naming it
+    /// otherwise, and nothing is changed).
+    pub fn set_newton_scales(&mut self, rotation_variance_scale: f64, translation_scale: f64) -> Result<()> {
+        for (name, v) in [("newton_rotation_variance_scale", rotation_variance_scale), ("newton_translation_scale", translation_scale)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(K2piError::out_of_range(name, v, "finite and > 0"));
+            }
+        }
+        self.newton_rotation_variance_scale = rotation_variance_scale;
+        self.newton_translation_scale = translation_scale;
+        Ok(())
+    }
+
     /// The inner translation correlator (full resolution).
     pub fn correlator(&self) -> &Correlator {
         &self.correlator

@@ -259,7 +259,7 @@ pub struct PyRotationSearch {
 #[pymethods]
 impl PyRotationSearch {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8, rotation_newton = None))]
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8, rotation_newton = None, newton_rotation_variance_scale = None, newton_translation_scale = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         height: usize,
@@ -272,6 +272,8 @@ impl PyRotationSearch {
         downsample: usize,
         refine_window_px: usize,
         rotation_newton: Option<bool>,
+        newton_rotation_variance_scale: Option<f64>,
+        newton_translation_scale: Option<f64>,
     ) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, 5)?;
         let mut inner = RotationSearch::with_downsample(height, width, cfg, downsample).py()?;
@@ -279,6 +281,11 @@ impl PyRotationSearch {
         inner.refine_window_px = refine_window_px;
         if let Some(on) = rotation_newton {
             inner.rotation_newton = on;
+        }
+        if newton_rotation_variance_scale.is_some() || newton_translation_scale.is_some() {
+            let r = newton_rotation_variance_scale.unwrap_or(inner.newton_rotation_variance_scale);
+            let t = newton_translation_scale.unwrap_or(inner.newton_translation_scale);
+            inner.set_newton_scales(r, t).py()?;
         }
         Ok(Self { inner, h: height, w: width })
     }
