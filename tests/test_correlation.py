@@ -251,3 +251,26 @@ def test_joint_step_variance_factors_scale_only_its_covariance() -> None:
         for key in ("newton_rotation_variance_scale", "newton_translation_scale"):
             with pytest.raises(k2pi.InvalidInputError, match=key):
                 k2pi.RotationSearch(64, 64, **{key: bad})
+
+
+def test_subcell_score_does_not_pull_the_angle_towards_whole_cell_shifts() -> None:
+    # The default score of a candidate angle is the phase-correlation surface at the integer
+    # peak, which falls as the shift moves off a cell centre: the angle estimate then prefers
+    # angles whose shift lands on whole cells. `subcell_score` takes the peak's amplitude at
+    # the sub-cell shift. Pairs shifted along one axis by 12-30 px (a vehicle on a straight).
+    rng = np.random.default_rng(77)
+    err = {False: [], True: []}
+    for _ in range(24):
+        th = rng.uniform(-0.6, 0.6)
+        t = (rng.uniform(-1.0, 1.0), rng.uniform(12.0, 30.0))
+        a, b, _, _ = si.rotsearch_pair(256, theta_deg=th, t=t, rng=rng)
+        rho = np.deg2rad(th + rng.uniform(-0.3, 0.3))
+        for sub in (False, True):
+            rs = k2pi.RotationSearch(256, 256, subcell_score=sub)
+            rs.set_reference(a)
+            m = rs.match(b, [rho + np.deg2rad(0.5) * (i - 2) for i in range(5)])
+            assert m.accepted
+            err[sub].append(np.rad2deg(m.theta_rad) - th)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    # Measured: 0.086° with the integer cell, 0.032° with the sub-cell amplitude.
+    assert rms[True] < 0.05 and rms[True] < 0.6 * rms[False], rms

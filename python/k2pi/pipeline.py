@@ -115,6 +115,9 @@ class MatchingStage:
     # One joint (θ, t) Newton step on the exact cross-correlation after the angle search
     # (docs/slam.md); its θ and t variance factors (on top of covariance_scale).
     rotation_newton: bool = False
+    # Score the candidate angles by the phase peak's amplitude at its sub-cell shift, not by
+    # its integer cell (which locks the rotation onto the image grid; docs/pipeline.md, Session 14).
+    subcell_score: bool = False
     newton_yaw_variance_scale: float = 60.0
     newton_translation_variance_scale: float = 1.5
     downsample: int = 1  # >1: angle search on f×f block averages, then one full-resolution joint (θ, t) Newton step (docs/slam.md)
@@ -1288,7 +1291,7 @@ class ScanSlam:
             self._odo_searcher = RotationSearch(
                 prev.shape[0], prev.shape[1], mode=m.mode, window=m.window, min_psr=m.min_psr,
                 covariance_scale=m.covariance_scale, refine_steps=m.refine_steps, downsample=m.downsample,
-                **self._newton_options(),
+                **self._search_options(),
             )
         s = self._odo_searcher
         rho_pred = float(wrap(psi_p + u_dr[2] - psi_k))
@@ -1523,11 +1526,13 @@ class ScanSlam:
             jac[i] = np.array([[1.0, 0.0, -sn * b[0] - cs * b[1]], [0.0, 1.0, cs * b[0] - sn * b[1]], [0.0, 0.0, 1.0]]) / len(slots)
         return int(self.ekf.augment_combination(slots, jac, tuple(float(v) for v in x_ref), reg))
 
-    def _newton_options(self) -> dict[str, Any]:
-        """``RotationSearch``'s joint-step settings from ``[matching]``: the step on with
-        ``rotation_newton`` (also always with ``downsample`` > 1, as the search itself does)."""
+    def _search_options(self) -> dict[str, Any]:
+        """``RotationSearch``'s angle-score and joint-step settings from ``[matching]``: the
+        step on with ``rotation_newton`` (also always with ``downsample`` > 1, as the search
+        itself does)."""
         m = self.config.matching
         return {
+            "subcell_score": m.subcell_score,
             "rotation_newton": bool(m.rotation_newton or m.downsample > 1),
             "newton_rotation_variance_scale": m.newton_yaw_variance_scale,
             "newton_translation_scale": m.newton_translation_variance_scale,
@@ -1545,7 +1550,7 @@ class ScanSlam:
             s = RotationSearch(
                 w, w, mode=m.mode, window=m.window, min_psr=m.min_psr, covariance_scale=m.covariance_scale,
                 refine_steps=m.refine_steps, downsample=m.downsample,
-                **self._newton_options(),
+                **self._search_options(),
             )
         s.set_reference(frame.image)
         self._searchers[frame.index] = s

@@ -1735,6 +1735,13 @@ pub struct RotationSearch {
     /// `refine_steps`): the joint steps take over the refinement (default 0: one three-point
     /// fit at half the candidate step).
     pub newton_coarse_refine_steps: usize,
+    /// Score each candidate angle (phase mode) by the peak's amplitude at its sub-cell shift
+    /// ([`subcell_peak_amplitude`]) instead of the surface's value at the integer peak. That
+    /// value drops by up to 60 % as the shift moves off a cell centre, which pulls the angle
+    /// towards the ones whose shift lands on whole cells: on a scene whose lines run along
+    /// the grid, a lock of the rotation onto the grid (docs/pipeline.md, *Session 14*).
+    /// Default off.
+    pub subcell_score: bool,
     /// Derotate inside the row loading of the FFT ([`Correlator::match_rotated`]: the mean
     /// removed is the unrotated image's). On for the coarse level of a downsampled search.
     fused_derotation: bool,
@@ -1815,6 +1822,7 @@ impl RotationSearch {
             newton_rotation_variance_scale: 60.0,
             newton_translation_scale: 1.5,
             newton_coarse_refine_steps: 0,
+            subcell_score: false,
             fused_derotation: false,
             image_mean: None,
         })
@@ -1885,6 +1893,9 @@ impl RotationSearch {
     /// (a sharp function of θ), the cross-correlation at the peak in cross mode.
     fn score(&self, m: &TranslationMatch) -> f64 {
         match self.correlator.cfg.mode {
+            CorrelationMode::Phase if self.subcell_score => {
+                subcell_peak_amplitude(self.correlator.surface(), self.correlator.height(), self.correlator.width(), m.dy_px, m.dx_px)
+            }
             CorrelationMode::Phase => m.peak,
             CorrelationMode::Cross => m.cross_at_peak,
         }
@@ -2041,6 +2052,7 @@ impl RotationSearch {
             coarse.rotation_variance_scale = self.rotation_variance_scale;
             coarse.newton_rotation_variance_scale = self.newton_rotation_variance_scale;
             coarse.newton_translation_scale = self.newton_translation_scale;
+            coarse.subcell_score = self.subcell_score;
             // The full image's mean (for the final derotated match) in the same pass.
             let (mean, _) = block_average_and_mean(image, h, w, f, &mut self.small, "current")?;
             let fit = coarse.search_theta(&self.small, candidates_rad)?;
@@ -2127,6 +2139,30 @@ impl RotationSearch {
         }
         Ok(Some((step[0], m.dy_px + step[1], m.dx_px + step[2], cov)))
     }
+}
+
+/// The amplitude of a phase-correlation peak at the sub-cell shift `(dy_px, dx_px)` (the
+/// searched surface, row-major `h × w`, periodic): the energy of the 3 × 3 cells around the
+/// integer peak divided by what a unit peak shifted by the same fraction puts there — the
+/// Dirichlet kernel's `E(f) = Σ_{k=−1..1} sinc²(k − f)` per axis — square-rooted. For an ideal
+/// peak it does not depend on the fraction (the integer cell's value alone falls to 0.41 at
+/// half a cell in both axes). Non-finite cells (rows not computed) count as 0.
+pub(crate) fn subcell_peak_amplitude(surface: &[f32], h: usize, w: usize, dy_px: f64, dx_px: f64) -> f64 {
+    let (ry, rx) = (dy_px.round(), dx_px.round());
+    let sinc = |x: f64| if x.abs() < 1e-12 { 1.0 } else { (std::f64::consts::PI * x).sin() / (std::f64::consts::PI * x) };
+    let e1 = |f: f64| (-1..=1).map(|k| sinc(k as f64 - f).powi(2)).sum::<f64>();
+    let mut e = 0.0;
+    for dr in -1..=1isize {
+        for dc in -1..=1isize {
+            let r = (ry as isize + dr).rem_euclid(h as isize) as usize;
+            let c = (rx as isize + dc).rem_euclid(w as isize) as usize;
+            let v = surface[r * w + c] as f64;
+            if v.is_finite() {
+                e += v * v;
+            }
+        }
+    }
+    (e / (e1(dy_px - ry) * e1(dx_px - rx))).sqrt()
 }
 
 /// Mean of the valid (non-NaN) cells of an image and their number. NaN marks an empty
@@ -2301,6 +2337,37 @@ mod tests {
         for (a, b) in img.iter().zip(&back) {
             assert!((a - b).abs() < 1e-5);
         }
+    }
+
+    #[test]
+    fn subcell_amplitude_of_an_ideal_peak_does_not_depend_on_the_shift() {
+        // The surface of a pure sub-cell shift under phase correlation: the periodic Dirichlet
+        // kernel D_n(k − f) in each axis (the inverse DFT of a unit phase ramp), peak 1.
+        let (h, w) = (64usize, 96usize);
+        let dirichlet = |k: f64, n: usize| {
+            let x = std::f64::consts::PI * k;
+            if (x / n as f64).sin().abs() < 1e-12 { 1.0 } else { x.sin() / (n as f64 * (x / n as f64).sin()) }
+        };
+        for &(y0, x0) in &[(3.0, -7.0), (3.25, -7.1), (-12.5, 20.5), (0.4, 0.3), (30.0, 47.45)] {
+            let mut surf = vec![0.0f32; h * w];
+            for r in 0..h {
+                for c in 0..w {
+                    surf[r * w + c] = (dirichlet(signed_bin(r, h) - y0, h) * dirichlet(signed_bin(c, w) - x0, w)) as f32;
+                }
+            }
+            let a = subcell_peak_amplitude(&surf, h, w, y0, x0);
+            assert!((a - 1.0).abs() < 0.03, "shift ({y0}, {x0}): amplitude {a}");
+            // The integer cell's value is what the default score takes.
+            let (r, c) = ((y0.round() as isize).rem_euclid(h as isize) as usize, (x0.round() as isize).rem_euclid(w as isize) as usize);
+            let frac = (y0 - y0.round()).abs().max((x0 - x0.round()).abs());
+            if frac >= 0.4 {
+                assert!(surf[r * w + c] < 0.8, "{}", surf[r * w + c]);
+            }
+        }
+        // Rows not computed (NaN) count as nothing.
+        let mut surf = vec![f32::NAN; h * w];
+        surf[5 * w + 7] = 0.5;
+        assert!((subcell_peak_amplitude(&surf, h, w, 5.0, 7.0) - 0.5).abs() < 1e-6);
     }
 
     #[test]

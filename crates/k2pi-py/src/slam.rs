@@ -259,7 +259,7 @@ pub struct PyRotationSearch {
 #[pymethods]
 impl PyRotationSearch {
     #[new]
-    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8, rotation_newton = None, newton_rotation_variance_scale = None, newton_translation_scale = None))]
+    #[pyo3(signature = (height, width, mode = "phase", window = true, min_psr = 25.0, covariance_scale = 10.0, refine_steps = 2, downsample = 1, refine_window_px = 8, rotation_newton = None, newton_rotation_variance_scale = None, newton_translation_scale = None, subcell_score = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         height: usize,
@@ -274,11 +274,13 @@ impl PyRotationSearch {
         rotation_newton: Option<bool>,
         newton_rotation_variance_scale: Option<f64>,
         newton_translation_scale: Option<f64>,
+        subcell_score: bool,
     ) -> PyResult<Self> {
         let cfg = correlator_config(mode, window, min_psr, covariance_scale, 5)?;
         let mut inner = RotationSearch::with_downsample(height, width, cfg, downsample).py()?;
         inner.refine_steps = refine_steps;
         inner.refine_window_px = refine_window_px;
+        inner.subcell_score = subcell_score;
         if let Some(on) = rotation_newton {
             inner.rotation_newton = on;
         }
