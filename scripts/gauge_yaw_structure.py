@@ -29,10 +29,12 @@ from typing import Any
 
 import numpy as np
 
+from k2pi.evaluation import nees_bounds
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from park_sweep import add_log_arguments, load_logged_runs, gauge_truth, log_stem  # noqa: E402  (the scripts' folder)
 
-CHI2_3_95 = (0.2158, 9.3484)  # two-sided 95 % bounds of χ²₃
+CHI2_3_95 = nees_bounds(3)  # two-sided 95 % bounds of χ²₃, as report.json counts them
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:

@@ -743,7 +743,7 @@ class ScanSlam:
                 pose = np.zeros(3)
             comp = _structured(rev, "compass")
             if len(comp):
-                pose[2] = wrap(np.pi / 2 - (float(comp["heading_rad"][0]) + math.radians(c.compass_offset_deg)))
+                pose[2] = wrap(np.pi / 2 - float(self._headings_rad(comp)[0]))
         cov = np.diag([c.initial_position_std_m**2, c.initial_position_std_m**2, math.radians(c.initial_yaw_std_deg) ** 2])
         cov = cov + np.eye(3) * 1e-12
         self._start_xy = np.array(pose[:2], dtype=np.float64)
@@ -797,7 +797,7 @@ class ScanSlam:
             t = d = np.zeros(0)
         if len(comp):
             tc = np.asarray(comp["t_s"], dtype=np.float64)
-            h = np.asarray(comp["heading_rad"], dtype=np.float64) + math.radians(self.config.ekf.compass_offset_deg)
+            h = self._headings_rad(comp)
             ok = np.isfinite(tc) & np.isfinite(h) & (tc >= span1)
             tc, h = tc[ok], h[ok]
             order = np.argsort(tc, kind="stable")
@@ -872,6 +872,11 @@ class ScanSlam:
             self._kink_t = np.concatenate([self._kink_t, t])[-64:]
             self._kink_dev = np.concatenate([self._kink_dev, dev])[-64:]
         return np.mod(out, 2 * np.pi)
+
+    def _headings_rad(self, comp: np.ndarray) -> np.ndarray:
+        """The compass messages' headings (rad, clockwise from north) as the pipeline uses
+        them: each plus ``ekf.compass_offset_deg`` (declination and mounting offset)."""
+        return np.asarray(comp["heading_rad"], dtype=np.float64) + math.radians(self.config.ekf.compass_offset_deg)
 
     def _dejump(self, h: np.ndarray, t: np.ndarray, index: int) -> np.ndarray:
         """Removes compass jumps: a step between consecutive readings above
@@ -1528,12 +1533,12 @@ class ScanSlam:
 
     def _search_options(self) -> dict[str, Any]:
         """``RotationSearch``'s angle-score and joint-step settings from ``[matching]``: the
-        step on with ``rotation_newton`` (also always with ``downsample`` > 1, as the search
-        itself does)."""
+        step on with ``rotation_newton``, else the search's own default (on with a
+        ``downsample`` > 1)."""
         m = self.config.matching
         return {
             "subcell_score": m.subcell_score,
-            "rotation_newton": bool(m.rotation_newton or m.downsample > 1),
+            "rotation_newton": True if m.rotation_newton else None,
             "newton_rotation_variance_scale": m.newton_yaw_variance_scale,
             "newton_translation_scale": m.newton_translation_variance_scale,
         }
